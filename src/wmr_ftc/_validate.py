@@ -1,0 +1,37 @@
+"""Small validation helpers shared by the frozen parameter dataclasses."""
+
+from __future__ import annotations
+
+import math
+
+from .errors import field_error
+
+
+def finite(field: str, value: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise field_error(field, "a number", value)
+    if not math.isfinite(value):
+        raise field_error(field, "a finite number", value)
+    return float(value)
+
+
+def positive(field: str, value: float) -> float:
+    value = finite(field, value)
+    if value <= 0.0:
+        raise field_error(field, "a number > 0", value)
+    return value
+
+
+def non_negative(field: str, value: float) -> float:
+    value = finite(field, value)
+    if value < 0.0:
+        raise field_error(field, "a number >= 0", value)
+    return value
+
+
+def in_range(field: str, value: float, low: float, high: float, *, low_open: bool = False) -> float:
+    value = finite(field, value)
+    if value > high or value < low or (low_open and value == low):
+        bracket = "(" if low_open else "["
+        raise field_error(field, f"a number in {bracket}{low}, {high}]", value)
+    return value

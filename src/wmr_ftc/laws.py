@@ -1,0 +1,369 @@
+"""The mathematics of the closed loop, written once: eqs (1), (2), (4)–(24) of Zhang & Chai.
+
+Every function here is a pure scalar function compiled lazily by numba (see
+:mod:`wmr_ftc._jit`); every engine, the plotting code and the real-time controller call
+these and nothing else. A scenario reaches them encoded as one flat ``float64`` vector
+``params`` (built by :meth:`wmr_ftc.scenario.Scenario.encode`) whose layout is fixed by
+the offsets below, so that a batch of scenarios is simply a 2-D array.
+
+State vector ``x = [x, y, theta, v1, v2]`` (m, m, rad, rad/s, rad/s); ``v1`` is the right
+wheel, since ``theta_dot = r (v1 - v2) / (2 b)``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ._jit import jit
+
+# ---------------------------------------------------------------- parameter layout
+# plant block: wheel radius, half axle, inverse mass matrix, Coriolis coefficient, friction
+P_R, P_B, P_MI00, P_MI01, P_MI10, P_MI11, P_CORIOLIS, P_FRICTION1, P_FRICTION2 = range(9)
+PLANT_SIZE = 9
+
+# per-wheel actuator block (two of them, right wheel first)
+(F_ONSET, F_PRE, F_LEVEL, F_AMP, F_OMEGA, F_PHASE, F_RAMP, F_BIAS, F_TAU_MAX,
+ F_DROP_PERIOD, F_DROP_FRACTION) = range(11)
+FAULT_WIDTH = 11
+FAULT0 = PLANT_SIZE
+
+# disturbance torque block: constant per wheel, then N_DIST_TERMS sinusoids per wheel
+N_DIST_TERMS = 32
+DIST0 = FAULT0 + 2 * FAULT_WIDTH
+DIST_TERMS0 = DIST0 + 2
+DIST_SIZE = 2 + 2 * N_DIST_TERMS * 3
+
+# reference block: kind, six parameters
+REF_CIRCLE, REF_FIGURE_EIGHT, REF_LINE = 0, 1, 2
+REF0 = DIST0 + DIST_SIZE
+REF_SIZE = 7
+
+# envelopes k, k2, k3, k4: (k0, k_inf, mu) each
+ENV0 = REF0 + REF_SIZE
+ENV_K, ENV_K2, ENV_K3, ENV_K4 = 0, 1, 2, 3
+
+# controller block: law, lambda1, lambda2, lambda3, driving direction sign(s2(0))
+LAW_MIXED_GAIN, LAW_VARIABLE_GAIN, LAW_FIXED_GAIN, LAW_VARIABLE_GAIN_PRINTED = 0, 1, 2, 3
+CTRL0 = ENV0 + 12
+C_LAW, C_LAMBDA1, C_LAMBDA2, C_LAMBDA3, C_DIRECTION = range(5)
+CTRL_SIZE = 5
+
+N_PARAMS = CTRL0 + CTRL_SIZE
+
+# Guard of the position error: z2 and s2 (eqs 9-10) divide by e, phi1 (eq 8) takes ln(e).
+# Below E_FLOOR the error is treated as E_FLOOR with its direction kept (or, at exactly
+# zero, with z2 = 0, s2 = direction), so e = 0 gives finite signals, never NaN.
+E_FLOOR = 1e-12
+
+# Order of the signals returned by closed_loop_signals (and stored in results).
+SIGNAL_NAMES = (
+    "x_d", "y_d", "e_x", "e_y", "e", "k", "phi1", "z2", "s2", "k2", "phi2",
+    "alpha1", "alpha2", "z3", "z4", "k3", "k4", "phi3", "phi4", "rho3", "rho4",
+    "u1", "u2", "p1", "p2", "tau1", "tau2", "controllability_margin",
+)
+N_SIGNALS = len(SIGNAL_NAMES)
+
+# Order of the constraint margins (1 - |z_i| / k_i); a run is valid while all are > 0.
+CONSTRAINT_NAMES = ("e < k (6)", "|z2| < k2 (11)", "|z3| < k3 (18)", "|z4| < k4 (18)")
+
+
+# ------------------------------------------------------------------ envelopes (6), (11), (18)
+@jit
+def envelope(k0: float, k_inf: float, mu: float, t: float) -> tuple[float, float]:
+    """Performance function k(t) = (k0 - k_inf) exp(-mu t) + k_inf and its derivative.
+
+    Implements eqs (6), (11) and (18), which share this form.
+    """
+    decay = (k0 - k_inf) * math.exp(-mu * t)
+    return decay + k_inf, -mu * decay
+
+
+@jit
+def envelope_at(params: np.ndarray, which: int, t: float) -> tuple[float, float]:
+    """Envelope ``which`` (ENV_K, ENV_K2, ENV_K3, ENV_K4) of an encoded scenario at t."""
+    j = ENV0 + 3 * which
+    return envelope(params[j], params[j + 1], params[j + 2], t)
+
+
+# ---------------------------------------------------------------------- actuators (2)
+@jit
+def effectiveness(params: np.ndarray, wheel: int, t: float) -> float:
+    """Actuator effectiveness p_i(t) of eq (2) for wheel 0 (right) or 1 (left).
+
+    Before ``onset`` p = ``pre``; after it p moves to ``level + amp sin(omega t + phase)``,
+    linearly over ``ramp`` seconds (``ramp = 0``: an abrupt step). With a dropout period
+    the actuator delivers nothing (p = 0) during the last ``fraction`` of each period.
+    """
+    j = FAULT0 + FAULT_WIDTH * wheel
+    onset = params[j + F_ONSET]
+    pre = params[j + F_PRE]
+    if t < onset:
+        return pre
+    after = params[j + F_LEVEL] + params[j + F_AMP] * math.sin(params[j + F_OMEGA] * t + params[j + F_PHASE])
+    ramp = params[j + F_RAMP]
+    if ramp > 0.0 and t < onset + ramp:
+        after = pre + (after - pre) * (t - onset) / ramp
+    period = params[j + F_DROP_PERIOD]
+    if period > 0.0:
+        phase = (t - onset) / period
+        if phase - math.floor(phase) >= 1.0 - params[j + F_DROP_FRACTION]:
+            return 0.0
+    return after
+
+
+@jit
+def effectiveness_rate(params: np.ndarray, wheel: int, t: float) -> float:
+    """Analytic dp_i/dt between breakpoints (Assumption 1 bounds its magnitude)."""
+    j = FAULT0 + FAULT_WIDTH * wheel
+    onset = params[j + F_ONSET]
+    if t < onset:
+        return 0.0
+    omega = params[j + F_OMEGA]
+    amp = params[j + F_AMP]
+    after = params[j + F_LEVEL] + amp * math.sin(omega * t + params[j + F_PHASE])
+    rate = amp * omega * math.cos(omega * t + params[j + F_PHASE])
+    ramp = params[j + F_RAMP]
+    if ramp > 0.0 and t < onset + ramp:
+        s = (t - onset) / ramp
+        rate = (after - params[j + F_PRE]) / ramp + s * rate
+    return rate
+
+
+@jit
+def actuator_torque(params: np.ndarray, wheel: int, t: float, u: float) -> tuple[float, float]:
+    """Delivered torque tau_i = sat(p_i(t) u_i + bias_i) of eq (2), and p_i(t).
+
+    ``bias`` (an additive torque after the onset, N·m) and ``tau_max`` (saturation,
+    inf by default) model faults beyond the paper's assumptions; with bias = 0 and
+    tau_max = inf this is exactly tau = P(t) u.
+    """
+    j = FAULT0 + FAULT_WIDTH * wheel
+    p = effectiveness(params, wheel, t)
+    tau = p * u
+    if t >= params[j + F_ONSET]:
+        tau += params[j + F_BIAS]
+    tau_max = params[j + F_TAU_MAX]
+    if tau > tau_max:
+        tau = tau_max
+    elif tau < -tau_max:
+        tau = -tau_max
+    return tau, p
+
+
+# ---------------------------------------------------------------------- disturbance D(t)
+@jit
+def disturbance_torque(params: np.ndarray, wheel: int, t: float) -> float:
+    """External torque disturbance tau_d,i(t) = c_i + sum_k a_k sin(w_k t + phi_k), N·m.
+
+    The plant's D(t) of eq (1) is M^-1 tau_d.
+    """
+    d = params[DIST0 + wheel]
+    j = DIST_TERMS0 + wheel * N_DIST_TERMS * 3
+    for n in range(N_DIST_TERMS):
+        a = params[j + 3 * n]
+        if a != 0.0:
+            d += a * math.sin(params[j + 3 * n + 1] * t + params[j + 3 * n + 2])
+    return d
+
+
+# ---------------------------------------------------------------------- reference
+@jit
+def reference(params: np.ndarray, t: float) -> tuple[float, float, float, float]:
+    """Target trajectory (x_d, y_d) and its analytic derivative (Assumption 2).
+
+    circle: c + R (cos(w t + ph), sin(w t + ph)) — the paper's has c = 0, R = 5, w = 0.1,
+    ph = pi/4; figure-eight (lemniscate of Gerono): c + (a sin s, a sin s cos s),
+    s = w t + ph; line: p0 + v t.
+    """
+    j = REF0
+    kind = int(params[j])
+    a0 = params[j + 1]
+    a1 = params[j + 2]
+    a2 = params[j + 3]
+    a3 = params[j + 4]
+    a4 = params[j + 5]
+    if kind == REF_CIRCLE:
+        s = a3 * t + a4
+        return (a0 + a2 * math.cos(s), a1 + a2 * math.sin(s),
+                -a2 * a3 * math.sin(s), a2 * a3 * math.cos(s))
+    if kind == REF_FIGURE_EIGHT:
+        s = a3 * t + a4
+        sn = math.sin(s)
+        cs = math.cos(s)
+        return (a0 + a2 * sn, a1 + a2 * sn * cs,
+                a2 * a3 * cs, a2 * a3 * (cs * cs - sn * sn))
+    return a0 + a2 * t, a1 + a3 * t, a2, a3
+
+
+# ---------------------------------------------------------------------- plant (1)
+@jit
+def wheel_dynamics(params: np.ndarray, theta: float, v1: float, v2: float,
+                   tau1: float, tau2: float, taud1: float, taud2: float) -> tuple[float, float]:
+    """v_dot = A(theta, v) + B tau + D of eq (1) in wheel-velocity coordinates.
+
+    M v_dot + C(theta_dot) v + F v = tau + tau_d with C = [[0, c w], [-c w, 0]],
+    c = r^2 m_c d / (2 b), w = theta_dot, F = diag(friction); hence
+    A = -M^-1 (C v + F v), B = M^-1 (constant, symmetric positive definite), D = M^-1 tau_d.
+    """
+    r = params[P_R]
+    b = params[P_B]
+    w = r * (v1 - v2) / (2.0 * b)
+    cw = params[P_CORIOLIS] * w
+    f1 = tau1 + taud1 - cw * v2 - params[P_FRICTION1] * v1
+    f2 = tau2 + taud2 + cw * v1 - params[P_FRICTION2] * v2
+    return (params[P_MI00] * f1 + params[P_MI01] * f2,
+            params[P_MI10] * f1 + params[P_MI11] * f2)
+
+
+@jit
+def kinematics(params: np.ndarray, theta: float, v1: float, v2: float) -> tuple[float, float, float]:
+    """(x_dot, y_dot, theta_dot) of eq (1)."""
+    r = params[P_R]
+    speed = 0.5 * r * (v1 + v2)
+    return speed * math.cos(theta), speed * math.sin(theta), r * (v1 - v2) / (2.0 * params[P_B])
+
+
+@jit
+def strong_controllability_margin(b00: float, b01: float, b10: float, b11: float,
+                                  p1: float, p2: float) -> float:
+    """Smallest eigenvalue of BP + (BP)^T (Remark 1); > 0 means strongly controllable."""
+    s00 = 2.0 * b00 * p1
+    s11 = 2.0 * b11 * p2
+    s01 = b01 * p2 + b10 * p1
+    mean = 0.5 * (s00 + s11)
+    half_gap = math.sqrt(0.25 * (s00 - s11) ** 2 + s01 * s01)
+    return mean - half_gap
+
+
+# ---------------------------------------------------------------------- control laws (8)-(24)
+@jit
+def barrier(z: float, k: float) -> float:
+    """phi = ln((k + z) / (k - z)), eqs (13) and (20); defined for |z| < k."""
+    return math.log((k + z) / (k - z))
+
+
+@jit
+def coupling_gain(z: float, k: float) -> float:
+    """rho = k / (k^2 - z^2), eq (21)."""
+    return k / (k * k - z * z)
+
+
+@jit
+def control_law(params: np.ndarray, t: float, x: float, y: float, theta: float,
+                v1: float, v2: float):
+    """Every signal of the controller (8)–(24) at one instant.
+
+    Returns a tuple ``(x_d, y_d, e_x, e_y, e, k, phi1, z2, s2, k2, phi2, alpha1, alpha2,
+    z3, z4, k3, k4, phi3, phi4, rho3, rho4, u1, u2)``. Outside an envelope the
+    logarithms are undefined and NaN results; the engines never accept such a state.
+    """
+    xd, yd, _, _ = reference(params, t)
+    ex = xd - x                                              # (4)
+    ey = yd - y
+    e = math.sqrt(ex * ex + ey * ey)                         # (5)
+    k, _ = envelope_at(params, ENV_K, t)                     # (6)
+    direction = params[CTRL0 + C_DIRECTION]
+    if e >= E_FLOOR:
+        z2 = (ex * math.sin(theta) - ey * math.cos(theta)) / e   # (9)
+        s2 = (ex * math.cos(theta) + ey * math.sin(theta)) / e   # (10)
+    else:
+        z2 = 0.0
+        s2 = direction
+        e = E_FLOOR
+    phi1 = math.log(e / (k - e))                             # (8)
+    k2, _ = envelope_at(params, ENV_K2, t)                   # (11)
+    phi2 = barrier(z2, k2)                                   # (13)
+    # sign(s2) is constant while |z2| < k2 < 1 (eq 27); the encoded direction is its value.
+    lam1 = params[CTRL0 + C_LAMBDA1]
+    lam2 = params[CTRL0 + C_LAMBDA2]
+    lam3 = params[CTRL0 + C_LAMBDA3]
+    alpha1 = lam1 * direction * phi1                         # (14)
+    alpha2 = -lam2 * direction * phi2                        # (15)
+    z3 = 0.5 * alpha1 + 0.5 * alpha2 - v1                    # (16)
+    z4 = 0.5 * alpha1 - 0.5 * alpha2 - v2                    # (17)
+    k3, _ = envelope_at(params, ENV_K3, t)                   # (18)
+    k4, _ = envelope_at(params, ENV_K4, t)
+    phi3 = barrier(z3, k3)                                   # (20)
+    phi4 = barrier(z4, k4)
+    rho3 = coupling_gain(z3, k3)                             # (21)
+    rho4 = coupling_gain(z4, k4)
+    law = int(params[CTRL0 + C_LAW])
+    if law == LAW_MIXED_GAIN:                                # (23): gain ||phi||
+        gain = lam3 * math.sqrt(phi3 * phi3 + phi4 * phi4)
+    elif law == LAW_FIXED_GAIN:                              # conventional PPC, constant gain
+        gain = lam3
+    else:                                                    # (24): gain ||rho phi||
+        gain = lam3 * math.sqrt((rho3 * phi3) ** 2 + (rho4 * phi4) ** 2)
+        if law == LAW_VARIABLE_GAIN_PRINTED:                 # (24) with its printed minus sign
+            gain = -gain
+    u1 = gain * rho3 * phi3
+    u2 = gain * rho4 * phi4
+    return (xd, yd, ex, ey, e, k, phi1, z2, s2, k2, phi2, alpha1, alpha2,
+            z3, z4, k3, k4, phi3, phi4, rho3, rho4, u1, u2)
+
+
+@jit
+def constraint_margins(params: np.ndarray, t: float, state: np.ndarray) -> tuple[float, float, float, float]:
+    """Normalised distances to the four envelopes, ``1 - |z_i| / k_i`` (> 0 inside).
+
+    Order as :data:`CONSTRAINT_NAMES`: e < k (6), |z2| < k2 (11), |z3| < k3, |z4| < k4 (18).
+    """
+    s = control_law(params, t, state[0], state[1], state[2], state[3], state[4])
+    return 1.0 - s[4] / s[5], 1.0 - abs(s[7]) / s[9], 1.0 - abs(s[13]) / s[15], 1.0 - abs(s[14]) / s[16]
+
+
+@jit
+def closed_loop_rhs_into(params: np.ndarray, t: float, state: np.ndarray, out: np.ndarray) -> None:
+    """Closed-loop derivative of ``state`` written into ``out`` (no allocation).
+
+    Plant (1) with faults (2), disturbance D(t) and the control law (8)–(24). A state
+    outside any envelope yields NaN, which every engine treats as a rejected step.
+    """
+    s = control_law(params, t, state[0], state[1], state[2], state[3], state[4])
+    tau1, _ = actuator_torque(params, 0, t, s[21])
+    tau2, _ = actuator_torque(params, 1, t, s[22])
+    theta = state[2]
+    v1 = state[3]
+    v2 = state[4]
+    xdot, ydot, thetadot = kinematics(params, theta, v1, v2)
+    v1dot, v2dot = wheel_dynamics(params, theta, v1, v2, tau1, tau2,
+                                  disturbance_torque(params, 0, t), disturbance_torque(params, 1, t))
+    inside = (s[4] < s[5]) and (abs(s[7]) < s[9]) and (abs(s[13]) < s[15]) and (abs(s[14]) < s[16])
+    if not inside:
+        xdot = math.nan
+    out[0] = xdot
+    out[1] = ydot
+    out[2] = thetadot
+    out[3] = v1dot
+    out[4] = v2dot
+
+
+@jit
+def closed_loop_rhs(params: np.ndarray, t: float, state: np.ndarray) -> np.ndarray:
+    """Allocating form of :func:`closed_loop_rhs_into`, for scipy."""
+    out = np.empty(5)
+    closed_loop_rhs_into(params, t, state, out)
+    return out
+
+
+@jit
+def closed_loop_signals(params: np.ndarray, times: np.ndarray, states: np.ndarray) -> np.ndarray:
+    """Every signal of :data:`SIGNAL_NAMES` at each time, shape (len(times), N_SIGNALS)."""
+    n = times.shape[0]
+    out = np.empty((n, N_SIGNALS))
+    for i in range(n):
+        t = times[i]
+        s = control_law(params, t, states[i, 0], states[i, 1], states[i, 2], states[i, 3], states[i, 4])
+        tau1, p1 = actuator_torque(params, 0, t, s[21])
+        tau2, p2 = actuator_torque(params, 1, t, s[22])
+        for j in range(23):
+            out[i, j] = s[j]
+        out[i, 23] = p1
+        out[i, 24] = p2
+        out[i, 25] = tau1
+        out[i, 26] = tau2
+        out[i, 27] = strong_controllability_margin(params[P_MI00], params[P_MI01], params[P_MI10],
+                                                   params[P_MI11], p1, p2)
+    return out

@@ -1,0 +1,188 @@
+"""A scenario: everything one simulation needs, as frozen, validated data.
+
+Vary a scenario with :func:`dataclasses.replace`, which validates again. ``encode()``
+turns it into the flat parameter vector that :mod:`wmr_ftc.laws` reads.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Annotated
+
+import numpy as np
+from pydantic import Field
+
+from . import laws
+from ._validate import finite, positive
+from .controllers import Controller
+from .disturbances import Disturbance, NoDisturbance
+from .envelopes import Envelopes
+from .errors import InfeasibleInitialState, field_error
+from .faults import FaultProfile, Healthy, check_level, profile_breakpoints
+from .plant import RobotParams
+from .references import Circle, Reference
+
+FaultField = Annotated[FaultProfile, Field(discriminator="kind")]
+DisturbanceField = Annotated[Disturbance, Field(discriminator="kind")]
+ReferenceField = Annotated[Reference, Field(discriminator="kind")]
+
+DEFAULT_RTOL = 1e-8
+DEFAULT_ATOL = 1e-10
+DEFAULT_OUTPUT_DT = 1e-3
+DEFAULT_MAX_STEPS = 2_000_000
+
+
+@dataclass(frozen=True)
+class Faults:
+    """Per-wheel actuator effectiveness (eq 2) and actuator limits.
+
+    ``allow_beyond_assumptions`` admits profiles outside Assumption 1 (p <= 0, p > 1,
+    stuck, bias, dropout); ``tau_max`` is the actuator saturation |tau_i| <= tau_max, N·m.
+    """
+
+    right: FaultField = Healthy()
+    left: FaultField = Healthy()
+    allow_beyond_assumptions: bool = False
+    tau_max: float = math.inf
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.allow_beyond_assumptions, bool):
+            raise field_error("faults.allow_beyond_assumptions", "true or false", self.allow_beyond_assumptions)
+        if isinstance(self.tau_max, bool) or not isinstance(self.tau_max, (int, float)) or math.isnan(self.tau_max) \
+                or self.tau_max <= 0:
+            raise field_error("faults.tau_max", "a number > 0 (inf for no saturation)", self.tau_max)
+        if not self.allow_beyond_assumptions:
+            check_level("faults.right", self.right)
+            check_level("faults.left", self.left)
+
+    def encode(self) -> np.ndarray:
+        rows = [self.right.encode(), self.left.encode()]
+        for row in rows:
+            row[laws.F_TAU_MAX] = self.tau_max
+        return np.concatenate(rows)
+
+
+@dataclass(frozen=True)
+class InitialState:
+    """x(0), y(0) (m), theta(0) (rad), v1(0), v2(0) (rad/s; v1 the right wheel)."""
+
+    x: float = 4.1355
+    y: float = 3.9355
+    theta: float = 0.7584
+    v1: float = 0.0
+    v2: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("x", "y", "theta", "v1", "v2"):
+            finite(f"initial.{name}", getattr(self, name))
+
+    def as_array(self) -> np.ndarray:
+        return np.array([self.x, self.y, self.theta, self.v1, self.v2])
+
+
+@dataclass(frozen=True)
+class Solver:
+    """Integration settings, recorded with every result.
+
+    rtol, atol : tolerances of the adaptive step-size control.
+    output_dt : spacing of the output grid, s (<= 1 ms keeps peaks of u).
+    max_steps : step budget; a run that exceeds it ends with status ``step_budget``.
+    method : scipy method of the reference engine; ``"auto"`` picks DOP853.
+    """
+
+    rtol: float = DEFAULT_RTOL
+    atol: float = DEFAULT_ATOL
+    output_dt: float = DEFAULT_OUTPUT_DT
+    max_steps: int = DEFAULT_MAX_STEPS
+    method: str = "auto"
+
+    def __post_init__(self) -> None:
+        positive("solver.rtol", self.rtol)
+        positive("solver.atol", self.atol)
+        positive("solver.output_dt", self.output_dt)
+        if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, int) or self.max_steps < 1:
+            raise field_error("solver.max_steps", "an integer >= 1", self.max_steps)
+        if self.method not in ("auto", "RK45", "DOP853", "LSODA", "Radau", "BDF"):
+            raise field_error("solver.method", "one of auto, RK45, DOP853, LSODA, Radau, BDF", self.method)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One closed-loop simulation: plant, faults, disturbance, reference, envelopes,
+    controller, initial state, horizon (s) and solver settings.
+
+    Construction checks the initial conditions (7), (12) and (19) and raises
+    :class:`~wmr_ftc.errors.InfeasibleInitialState` naming the violated one.
+    """
+
+    name: str = "custom"
+    horizon: float = 60.0
+    robot: RobotParams = RobotParams()
+    faults: Faults = Faults()
+    disturbance: DisturbanceField = NoDisturbance()
+    reference: ReferenceField = Circle()
+    envelopes: Envelopes = Envelopes()
+    controller: Controller = Controller()
+    initial: InitialState = InitialState()
+    solver: Solver = Solver()
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise field_error("name", "a non-empty string", self.name)
+        positive("horizon", self.horizon)
+        params = self._encode(direction=1.0)
+        s = laws.control_law(params, 0.0, *self.initial.as_array())
+        e, k, z2, s2, k2 = s[4], s[5], s[7], s[8], s[9]
+        if not 0.0 < e < k:
+            raise InfeasibleInitialState(
+                f"`initial`: position error e(0) = {e:.6g} must satisfy 0 < e(0) < k(0) = {k:.6g} "
+                "(condition (7)); move the initial position or raise `envelopes.k.k0`")
+        if not abs(z2) < k2:
+            raise InfeasibleInitialState(
+                f"`initial.theta`: |z2(0)| = {abs(z2):.6g} must be < k2(0) = {k2:.6g} (condition (12)); "
+                "point the robot closer to (or away from) the target or raise `envelopes.k2.k0` (< 1)")
+        params[laws.CTRL0 + laws.C_DIRECTION] = math.copysign(1.0, s2)
+        s = laws.control_law(params, 0.0, *self.initial.as_array())
+        for name, z, kk in (("k3", s[13], s[15]), ("k4", s[14], s[16])):
+            if not abs(z) < kk:
+                wheel = "v1" if name == "k3" else "v2"
+                raise InfeasibleInitialState(
+                    f"`initial.{wheel}`: |z{name[1]}(0)| = {abs(z):.6g} must be < {name}(0) = {kk:.6g} "
+                    f"(condition (19)); raise `envelopes.{name}.k0` or lower `controller.lambda1`/`lambda2`")
+        params.flags.writeable = False
+        object.__setattr__(self, "_params", params)  # derived, not a field: replace() recomputes it
+
+    def _encode(self, direction: float) -> np.ndarray:
+        params = np.zeros(laws.N_PARAMS)
+        params[: laws.PLANT_SIZE] = self.robot.encode()
+        params[laws.FAULT0: laws.DIST0] = self.faults.encode()
+        params[laws.DIST0: laws.REF0] = self.disturbance.encode()
+        params[laws.REF0: laws.ENV0] = self.reference.encode()
+        params[laws.ENV0: laws.CTRL0] = self.envelopes.encode()
+        ctrl = self.controller
+        params[laws.CTRL0: laws.N_PARAMS] = (ctrl.code, ctrl.lambda1, ctrl.lambda2, ctrl.lambda3, direction)
+        return params
+
+    def encode(self) -> np.ndarray:
+        """The flat parameter vector read by :mod:`wmr_ftc.laws` (read-only), shape (N_PARAMS,)."""
+        return self._params
+
+    @property
+    def direction(self) -> int:
+        """sign(s2(0)): +1 the robot drives forward to the target, -1 in reverse (eq 27)."""
+        return int(self._params[laws.CTRL0 + laws.C_DIRECTION])
+
+    def breakpoints(self) -> tuple[float, ...]:
+        """Sorted times in (0, horizon) where p(t) or its derivative is discontinuous."""
+        points = set(profile_breakpoints(self.faults.right, self.horizon))
+        points |= set(profile_breakpoints(self.faults.left, self.horizon))
+        return tuple(sorted(points))
+
+    def output_times(self) -> np.ndarray:
+        """The output grid [0, horizon] with spacing solver.output_dt plus the breakpoints."""
+        n = int(math.floor(self.horizon / self.solver.output_dt + 1e-9))
+        grid = np.arange(n + 1) * self.solver.output_dt
+        if grid[-1] < self.horizon:
+            grid = np.append(grid, self.horizon)
+        return grid
