@@ -1,0 +1,29 @@
+"""wmr-ftc: fault-tolerant prescribed-performance trajectory tracking of differentially
+driven wheeled mobile robots (Zhang & Chai's mixed-gain decoupled PPC and its rivals)."""
+
+from __future__ import annotations
+
+from .controllers import COMPARED, Controller, get_controller
+from .disturbances import BandLimitedNoise, ConstantDisturbance, NoDisturbance, SinusoidDisturbance
+from .envelopes import Envelope, Envelopes
+from .errors import ConfigError, InfeasibleInitialState, SimulationError, UnsupportedByEngine
+from .faults import Bias, Constant, Dropout, Healthy, Ramp, Sinusoid, Step, Stuck, paper_faults
+from .plant import RobotParams
+from .references import Circle, FigureEight, Line
+from .results import SimulationResult
+from .scenario import Faults, InitialState, Scenario, Solver
+from .scenarios import load_scenario, paper_scenario, scenario_from_toml, scenario_to_toml
+from .simulate import simulate
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "COMPARED", "Controller", "get_controller",
+    "BandLimitedNoise", "ConstantDisturbance", "NoDisturbance", "SinusoidDisturbance",
+    "Envelope", "Envelopes",
+    "ConfigError", "InfeasibleInitialState", "SimulationError", "UnsupportedByEngine",
+    "Bias", "Constant", "Dropout", "Healthy", "Ramp", "Sinusoid", "Step", "Stuck", "paper_faults",
+    "RobotParams", "Circle", "FigureEight", "Line",
+    "SimulationResult", "Faults", "InitialState", "Scenario", "Solver",
+    "load_scenario", "paper_scenario", "scenario_from_toml", "scenario_to_toml", "simulate",
+]

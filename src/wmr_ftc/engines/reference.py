@@ -1,0 +1,119 @@
+"""Reference engine: scipy ``solve_ivp`` over the closed loop of :mod:`wmr_ftc.laws`.
+
+Method: DOP853 by default. Measured on the paper scenario (60 s, rtol 1e-8, atol 1e-10,
+mixed_gain) it needs far fewer RHS evaluations than RK45 and is the fastest of RK45,
+DOP853 and LSODA (see ``benchmarks/`` and the issue notes); the closed loop is not stiff
+at the paper's gains, so the implicit methods only add Jacobian work.
+
+The horizon is split at the fault breakpoints (onsets, ramp ends), which are integration
+end points rather than discontinuities for the step control to discover. The four
+envelope margins are terminal events; a state outside an envelope makes the RHS return
+NaN, which scipy's error control rejects, so no accepted step ever leaves an envelope.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from .. import laws
+from ..results import (ENVELOPE_VIOLATION, INTEGRATION_FAILURE, STEP_BUDGET, SUCCESS, SimulationResult,
+                       build_result, violation_message)
+from ..scenario import Scenario
+
+DEFAULT_METHOD = "DOP853"
+# A step-size collapse this close (normalised margin) to an envelope is a finite-time
+# escape through it, reported as the violation of that envelope.
+COLLAPSE_MARGIN = 1e-2
+# RHS evaluations per step of each method (for the step budget)
+_EVALS_PER_STEP = {"DOP853": 12, "RK45": 6, "LSODA": 2, "Radau": 4, "BDF": 2}
+
+
+class _StepBudgetExceeded(Exception):
+    pass
+
+
+def _events(params: np.ndarray) -> list:
+    events = []
+    for i in range(4):
+        def margin(t: float, y: np.ndarray, i: int = i) -> float:
+            return laws.constraint_margins(params, t, y)[i]
+        margin.terminal = True  # type: ignore[attr-defined]
+        margin.direction = -1  # type: ignore[attr-defined]
+        events.append(margin)
+    return events
+
+
+def run(scenario: Scenario, *, rtol: float, atol: float, method: str | None = None) -> SimulationResult:
+    """Integrate ``scenario`` and return its :class:`SimulationResult` (never raises for a
+    numerical failure: the outcome is in ``status``)."""
+    method = DEFAULT_METHOD if method in (None, "auto") else method
+    params = scenario.encode()
+    budget = scenario.solver.max_steps * _EVALS_PER_STEP.get(method, 12)
+    nfev = 0
+
+    def rhs(t: float, y: np.ndarray) -> np.ndarray:
+        nonlocal nfev
+        nfev += 1
+        if nfev > budget:
+            raise _StepBudgetExceeded
+        return laws.closed_loop_rhs(params, t, y)
+
+    events = _events(params)
+    grid = scenario.output_times()
+    edges = [0.0, *scenario.breakpoints(), scenario.horizon]
+    y0 = scenario.initial.as_array()
+    ts, ys = [], []
+    status, message = SUCCESS, "the run completed; every envelope held"
+    violation_time = violated = None
+    started = time.perf_counter()
+    for k, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
+        last = k == len(edges) - 2
+        try:
+            sol = solve_ivp(rhs, (a, b), y0, method=method, rtol=rtol, atol=atol, events=events,
+                            dense_output=True)
+        except _StepBudgetExceeded:
+            status = STEP_BUDGET
+            message = (f"step budget of {scenario.solver.max_steps} steps ({budget} RHS evaluations) exceeded "
+                       f"in [{a:g}, {b:g}] s; raise `solver.max_steps` or loosen the tolerances")
+            break
+        t_end = float(sol.t[-1])
+        if sol.status == 1:  # a terminal event: an envelope reached
+            hit = [i for i in range(4) if len(sol.t_events[i])]
+            i = min(hit, key=lambda j: sol.t_events[j][0])
+            violation_time = t_end = float(sol.t_events[i][0])
+            violated = laws.CONSTRAINT_NAMES[i]
+            status, message = ENVELOPE_VIOLATION, violation_message(violated, violation_time)
+        elif sol.status != 0:
+            margins = laws.constraint_margins(params, t_end, sol.y[:, -1])
+            i = int(np.nanargmin(margins))
+            if margins[i] < COLLAPSE_MARGIN:  # the step collapsed against an envelope: a violation
+                violation_time, violated = t_end, laws.CONSTRAINT_NAMES[i]
+                status = ENVELOPE_VIOLATION
+                message = (violation_message(violated, violation_time)
+                           + f" (the step size collapsed at margin {margins[i]:.2e}: {sol.message})")
+            else:
+                status, message = INTEGRATION_FAILURE, f"scipy {method} failed at t = {t_end:.6g} s: {sol.message}"
+        if status != SUCCESS:
+            inside = grid < t_end  # the state on the envelope itself is not data
+        elif not last:
+            inside = grid < b  # b starts the next segment, which outputs it
+        else:
+            inside = grid <= b
+        t_eval = grid[(grid >= a) & inside]
+        if status == SUCCESS and last and (not len(t_eval) or t_eval[-1] < b):
+            t_eval = np.append(t_eval, b)
+        ts.append(t_eval)
+        ys.append(sol.sol(t_eval).T if len(t_eval) else np.empty((0, 5)))
+        if status != SUCCESS:
+            break
+        y0 = sol.y[:, -1].copy()
+    wall = time.perf_counter() - started
+    t = np.concatenate(ts) if ts else np.empty(0)
+    y = np.concatenate(ys) if ys else np.empty((0, 5))
+    provenance = {"engine": "reference", "method": method, "rtol": rtol, "atol": atol, "nfev": nfev,
+                  "wall_time_s": wall, "breakpoints": list(edges[1:-1])}
+    return build_result(scenario, t, y, status=status, message=message, provenance=provenance,
+                        violation_time=violation_time, violated_constraint=violated)
