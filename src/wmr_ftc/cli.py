@@ -1,0 +1,144 @@
+"""The ``wmr-ftc`` command: thin sub-commands over the library.
+
+Bad input (a :class:`~wmr_ftc.errors.ConfigError`, an unreadable file) prints one line
+on stderr and exits with status 2, without a traceback. Sub-command groups of other
+modules register themselves through ``register_cli(subparsers)`` (see ``_GROUPS``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from pathlib import Path
+from typing import Callable, Sequence
+
+from .errors import ConfigError
+
+EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
+
+# modules that add their own sub-commands with ``register_cli(sub, groups)``
+_GROUPS = ("campaign_cli", "stress_cli", "rate_cli")
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # argparse's usage errors: exit 2, one message
+        self.print_usage(sys.stderr)
+        raise ConfigError(message)
+
+
+def _positive_float(name: str) -> Callable[[str], float]:
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise ConfigError(f"`{name}`: expected a number > 0, got {text!r}") from None
+        if not value > 0 or value != value or value == float("inf"):
+            raise ConfigError(f"`{name}`: expected a finite number > 0, got {text!r}")
+        return value
+    return parse
+
+
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from .reproduce import reproduce
+
+    report = reproduce(Path(args.out), horizon=args.horizon, engine=args.engine, progress=not args.quiet)
+    print(report.claims_markdown)
+    return EXIT_OK
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from .reproduce import simulate_to_dir
+    from .scenarios import load_scenario
+
+    scn = load_scenario(args.scenario)
+    result = simulate_to_dir(scn, Path(args.out), engine=args.engine, figures=not args.no_figures)
+    print(f"{scn.name}: {result.status}: {result.message}")
+    print(f"wrote {args.out}/result.npz, metrics.json" + ("" if args.no_figures else ", figures/"))
+    return EXIT_OK if result.success else EXIT_FAILURE
+
+
+def _cmd_scenario_show(args: argparse.Namespace) -> int:
+    from .scenarios import get_preset, scenario_to_toml
+
+    kwargs = {} if args.controller is None else {"controller": args.controller}
+    sys.stdout.write(scenario_to_toml(get_preset(args.name, **kwargs)))
+    return EXIT_OK
+
+
+def _cmd_scenario_check(args: argparse.Namespace) -> int:
+    from .scenarios import load_scenario
+
+    scn = load_scenario(args.scenario)
+    print(f"{args.scenario}: valid ({scn.controller.law}, horizon {scn.horizon:g} s, "
+          f"{'forward' if scn.direction > 0 else 'reverse'} driving)")
+    return EXIT_OK
+
+
+def subgroup(sub: argparse._SubParsersAction, groups: dict, name: str, help: str) -> argparse._SubParsersAction:
+    """The sub-command group ``name`` (e.g. ``stress``), created on first request, so that
+    several modules can add commands to one group."""
+    if name not in groups:
+        group = sub.add_parser(name, help=help)
+        groups[name] = group.add_subparsers(dest=f"{name}_command", required=True, parser_class=_Parser)
+    return groups[name]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="wmr-ftc", description=__doc__.splitlines()[0] if __doc__ else None)
+    from .results import package_version
+
+    parser.add_argument("--version", action="version", version=f"wmr-ftc {package_version()}")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    rep = sub.add_parser("reproduce", help="reproduce the paper's Section 5 (figures, metrics.json, claims.md)")
+    rep.add_argument("--out", required=True, help="output directory")
+    rep.add_argument("--horizon", type=_positive_float("--horizon"), default=60.0, help="seconds (default 60)")
+    rep.add_argument("--engine", default="reference", choices=("reference", "compiled"))
+    rep.add_argument("--quiet", action="store_true", help="no progress display")
+    rep.set_defaults(func=_cmd_reproduce)
+
+    sim = sub.add_parser("simulate", help="simulate one scenario file (or preset name)")
+    sim.add_argument("scenario", help="scenario TOML file, or a preset name such as 'paper'")
+    sim.add_argument("--out", required=True, help="output directory")
+    sim.add_argument("--engine", default="reference", choices=("reference", "compiled"))
+    sim.add_argument("--no-figures", action="store_true")
+    sim.set_defaults(func=_cmd_simulate)
+
+    scn = sub.add_parser("scenario", help="scenario presets and files")
+    scn_sub = scn.add_subparsers(dest="scenario_command", required=True, parser_class=_Parser)
+    show = scn_sub.add_parser("show", help="print a preset as TOML")
+    show.add_argument("name", help="preset name (paper, figure-eight, ...)")
+    show.add_argument("--controller", default=None, help="law to put in the preset")
+    show.set_defaults(func=_cmd_scenario_show)
+    check = scn_sub.add_parser("check", help="validate a scenario file")
+    check.add_argument("scenario")
+    check.set_defaults(func=_cmd_scenario_check)
+
+    groups: dict[str, argparse._SubParsersAction] = {"": sub}
+    for module_name in _GROUPS:
+        try:
+            module = importlib.import_module(f"wmr_ftc.{module_name}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"wmr_ftc.{module_name}":
+                continue  # that group is not part of this build
+            raise
+        module.register_cli(sub, groups)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+        return int(args.func(args))
+    except ConfigError as exc:
+        print(f"wmr-ftc: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("wmr-ftc: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,111 @@
+"""Metrics: pure functions of a :class:`~wmr_ftc.results.SimulationResult`.
+
+Integrals use the trapezoidal rule on the output grid (<= 1 ms by default), the total
+variation is the sum of |Δu| over that grid; windows are delimited by the fault onsets
+(the paper's: before faults [0, 20), one fault [20, 40), both faults [40, T]).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .faults import Bias, Dropout, Healthy, Ramp, Sinusoid, Step, Stuck
+from .results import SimulationResult
+from .scenario import Scenario
+
+
+def fault_onsets(scenario: Scenario) -> tuple[float, ...]:
+    """Distinct onset times in (0, horizon) of the two wheels' faults."""
+    onsets = set()
+    for profile in (scenario.faults.right, scenario.faults.left):
+        if isinstance(profile, (Step, Ramp, Stuck, Bias, Dropout)) or (
+                isinstance(profile, Sinusoid) and profile.onset > 0):
+            onsets.add(float(profile.onset))
+        elif isinstance(profile, Healthy):
+            continue
+    return tuple(sorted(t for t in onsets if 0.0 < t < scenario.horizon))
+
+
+def windows(scenario: Scenario) -> list[tuple[float, float]]:
+    """Analysis windows [t_i, t_{i+1}) split at the fault onsets; the last is closed at the horizon."""
+    edges = [0.0, *fault_onsets(scenario), float(scenario.horizon)]
+    return list(zip(edges[:-1], edges[1:]))
+
+
+def _trapezoid(y: np.ndarray, t: np.ndarray) -> float:
+    return float(np.trapezoid(y, t)) if len(t) > 1 else 0.0
+
+
+def max_ratio(result: SimulationResult, signal: str, bound: str) -> float:
+    """max_t |signal| / bound (< 1 while the envelope holds)."""
+    if not len(result.t):
+        return float("nan")
+    return float(np.max(np.abs(result[signal]) / result[bound]))
+
+
+def window_metrics(result: SimulationResult, t_start: float, t_end: float, *, closed: bool = False) -> dict[str, Any]:
+    """Peak |u_i|, peak |tau_i|, RMS u_i, total variation of u_i per second, control energy
+    int u_i^2 dt, for wheels (right, left), over [t_start, t_end) (or closed)."""
+    t = result.t
+    mask = (t >= t_start) & ((t <= t_end) if closed else (t < t_end))
+    tw = t[mask]
+    out: dict[str, Any] = {"t_start": t_start, "t_end": t_end, "samples": int(mask.sum())}
+    keys = ("u_peak", "tau_peak", "u_rms", "u_tv_per_s", "u_energy")
+    for key in keys:
+        out[key] = []
+    for wheel in (1, 2):
+        u = result[f"u{wheel}"][mask]
+        tau = result[f"tau{wheel}"][mask]
+        if len(tw) < 2:
+            for key in keys:
+                out[key].append(None)
+            continue
+        span = tw[-1] - tw[0]
+        energy = _trapezoid(u * u, tw)
+        out["u_peak"].append(float(np.max(np.abs(u))))
+        out["tau_peak"].append(float(np.max(np.abs(tau))))
+        out["u_rms"].append(float(np.sqrt(energy / span)))
+        out["u_tv_per_s"].append(float(np.sum(np.abs(np.diff(u))) / span))
+        out["u_energy"].append(energy)
+    return out
+
+
+def summarize(result: SimulationResult) -> dict[str, Any]:
+    """All metrics of one run as JSON-ready data (the per-controller entry of metrics.json)."""
+    t = result.t
+    e = result["e"] if len(t) else np.empty(0)
+    summary: dict[str, Any] = {
+        "status": result.status,
+        "message": result.message,
+        "violation_time": result.violation_time,
+        "violated_constraint": result.violated_constraint,
+        "t_end": float(t[-1]) if len(t) else 0.0,
+        "direction": "forward" if result.scenario.direction > 0 else "reverse",
+        "max_e_over_k": max_ratio(result, "e", "k"),
+        "max_z2_over_k2": max_ratio(result, "z2", "k2"),
+        "max_z3_over_k3": max_ratio(result, "z3", "k3"),
+        "max_z4_over_k4": max_ratio(result, "z4", "k4"),
+        "final_e": float(e[-1]) if len(e) else None,
+        "iae_e": _trapezoid(np.abs(e), t),
+        "ise_e": _trapezoid(e * e, t),
+        "min_controllability_margin": float(np.min(result["controllability_margin"])) if len(t) else None,
+        "fraction_not_strongly_controllable": fraction_not_strongly_controllable(result),
+        "s2_sign_changes": int(np.count_nonzero(np.diff(np.sign(result["s2"])))) if len(t) else 0,
+        "nfev": result.provenance.get("nfev"),
+        "wall_time_s": result.provenance.get("wall_time_s"),
+        "engine": result.provenance.get("engine"),
+    }
+    wins = windows(result.scenario)
+    summary["windows"] = [window_metrics(result, a, b, closed=(i == len(wins) - 1)) for i, (a, b) in enumerate(wins)]
+    return summary
+
+
+def fraction_not_strongly_controllable(result: SimulationResult) -> float | None:
+    """Fraction of the run's time with BP + (BP)^T not positive definite (Remark 1)."""
+    t = result.t
+    if len(t) < 2:
+        return None
+    bad = (result["controllability_margin"] <= 0.0).astype(float)
+    return _trapezoid(bad, t) / float(t[-1] - t[0])
