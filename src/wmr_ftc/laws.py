@@ -66,7 +66,7 @@ SIGNAL_NAMES = (
 N_SIGNALS = len(SIGNAL_NAMES)
 
 # Order of the constraint margins (1 - |z_i| / k_i); a run is valid while all are > 0.
-CONSTRAINT_NAMES = ("e < k (6)", "|z2| < k2 (11)", "|z3| < k3 (18)", "|z4| < k4 (18)")
+CONSTRAINT_NAMES = ("0 < e < k (6)", "|z2| < k2 (11)", "|z3| < k3 (18)", "|z4| < k4 (18)")
 
 
 # ------------------------------------------------------------------ envelopes (6), (11), (18)
@@ -308,10 +308,11 @@ def control_law(params: np.ndarray, t: float, x: float, y: float, theta: float,
 def constraint_margins(params: np.ndarray, t: float, state: np.ndarray) -> tuple[float, float, float, float]:
     """Normalised distances to the four envelopes, ``1 - |z_i| / k_i`` (> 0 inside).
 
-    Order as :data:`CONSTRAINT_NAMES`: e < k (6), |z2| < k2 (11), |z3| < k3, |z4| < k4 (18).
+    Order as :data:`CONSTRAINT_NAMES`: 0 < e < k (6) written as |z1| < k1 with
+    z1 = e - k/2, k1 = k/2 (eq 25), |z2| < k2 (11), |z3| < k3, |z4| < k4 (18).
     """
     s = control_law(params, t, state[0], state[1], state[2], state[3], state[4])
-    return 1.0 - s[4] / s[5], 1.0 - abs(s[7]) / s[9], 1.0 - abs(s[13]) / s[15], 1.0 - abs(s[14]) / s[16]
+    return 1.0 - abs(2.0 * s[4] / s[5] - 1.0), 1.0 - abs(s[7]) / s[9], 1.0 - abs(s[13]) / s[15], 1.0 - abs(s[14]) / s[16]
 
 
 @jit
@@ -367,3 +368,117 @@ def closed_loop_signals(params: np.ndarray, times: np.ndarray, states: np.ndarra
         out[i, 27] = strong_controllability_margin(params[P_MI00], params[P_MI01], params[P_MI10],
                                                    params[P_MI11], p1, p2)
     return out
+
+
+# ---------------------------------------------------------------------- real-time additions
+# Bits of the mask returned by clamped_control_law: which normalised error was clamped.
+CLAMP_E, CLAMP_Z2, CLAMP_Z3, CLAMP_Z4 = 1, 2, 4, 8
+
+
+@jit
+def clamped_control_law(params: np.ndarray, t: float, x: float, y: float, theta: float,
+                        v1: float, v2: float, eps: float):
+    """:func:`control_law` at the measurement projected into the envelopes shrunk by ``eps``.
+
+    A real robot measures its state with noise, so a measured error can lie on or past an
+    envelope where the barrier logarithms (8), (13), (20) are undefined. This function
+    moves such a measurement, one error at a time and along that error only, until every
+    normalised error is at most ``1 - eps``, then evaluates :func:`control_law` (the
+    equations themselves are not repeated here):
+
+    1. e / k > 1 - eps: the position is moved along the error direction to
+       e = (1 - eps) k, which keeps z2 and s2 (they depend on the direction only);
+    2. |z2| / k2 > 1 - eps: the heading is turned to |z2| = (1 - eps) k2 keeping the
+       sign of z2 and of s2 (z2 = sin(theta - beta), s2 = cos(theta - beta),
+       beta = atan2(e_y, e_x));
+    3. |z3| / k3 > 1 - eps (|z4| / k4): v1 (v2) is replaced by the wheel speed that puts
+       z3 (z4) at (1 - eps) k3 with its sign, given the commands alpha1, alpha2 of the
+       projected pose (eqs 16-17).
+
+    Inside the shrunk envelopes nothing moves and the result is exactly
+    ``control_law(params, t, x, y, theta, v1, v2)``.
+
+    Parameters
+    ----------
+    params : the encoded scenario; t : s; x, y : m; theta : rad; v1, v2 : rad/s —
+        finite numbers (a non-finite measurement must be replaced before this call).
+    eps : float in (0, 1), the clamp margin.
+
+    Returns
+    -------
+    (signals, mask, margin_e, margin_z2, margin_z3, margin_z4)
+        ``signals`` the 23-tuple of :func:`control_law` at the projected state, ``mask``
+        the OR of CLAMP_E, CLAMP_Z2, CLAMP_Z3, CLAMP_Z4 for what was clamped, and the
+        normalised margins ``1 - |z_i| / k_i`` of the measurement as given (margin_z3,
+        margin_z4 are those of the measured wheel speeds against the commands of the
+        projected pose); a margin <= 0 is an out-of-envelope measurement.
+    """
+    scale = 1.0 - eps
+    mask = 0
+    xd, yd, _, _ = reference(params, t)
+    ex = xd - x
+    ey = yd - y
+    e = math.hypot(ex, ey)
+    k, _ = envelope_at(params, ENV_K, t)
+    margin_e = 1.0 - e / k
+    if e > scale * k:                                        # (6) projected
+        shrink = scale * k / e
+        x = xd - ex * shrink
+        y = yd - ey * shrink
+        mask |= CLAMP_E
+    margin_z2 = 1.0
+    if e >= E_FLOOR:
+        z2 = (ex * math.sin(theta) - ey * math.cos(theta)) / e   # (9)
+        s2 = (ex * math.cos(theta) + ey * math.sin(theta)) / e   # (10)
+        k2, _ = envelope_at(params, ENV_K2, t)
+        margin_z2 = 1.0 - abs(z2) / k2
+        if abs(z2) > scale * k2:                             # (11) projected
+            z2c = math.copysign(scale * k2, z2)
+            beta = math.atan2(ey, ex)
+            psi = math.asin(z2c)
+            if s2 < 0.0 or (s2 == 0.0 and params[CTRL0 + C_DIRECTION] < 0.0):
+                psi = math.pi - psi
+            theta = beta + psi
+            mask |= CLAMP_Z2
+    s = control_law(params, t, x, y, theta, v1, v2)
+    z3 = s[13]
+    z4 = s[14]
+    k3 = s[15]
+    k4 = s[16]
+    margin_z3 = 1.0 - abs(z3) / k3
+    margin_z4 = 1.0 - abs(z4) / k4
+    if abs(z3) > scale * k3:                                 # (18) projected, eq (16)
+        v1 = 0.5 * s[11] + 0.5 * s[12] - math.copysign(scale * k3, z3)
+        mask |= CLAMP_Z3
+    if abs(z4) > scale * k4:                                 # eq (17)
+        v2 = 0.5 * s[11] - 0.5 * s[12] - math.copysign(scale * k4, z4)
+        mask |= CLAMP_Z4
+    if mask & (CLAMP_Z3 | CLAMP_Z4):
+        s = control_law(params, t, x, y, theta, v1, v2)
+    return s, mask, margin_e, margin_z2, margin_z3, margin_z4
+
+
+@jit
+def plant_rhs_into(params: np.ndarray, t: float, state: np.ndarray, u1: float, u2: float,
+                   out: np.ndarray) -> None:
+    """Open-loop plant (1) under the commanded input u = (u1, u2), N·m, written into ``out``.
+
+    tau = sat(P(t) u + bias) (eq 2, :func:`actuator_torque`), the disturbance D(t) and
+    the dynamics :func:`wheel_dynamics` / :func:`kinematics`; ``state`` and ``out`` hold
+    ``[x, y, theta, v1, v2]`` in their first five entries (longer arrays are allowed,
+    the rest is left alone). Used by the sampled-data simulation, where u is held
+    between samples.
+    """
+    tau1, _ = actuator_torque(params, 0, t, u1)
+    tau2, _ = actuator_torque(params, 1, t, u2)
+    theta = state[2]
+    v1 = state[3]
+    v2 = state[4]
+    xdot, ydot, thetadot = kinematics(params, theta, v1, v2)
+    v1dot, v2dot = wheel_dynamics(params, theta, v1, v2, tau1, tau2,
+                                  disturbance_torque(params, 0, t), disturbance_torque(params, 1, t))
+    out[0] = xdot
+    out[1] = ydot
+    out[2] = thetadot
+    out[3] = v1dot
+    out[4] = v2dot

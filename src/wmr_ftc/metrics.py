@@ -38,10 +38,10 @@ def _trapezoid(y: np.ndarray, t: np.ndarray) -> float:
     return float(np.trapezoid(y, t)) if len(t) > 1 else 0.0
 
 
-def max_ratio(result: SimulationResult, signal: str, bound: str) -> float:
+def max_ratio(result: SimulationResult, signal: str, bound: str) -> float | None:
     """max_t |signal| / bound (< 1 while the envelope holds)."""
     if not len(result.t):
-        return float("nan")
+        return None  # type: ignore[return-value]
     return float(np.max(np.abs(result[signal]) / result[bound]))
 
 

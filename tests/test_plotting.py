@@ -1,0 +1,229 @@
+"""Figures: every plot function draws the result's own arrays, and paper_figures writes the set."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import wmr_ftc
+from wmr_ftc import plotting
+
+matplotlib = pytest.importorskip("matplotlib")
+from matplotlib.figure import Figure  # noqa: E402
+
+LAWS = ("mixed_gain", "variable_gain", "fixed_gain")
+
+
+@pytest.fixture(scope="module")
+def results() -> dict[str, wmr_ftc.SimulationResult]:
+    return {law: wmr_ftc.simulate(wmr_ftc.paper_scenario(law, horizon=5.0)) for law in LAWS}
+
+
+@pytest.fixture(scope="module")
+def result(results):
+    return results["mixed_gain"]
+
+
+@pytest.fixture(scope="module")
+def faulted():
+    """Past the first fault onset (20 s), so that onset markers appear."""
+    return wmr_ftc.simulate(wmr_ftc.paper_scenario("mixed_gain", horizon=21.0))
+
+
+def line(ax, label: str):
+    found = [ln for ln in ax.get_lines() if ln.get_label() == label]
+    assert len(found) == 1, f"{label!r} among {[ln.get_label() for ln in ax.get_lines()]}"
+    return found[0]
+
+
+def unlabelled(ax):
+    return [ln for ln in ax.get_lines() if str(ln.get_label()).startswith("_")]
+
+
+def legend_texts(ax) -> list[str]:
+    legend = ax.get_legend()
+    assert legend is not None
+    return [t.get_text() for t in legend.get_texts()]
+
+
+def vertical_lines_at(ax, x: float) -> int:
+    return sum(1 for ln in ax.get_lines()
+               if np.allclose(ln.get_xdata(), [x, x]) and ln.get_ydata()[0] == 0 and ln.get_ydata()[1] == 1)
+
+
+def test_plot_path_draws_robot_and_reference(result):
+    fig = plotting.plot_path(result)
+    assert isinstance(fig, Figure)
+    (ax,) = fig.axes
+    robot = line(ax, r"WMR $(x, y)$")
+    np.testing.assert_array_equal(robot.get_xdata(), result["x"])
+    np.testing.assert_array_equal(robot.get_ydata(), result["y"])
+    ref = line(ax, r"reference $(x_d, y_d)$")
+    np.testing.assert_array_equal(ref.get_xdata(), result["x_d"])
+    np.testing.assert_array_equal(ref.get_ydata(), result["y_d"])
+    start = line(ax, "WMR start")
+    assert list(start.get_xdata()) == [result["x"][0]] and list(start.get_ydata()) == [result["y"][0]]
+    assert list(line(ax, "reference start").get_xdata()) == [result["x_d"][0]]
+    assert len(legend_texts(ax)) == 5
+    assert ax.get_xlabel() == "x (m)" and ax.get_ylabel() == "y (m)"
+
+
+def test_plot_position_error(result):
+    fig = plotting.plot_position_error(result)
+    (ax,) = fig.axes
+    e, k = line(ax, "$e(t)$"), line(ax, "$k(t)$")
+    np.testing.assert_array_equal(e.get_xdata(), result.t)
+    np.testing.assert_array_equal(e.get_ydata(), result["e"])
+    np.testing.assert_array_equal(k.get_ydata(), result["k"])
+    assert ax.get_yscale() == "log"
+    assert "(m)" in ax.get_ylabel() and "(s)" in ax.get_xlabel()
+    assert legend_texts(ax) == ["$e(t)$", "$k(t)$"]  # no fault within 5 s, so no onset entry
+
+
+def test_plot_auxiliary(result):
+    fig = plotting.plot_auxiliary(result)
+    (ax,) = fig.axes
+    np.testing.assert_array_equal(line(ax, "$z_2(t)$").get_ydata(), result["z2"])
+    np.testing.assert_array_equal(line(ax, r"$\pm k_2(t)$").get_ydata(), result["k2"])
+    lower = [ln for ln in unlabelled(ax) if len(ln.get_ydata()) == len(result.t)]
+    assert len(lower) == 1
+    np.testing.assert_array_equal(lower[0].get_ydata(), -result["k2"])
+
+
+def test_plot_intermediate_errors_two_axes(result):
+    fig = plotting.plot_intermediate_errors(result)
+    top, bottom = fig.axes
+    np.testing.assert_array_equal(line(top, "$z_3(t)$").get_ydata(), result["z3"])
+    np.testing.assert_array_equal(line(top, r"$\pm k_3(t)$").get_ydata(), result["k3"])
+    np.testing.assert_array_equal(line(bottom, "$z_4(t)$").get_ydata(), result["z4"])
+    np.testing.assert_array_equal(line(bottom, r"$\pm k_4(t)$").get_ydata(), result["k4"])
+    # the frame holds the errors (the envelopes may leave it at the start)
+    for ax, z in ((top, result["z3"]), (bottom, result["z4"])):
+        lo, hi = ax.get_ylim()
+        assert lo < z.min() and z.max() < hi
+        assert "rad/s" in ax.get_ylabel()
+
+
+def test_plot_intermediate_errors_on_one_given_axes(result):
+    fig = Figure()
+    ax = fig.add_subplot()
+    assert plotting.plot_intermediate_errors(result, ax) is fig
+    series = [ln for ln in ax.get_lines() if len(ln.get_ydata()) == len(result.t)]
+    assert len(series) == 6  # z3, +k3, -k3, z4, +k4, -k4
+    np.testing.assert_array_equal(line(ax, "$z_4(t)$").get_ydata(), result["z4"])
+    with pytest.raises(ValueError, match="2 axes"):
+        plotting.plot_intermediate_errors(result, [ax])
+
+
+def test_plot_heading_and_speeds(result):
+    fig = plotting.plot_heading_and_speeds(result)
+    heading, speeds = fig.axes
+    np.testing.assert_array_equal(line(heading, r"$\theta(t)$").get_ydata(), result["theta"])
+    np.testing.assert_array_equal(line(speeds, "$v_1(t)$ (right wheel)").get_ydata(), result["v1"])
+    np.testing.assert_array_equal(line(speeds, "$v_2(t)$ (left wheel)").get_ydata(), result["v2"])
+    assert "rad" in heading.get_ylabel() and "rad/s" in speeds.get_ylabel()
+
+
+@pytest.mark.parametrize("wheel", [1, 2])
+def test_plot_actuator(result, wheel):
+    fig = plotting.plot_actuator(result, wheel)
+    ax, twin = fig.axes
+    np.testing.assert_array_equal(line(ax, f"designed input $u_{wheel}$").get_ydata(), result[f"u{wheel}"])
+    np.testing.assert_array_equal(line(ax, rf"actuator output $\tau_{wheel}$").get_ydata(), result[f"tau{wheel}"])
+    np.testing.assert_array_equal(line(twin, f"effectiveness $p_{wheel}$ (right axis)").get_ydata(),
+                                  result[f"p{wheel}"])
+    assert len(legend_texts(ax)) == 3
+    assert "N·m" in ax.get_ylabel()
+    assert twin.get_ylim() == (0.0, 1.1)
+
+
+def test_plot_actuator_marks_fault_onsets(faulted):
+    assert faulted.scenario.breakpoints() == (20.0,) or 20.0 in faulted.scenario.breakpoints()
+    ax = plotting.plot_actuator(faulted, 1).axes[0]
+    assert vertical_lines_at(ax, 20.0) == 1
+    assert vertical_lines_at(ax, 40.0) == 0  # beyond the run
+    # and p1 drops at the onset, as plotted
+    p = line(plotting.plot_actuator(faulted, 1).axes[1], "effectiveness $p_1$ (right axis)").get_ydata()
+    t = faulted.t
+    assert p[t < 20].min() == 1.0 and p[t > 20.001].max() < 0.5
+
+
+def test_plot_actuator_rejects_bad_wheel(result):
+    with pytest.raises(ValueError, match="wheel"):
+        plotting.plot_actuator(result, 3)
+
+
+@pytest.mark.parametrize("wheel", [1, 2])
+def test_plot_control_overlay(results, wheel):
+    fig = plotting.plot_control_overlay(results, wheel)
+    (ax,) = fig.axes
+    assert ax.get_yscale() == "log"
+    texts = legend_texts(ax)
+    assert len(texts) == len(results)  # no fault within 5 s
+    for law, r in results.items():
+        mag = np.abs(r[f"u{wheel}"])
+        peak = line(ax, plotting.LAW_LABELS[law]).get_ydata()
+        assert np.all(peak >= mag) and peak.max() == mag.max()
+        faint = [ln for ln in unlabelled(ax) if len(ln.get_ydata()) == len(mag)
+                 and np.array_equal(ln.get_ydata(), mag)]
+        assert len(faint) == 1
+
+
+def test_running_peak():
+    t = np.arange(11) * 0.1
+    v = np.zeros(11)
+    v[5] = 2.0
+    peak = plotting.running_peak(t, v, 0.4)  # +-0.2 s: samples 3..7
+    np.testing.assert_array_equal(peak, [0, 0, 0, 2, 2, 2, 2, 2, 0, 0, 0])
+    np.testing.assert_array_equal(plotting.running_peak(t, v, 0.0), v)
+
+
+def test_plot_controllability_margin(results, result):
+    fig = plotting.plot_controllability_margin(results)
+    (ax,) = fig.axes
+    data = [ln for ln in ax.get_lines() if len(ln.get_ydata()) == len(result.t)]
+    assert len(data) == 1  # same plant and faults: the three laws' margins coincide
+    np.testing.assert_array_equal(data[0].get_ydata(), result["controllability_margin"])
+    zero = [ln for ln in ax.get_lines() if str(ln.get_label()).startswith("zero")]
+    assert len(zero) == 1 and list(zero[0].get_ydata()) == [0, 0]
+    assert ax.get_ylim()[0] < 0.0  # the zero line is in view
+    single = plotting.plot_controllability_margin(result).axes[0]
+    assert len([ln for ln in single.get_lines() if len(ln.get_ydata()) == len(result.t)]) == 1
+
+
+def test_plots_draw_on_given_axes(result):
+    fig = Figure()
+    ax = fig.add_subplot()
+    assert plotting.plot_position_error(result, ax) is fig
+    assert plotting.plot_path(result, ax=fig.add_subplot(2, 1, 2)) is fig
+
+
+def test_paper_figures_writes_every_file(results, tmp_path):
+    out = tmp_path / "figures"
+    written = plotting.paper_figures(results, out)
+    stems = [f"fig{n:02d}" for n in range(2, 14)] + [
+        "control_overlay_u1", "control_overlay_u2", "controllability_margin"]
+    expected = {out / f"{s}.{fmt}" for s in stems for fmt in ("png", "pdf")}
+    assert set(written) == expected and len(written) == len(expected) == 30
+    assert {p for p in out.iterdir()} == expected
+    for p in expected:
+        head = p.read_bytes()[:8]
+        assert head.startswith(b"\x89PNG") if p.suffix == ".png" else head.startswith(b"%PDF")
+        assert p.stat().st_size > 5_000
+
+
+def test_paper_figures_formats_and_titles(results, tmp_path, monkeypatch):
+    titles: list[str] = []
+    real_save = plotting._save
+
+    def spy(fig, out_dir, stem, formats):
+        titles.append(fig.axes[0].get_title())
+        return real_save(fig, out_dir, stem, formats)
+
+    monkeypatch.setattr(plotting, "_save", spy)
+    written = plotting.paper_figures({"variable_gain": results["variable_gain"]}, tmp_path, formats=("png",))
+    names = sorted(p.name for p in written)
+    assert names == sorted([f"fig{n:02d}.png" for n in range(9, 14)] + [
+        "control_overlay_u1.png", "control_overlay_u2.png", "controllability_margin.png"])
+    assert titles[0] == "Fig. 9. The position error by the comparative controller."
+    assert titles[3].startswith("Fig. 12. The input and output of the actuator by the comparative controller.")
