@@ -48,7 +48,8 @@ def legend_texts(ax) -> list[str]:
 
 def vertical_lines_at(ax, x: float) -> int:
     return sum(1 for ln in ax.get_lines()
-               if np.allclose(ln.get_xdata(), [x, x]) and ln.get_ydata()[0] == 0 and ln.get_ydata()[1] == 1)
+               if len(ln.get_xdata()) == 2 and np.allclose(ln.get_xdata(), [x, x])
+               and list(ln.get_ydata()) == [0, 1])
 
 
 def test_plot_path_draws_robot_and_reference(result):
@@ -138,14 +139,24 @@ def test_plot_actuator(result, wheel):
 
 
 def test_plot_actuator_marks_fault_onsets(faulted):
-    assert faulted.scenario.breakpoints() == (20.0,) or 20.0 in faulted.scenario.breakpoints()
+    assert faulted.scenario.breakpoints() == (20.0,)
     ax = plotting.plot_actuator(faulted, 1).axes[0]
     assert vertical_lines_at(ax, 20.0) == 1
     assert vertical_lines_at(ax, 40.0) == 0  # beyond the run
-    # and p1 drops at the onset, as plotted
-    p = line(plotting.plot_actuator(faulted, 1).axes[1], "effectiveness $p_1$ (right axis)").get_ydata()
+    # after the onset tau1 = p1 u1 differs from u1, and each curve is its own signal
+    fig = plotting.plot_actuator(faulted, 1)
+    ax, twin = fig.axes
+    u = line(ax, "designed input $u_1$").get_ydata()
+    tau = line(ax, r"actuator output $\tau_1$").get_ydata()
+    p = line(twin, "effectiveness $p_1$ (right axis)").get_ydata()
+    np.testing.assert_array_equal(u, faulted["u1"])
+    np.testing.assert_array_equal(tau, faulted["tau1"])
+    np.testing.assert_array_equal(p, faulted["p1"])
     t = faulted.t
     assert p[t < 20].min() == 1.0 and p[t > 20.001].max() < 0.5
+    late = t > 20.001
+    np.testing.assert_allclose(tau[late], p[late] * u[late], rtol=1e-12, atol=1e-15)
+    assert np.abs(tau[late] - u[late]).max() > 0.1
 
 
 def test_plot_actuator_rejects_bad_wheel(result):
