@@ -14,6 +14,7 @@ from .results import SimulationResult
 from .scenario import Faults, InitialState, Scenario, Solver
 from .scenarios import load_scenario, paper_scenario, scenario_from_toml, scenario_to_toml
 from .simulate import simulate
+from .batch import simulate_batch
 
 __version__ = "0.1.0"
 
@@ -25,5 +26,5 @@ __all__ = [
     "Bias", "Constant", "Dropout", "Healthy", "Ramp", "Sinusoid", "Step", "Stuck", "paper_faults",
     "RobotParams", "Circle", "FigureEight", "Line",
     "SimulationResult", "Faults", "InitialState", "Scenario", "Solver",
-    "load_scenario", "paper_scenario", "scenario_from_toml", "scenario_to_toml", "simulate",
+    "load_scenario", "paper_scenario", "scenario_from_toml", "scenario_to_toml", "simulate", "simulate_batch",
 ]
