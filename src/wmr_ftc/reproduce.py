@@ -170,7 +170,7 @@ def reproduce(out: Path, *, horizon: float = 60.0, engine: str = "reference", pr
             from .plotting import paper_figures
 
             bar.update(task, description="drawing figures")
-            written = paper_figures({law: results[law] for law in COMPARED}, out)
+            written = paper_figures({law: results[law] for law in COMPARED}, out / "figures")
             bar.advance(task)
     claims = evaluate_claims(summaries, horizon)
     markdown = claims_markdown(claims, summaries, horizon)
@@ -203,6 +203,6 @@ def simulate_to_dir(scenario: Scenario, out: Path, *, engine: str = "reference",
     if figures and len(result.t) > 1:
         from . import plotting
 
-        plotting.scenario_figures(result, out / "figures")
+        plotting.result_figures(result, out / "figures")
     return result
 

@@ -60,7 +60,7 @@ def figure_eight_scenario(controller: str | Controller = "mixed_gain", horizon: 
                       left=faults.Step(onset=35.0, level=0.5)),
         disturbance=disturbances.SinusoidDisturbance(amplitude_right=0.2, amplitude_left=-0.15, omega=0.7),
         reference=references.FigureEight(amplitude=5.0, omega=0.1, center_x=0.0, center_y=0.0),
-        initial=InitialState(x=0.3, y=-0.4, theta=0.6), controller=ctrl)
+        initial=InitialState(x=0.3, y=-0.4, theta=2.0), controller=ctrl)
 
 
 PRESETS: dict[str, Callable[..., Scenario]] = {

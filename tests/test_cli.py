@@ -1,0 +1,74 @@
+"""The command line: end-to-end reproduction at a short horizon, bad input -> exit 2."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from wmr_ftc.cli import main
+from wmr_ftc.scenarios import scenario_to_toml
+import wmr_ftc
+
+
+def test_reproduce_end_to_end(tmp_path, capsys):
+    out = tmp_path / "results"
+    assert main(["reproduce", "--out", str(out), "--horizon", "45", "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert "| (a) |" in printed and "| (e) |" in printed
+    for n in range(2, 14):
+        assert (out / "figures" / f"fig{n:02d}.png").stat().st_size > 1000
+        assert (out / "figures" / f"fig{n:02d}.pdf").exists()
+    assert (out / "claims.md").read_text().startswith("# The paper's claims")
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["scenario"] == "paper" and doc["horizon_s"] == 45.0
+    assert set(doc["controllers"]) == {"mixed_gain", "variable_gain", "fixed_gain"}
+    for entry in doc["controllers"].values():
+        for key in ("status", "max_e_over_k", "max_z2_over_k2", "max_z3_over_k3", "max_z4_over_k4", "final_e"):
+            assert key in entry
+        assert [w["t_start"] for w in entry["windows"]] == [0.0, 20.0, 40.0]
+        for w in entry["windows"]:
+            for key in ("t_end", "u_peak", "tau_peak", "u_rms", "u_tv_per_s"):
+                assert key in w
+            assert len(w["u_peak"]) == 2
+
+
+def test_scenario_show_is_a_loadable_file(tmp_path, capsys):
+    assert main(["scenario", "show", "paper"]) == 0
+    text = capsys.readouterr().out
+    path = tmp_path / "paper.toml"
+    path.write_text(text)
+    assert main(["scenario", "check", str(path)]) == 0
+
+
+def test_simulate_command(tmp_path, capsys):
+    path = tmp_path / "s.toml"
+    path.write_text(scenario_to_toml(wmr_ftc.paper_scenario(horizon=3.0)))
+    assert main(["simulate", str(path), "--out", str(tmp_path / "out"), "--no-figures"]) == 0
+    assert (tmp_path / "out" / "result.npz").exists()
+    doc = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert doc["controllers"]["mixed_gain"]["status"] == "success"
+
+
+@pytest.mark.parametrize("argv,match", [
+    (["simulate", "missing.toml", "--out", "x"], "cannot read the scenario file"),
+    (["reproduce", "--out", "x", "--horizon", "-5"], "argument --horizon: expected a finite number > 0, got '-5'"),
+    (["reproduce", "--out", "x", "--horizon", "abc"], "argument --horizon: expected a number > 0, got 'abc'"),
+    (["scenario", "show", "nope"], "`scenario`: expected one of"),
+    (["frobnicate"], "invalid choice"),
+])
+def test_bad_input_exits_2(argv, match, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert match in err and "Traceback" not in err
+
+
+def test_bad_scenario_file_via_subprocess(tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text(scenario_to_toml(wmr_ftc.paper_scenario()).replace("theta = 0.7584", "theta = 2.0"))
+    proc = subprocess.run([sys.executable, "-m", "wmr_ftc.cli", "simulate", str(path), "--out", str(tmp_path)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert "condition (12)" in proc.stderr and "Traceback" not in proc.stderr

@@ -1,0 +1,85 @@
+"""Scenario files: round trip, presets, and every class of bad input named in the issue."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+import wmr_ftc
+from wmr_ftc.scenarios import get_preset, load_scenario, scenario_from_toml, scenario_to_toml
+
+PAPER = scenario_to_toml(wmr_ftc.paper_scenario())
+
+
+def test_round_trip_of_every_preset():
+    for name in ("paper", "figure-eight"):
+        scn = get_preset(name)
+        assert scenario_from_toml(scenario_to_toml(scn)) == scn
+
+
+def test_paper_preset_values():
+    scn = wmr_ftc.paper_scenario()
+    assert (scn.initial.x, scn.initial.y, scn.initial.theta) == (4.1355, 3.9355, 0.7584)
+    assert scn.envelopes.k.k0 == 1.0 and scn.envelopes.k.k_inf == 0.02 and scn.envelopes.k.mu == 0.3
+    assert scn.envelopes.k3.k0 == 10.0 and scn.envelopes.k3.k_inf == 0.5
+    assert (scn.controller.lambda1, scn.controller.lambda2, scn.controller.lambda3) == (5.0, 5.0, 10.0)
+    assert scn.horizon == 60.0 and scn.breakpoints() == (20.0, 40.0)
+
+
+def test_load_preset_by_name_and_file(tmp_path):
+    assert load_scenario("paper") == wmr_ftc.paper_scenario()
+    path = tmp_path / "s.toml"
+    path.write_text(PAPER.replace('law = "mixed_gain"', 'law = "fixed_gain"'))
+    assert load_scenario(path).controller.law == "fixed_gain"
+
+
+def test_minimal_file_uses_defaults():
+    scn = scenario_from_toml('name = "mini"\nhorizon = 5.0\n')
+    assert scn.reference == wmr_ftc.Circle() and scn.controller.law == "mixed_gain"
+
+
+def test_replace_revalidates():
+    scn = wmr_ftc.paper_scenario()
+    with pytest.raises(wmr_ftc.ConfigError, match="`horizon`: expected a number > 0, got -1.0"):
+        dataclasses.replace(scn, horizon=-1.0)
+
+
+BAD = [
+    (PAPER.replace("b = 0.75", 'b = "0.75"'), r"`robot.b`: input should be a valid number, got '0.75'"),
+    (PAPER.replace("b = 0.75", "bb = 0.75"), r"`robot.bb`: unknown key"),
+    (PAPER.replace("[robot]", "[robots]\nb = 1.0\n[robot]"), r"`robots`: unknown key"),
+    (PAPER.replace("b = 0.75", "b = -0.75"), r"`robot.b`: expected a number > 0, got -0.75"),
+    (PAPER.replace("offset = 0.3", "offset = 1.3"), r"`faults.right`: expected p in \(0, 1\]"),
+    (PAPER.replace("offset = 0.4", "offset = -0.2"), r"`faults.left`: expected p in \(0, 1\]"),
+    (PAPER.replace('kind = "circle"', 'kind = "square"'), r"`reference.kind`: expected one of"),
+    (PAPER.replace("x = 4.1355", "x = 7.0"), r"`initial`: position error e\(0\) = .* \(condition \(7\)\)"),
+    (PAPER.replace("theta = 0.7584", "theta = 2.0"), r"`initial.theta`: \|z2\(0\)\| = .* \(condition \(12\)\)"),
+    (PAPER.replace("v1 = 0.0", "v1 = 30.0"), r"`initial.v1`: \|z3\(0\)\| = .* \(condition \(19\)\)"),
+    (PAPER.replace("k0 = 0.9", "k0 = 1.2"), r"`envelopes.k2.k0`: expected k2\(0\) < 1, got 1.2 \(condition \(12\)\)"),
+    (PAPER.replace("k0 = 1.0", "k0 = 0.01"), r"`envelopes.k.k0`: expected k0 > k_inf = 0.02, got 0.01"),
+    (PAPER.replace("lambda3 = 10.0", "lambda3 = 0.0"), r"`controller.lambda3`: expected a number > 0, got 0.0"),
+    (PAPER.replace("lambda1 = 5.0", "lambda1 = -5.0"), r"`controller.lambda1`: expected a number > 0, got -5.0"),
+    (PAPER.replace('law = "mixed_gain"', 'law = "pid"'), r"`controller.law`: input should be"),
+    (PAPER.replace("horizon = 60.0", "horizon = -1.0"), r"`horizon`: expected a number > 0, got -1.0"),
+    (PAPER.replace("horizon = 60.0", "horizon = nan"), r"`horizon`: expected a finite number, got nan"),
+    (PAPER.replace("rtol = 1e-08", "rtol = 0.0"), r"`solver.rtol`: expected a number > 0"),
+    (PAPER.replace("max_steps = 2000000", "max_steps = 2.5"), r"`solver.max_steps`: input should be a valid integer"),
+    ("x = [", r"not valid TOML"),
+]
+
+
+@pytest.mark.parametrize("text,match", BAD)
+def test_bad_scenarios(text, match):
+    with pytest.raises(wmr_ftc.ConfigError, match=match):
+        scenario_from_toml(text)
+
+
+def test_infeasible_initial_state_has_its_own_type():
+    with pytest.raises(wmr_ftc.InfeasibleInitialState):
+        scenario_from_toml(PAPER.replace("x = 4.1355", "x = 7.0"))
+
+
+def test_unreadable_file(tmp_path):
+    with pytest.raises(wmr_ftc.ConfigError, match=r"cannot read the scenario file"):
+        load_scenario(tmp_path / "missing.toml")
