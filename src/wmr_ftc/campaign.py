@@ -1,0 +1,1244 @@
+"""Monte Carlo and sweep campaigns: a validated spec, paired sampling, Dask execution and a
+resumable Parquet store.
+
+A campaign spec (TOML) names a base scenario, the controllers to compare, the number of
+runs, a master seed and the distributions of the sampled scenario keys::
+
+    [campaign]
+    name = "smoke"
+    base = "paper"                 # a preset name, or a scenario file (relative to the spec)
+    controllers = ["mixed_gain", "variable_gain"]
+    runs = 8
+    seed = 2024
+    chunk_size = 4                 # runs per task and per Parquet file
+    engine = "compiled"            # or "reference"
+    trajectory_dt = 0.0            # > 0: also store trajectories decimated to this step, s
+
+    [overrides]                    # fixed changes to the base (deep merge; a table with
+    horizon = 10.0                 # `kind` replaces that section wholesale)
+
+    [sample."faults.right.onset"]
+    dist = "uniform"
+    low = 2.0
+    high = 8.0
+
+Distributions: ``uniform`` (low, high), ``normal`` (mean, std, optional low/high: a
+truncated normal), ``log_uniform`` (low > 0, high), ``choice`` (values, optional weights),
+``grid`` (values, or start/stop/num: every grid key spans a Cartesian product, run i sits
+at grid point i mod G; ``[campaign] repeats`` runs per point) and ``seed`` (an integer
+derived from the run's seed sequence, e.g. for ``disturbance.seed``).
+
+Pairing: run i draws each key from ``numpy.random.SeedSequence(seed, spawn_key=(i,
+crc32(key)))``, so its sample depends on nothing but the master seed, the run index and
+the key — not on the order, the worker or the number of workers — and every controller
+simulates exactly the same sampled scenario.
+
+Store (``DIR``): ``spec.toml`` (the spec as given), ``manifest.json`` (package version,
+spec hash, seed, start/end times, the normalised spec with the base scenario inlined),
+``runs/chunk-NNNNNN.parquet`` (one row per run and controller; each file is written to a
+temporary name and renamed, so a chunk is in the store completely or not at all) and,
+with ``trajectory_dt > 0``, ``trajectories/chunk-NNNNNN.parquet``. Running the same spec
+again on ``DIR`` skips the chunks present; a different spec is refused.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import datetime as _dt
+import hashlib
+import importlib.util
+import json
+import math
+import os
+import re
+import time
+import tomllib
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+import numpy as np
+
+from .controllers import LAWS
+from .errors import ConfigError, InfeasibleInitialState
+
+SPEC_FORMAT = 1
+DEFAULT_CHUNK_SIZE = 25
+DEFAULT_SEED = 0
+# Dask: how often a chunk whose worker died (or that raised) is re-run before it counts as failed
+TASK_RETRIES = 3
+# at most this many values of a sampled key are tried when the spec is validated
+_VALIDATION_PROBES = 16
+# normal distributions whose bounds keep less probability than this are impossible
+_MIN_TRUNCATED_MASS = 1e-9
+
+STATUS_INFEASIBLE = "infeasible"    # the sampled initial state violates (7), (12) or (19)
+STATUS_INVALID = "invalid"          # the sampled values make no valid scenario
+STATUS_ERROR = "error"              # the engine raised (a bug): recorded, never a crash
+
+CHUNK_RE = re.compile(r"^chunk-(\d{6})\.parquet$")
+MANIFEST = "manifest.json"
+SPEC_COPY = "spec.toml"
+RUNS_DIR = "runs"
+TRAJ_DIR = "trajectories"
+
+# columns excluded when two stores are compared (measured time, not results)
+NONDETERMINISTIC_COLUMNS = ("wall_time_s",)
+TRAJECTORY_SIGNALS = ("x", "y", "theta", "v1", "v2", "e", "u1", "u2", "tau1", "tau2")
+
+
+# ----------------------------------------------------------------------------- distributions
+def _number(key: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ConfigError(f"`{key}`: expected a finite number, got {value!r}")
+    return float(value)
+
+
+@dataclass(frozen=True)
+class Distribution:
+    """A sampled key's distribution (see the module docstring for the kinds)."""
+
+    dist: str
+    params: Mapping[str, Any]
+
+    def sample(self, rng: np.random.Generator) -> Any:
+        p = self.params
+        if self.dist == "uniform":
+            return float(rng.uniform(p["low"], p["high"]))
+        if self.dist == "log_uniform":
+            return float(math.exp(rng.uniform(math.log(p["low"]), math.log(p["high"]))))
+        if self.dist == "normal":
+            low, high = p["low"], p["high"]
+            if math.isinf(low) and math.isinf(high):
+                return float(rng.normal(p["mean"], p["std"]))
+            from scipy.stats import truncnorm
+
+            a, b = (low - p["mean"]) / p["std"], (high - p["mean"]) / p["std"]
+            return float(truncnorm.rvs(a, b, loc=p["mean"], scale=p["std"], random_state=rng))
+        if self.dist == "choice":
+            values = p["values"]
+            if p["weights"] is None:
+                index = int(rng.integers(len(values)))
+            else:
+                weights = np.asarray(p["weights"], dtype=float)
+                index = int(rng.choice(len(values), p=weights / weights.sum()))
+            return values[index]
+        if self.dist == "seed":
+            return int(rng.integers(0, 2**31 - 1))
+        raise AssertionError(self.dist)  # grid values are assigned by run index, not sampled
+
+    def probes(self) -> list[Any]:
+        """A few values in the support, tried when the spec is validated."""
+        p = self.params
+        if self.dist in ("uniform", "log_uniform"):
+            return [p["low"], p["high"]]
+        if self.dist == "normal":
+            low = p["low"] if math.isfinite(p["low"]) else p["mean"] - 3 * p["std"]
+            high = p["high"] if math.isfinite(p["high"]) else p["mean"] + 3 * p["std"]
+            return [low, min(max(p["mean"], low), high), high]
+        if self.dist in ("choice", "grid"):
+            return list(p["values"])[:_VALIDATION_PROBES]
+        return [0]
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"dist": self.dist}
+        for k, v in self.params.items():
+            if v is None:
+                continue
+            out[k] = list(v) if isinstance(v, tuple) else v
+        return out
+
+
+_DIST_KEYS = {
+    "uniform": ({"low", "high"}, set()),
+    "log_uniform": ({"low", "high"}, set()),
+    "normal": ({"mean", "std"}, {"low", "high"}),
+    "choice": ({"values"}, {"weights"}),
+    "grid": (set(), {"values", "start", "stop", "num"}),
+    "seed": (set(), set()),
+}
+
+
+def parse_distribution(key: str, table: Any) -> Distribution:
+    """Validate one ``[sample."KEY"]`` table; errors name ``sample.KEY.<param>``."""
+    where = f"sample.{key}"
+    if not isinstance(table, dict):
+        raise ConfigError(f"`{where}`: expected a table with `dist = ...`, got {table!r}")
+    dist = table.get("dist")
+    if dist not in _DIST_KEYS:
+        raise ConfigError(f"`{where}.dist`: expected one of {', '.join(sorted(_DIST_KEYS))}, got {dist!r}")
+    required, optional = _DIST_KEYS[dist]
+    for name in table:
+        if name != "dist" and name not in required | optional:
+            allowed = ", ".join(sorted(required | optional)) or "none"
+            raise ConfigError(f"`{where}.{name}`: unknown key for dist = \"{dist}\" (allowed: {allowed})")
+    for name in sorted(required):
+        if name not in table:
+            raise ConfigError(f"`{where}.{name}`: missing (dist = \"{dist}\" needs {', '.join(sorted(required))})")
+    params: dict[str, Any] = {}
+    if dist in ("uniform", "log_uniform"):
+        low, high = _number(f"{where}.low", table["low"]), _number(f"{where}.high", table["high"])
+        if not low < high:
+            raise ConfigError(f"`{where}`: expected low < high, got low = {low:g}, high = {high:g}")
+        if dist == "log_uniform" and low <= 0:
+            raise ConfigError(f"`{where}.low`: a log-uniform distribution needs low > 0, got {low:g}")
+        params = {"low": low, "high": high}
+    elif dist == "normal":
+        mean, std = _number(f"{where}.mean", table["mean"]), _number(f"{where}.std", table["std"])
+        if std <= 0:
+            raise ConfigError(f"`{where}.std`: expected a number > 0, got {std:g}")
+        low = _number(f"{where}.low", table["low"]) if "low" in table else -math.inf
+        high = _number(f"{where}.high", table["high"]) if "high" in table else math.inf
+        if not low < high:
+            raise ConfigError(f"`{where}`: expected low < high, got low = {low:g}, high = {high:g}")
+        from scipy.stats import norm
+
+        mass = norm.cdf((high - mean) / std) - norm.cdf((low - mean) / std)
+        if not mass > _MIN_TRUNCATED_MASS:
+            raise ConfigError(f"`{where}`: the bounds [{low:g}, {high:g}] hold no probability of "
+                              f"normal(mean = {mean:g}, std = {std:g}); move them towards the mean")
+        params = {"mean": mean, "std": std, "low": low, "high": high}
+    elif dist in ("choice", "grid"):
+        if dist == "grid" and "values" not in table:
+            for name in ("start", "stop", "num"):
+                if name not in table:
+                    raise ConfigError(f"`{where}`: a grid needs `values = [...]` or `start`, `stop` and `num`")
+            start, stop = _number(f"{where}.start", table["start"]), _number(f"{where}.stop", table["stop"])
+            num = table["num"]
+            if isinstance(num, bool) or not isinstance(num, int) or num < 1:
+                raise ConfigError(f"`{where}.num`: expected an integer >= 1, got {num!r}")
+            values: tuple[Any, ...] = tuple(float(v) for v in np.linspace(start, stop, num))
+        else:
+            if dist == "grid" and {"start", "stop", "num"} & set(table):
+                raise ConfigError(f"`{where}`: give either `values` or `start`/`stop`/`num`, not both")
+            raw = table["values"]
+            if not isinstance(raw, list) or not raw:
+                raise ConfigError(f"`{where}.values`: expected a non-empty list, got {raw!r}")
+            kinds = {_value_kind(v) for v in raw}
+            if None in kinds or len(kinds) > 1:
+                raise ConfigError(f"`{where}.values`: expected numbers, strings or booleans of one kind, got {raw!r}")
+            values = tuple(float(v) if isinstance(v, float) else v for v in raw)
+            if any(isinstance(v, float) and not math.isfinite(v) for v in values):
+                raise ConfigError(f"`{where}.values`: expected finite numbers, got {raw!r}")
+        weights = None
+        if dist == "choice" and "weights" in table:
+            w = table["weights"]
+            if not isinstance(w, list) or len(w) != len(values):
+                raise ConfigError(f"`{where}.weights`: expected a list of {len(values)} numbers (one per value), "
+                                  f"got {w!r}")
+            w = [_number(f"{where}.weights", x) for x in w]
+            if min(w) < 0 or sum(w) <= 0:
+                raise ConfigError(f"`{where}.weights`: expected numbers >= 0 with a positive sum, got {w!r}")
+            weights = tuple(w)
+        params = {"values": values} if dist == "grid" else {"values": values, "weights": weights}
+    return Distribution(dist, params)
+
+
+def _value_kind(value: Any) -> str | None:
+    if isinstance(value, bool):
+        return "bool"
+    if isinstance(value, (int, float)):
+        return "number"
+    if isinstance(value, str):
+        return "str"
+    return None
+
+
+# ----------------------------------------------------------------------------- the spec
+@dataclass(frozen=True)
+class ControllerSpec:
+    """One compared controller: a label, the law and gains that override the scenario's."""
+
+    name: str
+    law: str
+    gains: Mapping[str, float] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "law": self.law, **dict(self.gains)}
+
+
+@dataclass(frozen=True, eq=False)
+class CampaignSpec:
+    """A validated campaign: build it with :func:`load_spec` or :func:`spec_from_dict`."""
+
+    name: str
+    base: Mapping[str, Any]                   # the base scenario as plain data (TOML layout)
+    base_source: str
+    overrides: Mapping[str, Any]
+    controllers: tuple[ControllerSpec, ...]
+    runs: int
+    seed: int
+    chunk_size: int
+    engine: str
+    trajectory_dt: float
+    samples: tuple[tuple[str, Distribution], ...]
+
+    # ---- derived
+    @property
+    def scenario_data(self) -> dict[str, Any]:
+        """The base scenario with the overrides applied (plain data)."""
+        data = copy.deepcopy(dict(self.base))
+        _merge(data, self.overrides, "overrides")
+        return data
+
+    @property
+    def grid_keys(self) -> tuple[str, ...]:
+        return tuple(k for k, d in self.samples if d.dist == "grid")
+
+    @property
+    def grid_shape(self) -> tuple[int, ...]:
+        return tuple(len(d.params["values"]) for _, d in self.samples if d.dist == "grid")
+
+    @property
+    def grid_points(self) -> int:
+        return int(np.prod(self.grid_shape)) if self.grid_keys else 1
+
+    @property
+    def controller_names(self) -> tuple[str, ...]:
+        return tuple(c.name for c in self.controllers)
+
+    @property
+    def n_chunks(self) -> int:
+        return -(-self.runs // self.chunk_size)
+
+    def chunk_runs(self, chunk: int) -> range:
+        return range(chunk * self.chunk_size, min((chunk + 1) * self.chunk_size, self.runs))
+
+    def with_runs(self, runs: int) -> "CampaignSpec":
+        if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
+            raise ConfigError(f"`--runs`: expected an integer >= 1, got {runs!r}")
+        return dataclasses.replace(self, runs=runs)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The normalised spec (what the hash covers, with ``base_source`` left out of it)."""
+        return {
+            "format": SPEC_FORMAT, "name": self.name, "base_source": self.base_source,
+            "base": copy.deepcopy(dict(self.base)), "overrides": copy.deepcopy(dict(self.overrides)),
+            "controllers": [c.to_dict() for c in self.controllers], "runs": self.runs, "seed": self.seed,
+            "chunk_size": self.chunk_size, "engine": self.engine, "trajectory_dt": self.trajectory_dt,
+            "sample": {k: d.to_dict() for k, d in self.samples},
+        }
+
+    @property
+    def hash(self) -> str:
+        data = self.to_dict()
+        data.pop("base_source")
+        text = json.dumps(data, sort_keys=True, allow_nan=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()
+
+
+_CAMPAIGN_KEYS = {"name", "base", "controllers", "runs", "seed", "chunk_size", "engine", "trajectory_dt", "repeats"}
+_TOP_KEYS = {"campaign", "overrides", "sample"}
+
+
+def load_spec(path: str | Path) -> CampaignSpec:
+    """Read and validate a campaign spec file (errors are ConfigError naming the key)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"`{path}`: cannot read the campaign spec ({exc.__class__.__name__}: "
+                          f"{getattr(exc, 'strerror', None) or exc})") from None
+    return spec_from_toml(text, base_dir=path.parent, source=str(path))
+
+
+def spec_from_toml(text: str, *, base_dir: str | Path = ".", source: str = "<string>") -> CampaignSpec:
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"`{source}`: not valid TOML ({exc})") from None
+    return spec_from_dict(data, base_dir=base_dir)
+
+
+def _resolve_base(base: Any, base_dir: Path) -> tuple[dict[str, Any], str]:
+    from .scenarios import PRESETS, get_preset, load_scenario, scenario_to_dict
+
+    if isinstance(base, dict):  # an inlined scenario (the manifest's normalised spec)
+        from .scenarios import scenario_from_dict
+
+        try:
+            scenario_from_dict(base)
+        except InfeasibleInitialState:
+            pass
+        return copy.deepcopy(base), "<inline>"
+    if not isinstance(base, str) or not base:
+        raise ConfigError(f"`campaign.base`: expected a preset name ({', '.join(sorted(PRESETS))}) or a scenario "
+                          f"file, got {base!r}")
+    if base in PRESETS and not (base_dir / base).exists():
+        return scenario_to_dict(get_preset(base)), base
+    path = Path(base) if Path(base).is_absolute() else base_dir / base
+    if not path.exists():
+        raise ConfigError(f"`campaign.base`: {base!r} is neither a preset ({', '.join(sorted(PRESETS))}) "
+                          f"nor an existing scenario file (looked for {path})")
+    return scenario_to_dict(load_scenario(path)), str(path)
+
+
+def spec_from_dict(data: Mapping[str, Any], *, base_dir: str | Path = ".") -> CampaignSpec:
+    """Validate a parsed spec document (or a normalised spec from a manifest)."""
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"`campaign spec`: expected a table, got {type(data).__name__}")
+    if "format" in data:  # normalised form (manifest)
+        data = _denormalise(data)
+    for key in data:
+        if key not in _TOP_KEYS:
+            raise ConfigError(f"`{key}`: unknown section (expected {', '.join(sorted(_TOP_KEYS))})")
+    camp = data.get("campaign")
+    if not isinstance(camp, dict):
+        raise ConfigError("`campaign`: missing section (a spec needs `[campaign]` with `base` and `controllers`)")
+    for key in camp:
+        if key not in _CAMPAIGN_KEYS:
+            raise ConfigError(f"`campaign.{key}`: unknown key (expected one of {', '.join(sorted(_CAMPAIGN_KEYS))})")
+    if "base" not in camp:
+        raise ConfigError("`campaign.base`: missing (a preset name such as \"paper\" or a scenario file)")
+    base, base_source = _resolve_base(camp["base"], Path(base_dir))
+
+    name = camp.get("name", "campaign")
+    if not isinstance(name, str) or not name:
+        raise ConfigError(f"`campaign.name`: expected a non-empty string, got {name!r}")
+    seed = camp.get("seed", DEFAULT_SEED)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ConfigError(f"`campaign.seed`: expected an integer >= 0, got {seed!r}")
+    chunk_size = camp.get("chunk_size", DEFAULT_CHUNK_SIZE)
+    if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
+        raise ConfigError(f"`campaign.chunk_size`: expected an integer >= 1, got {chunk_size!r}")
+    repeats = camp.get("repeats", 1)
+    if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
+        raise ConfigError(f"`campaign.repeats`: expected an integer >= 1, got {repeats!r}")
+    engine = camp.get("engine", "compiled")
+    if engine not in ("compiled", "reference"):
+        raise ConfigError(f"`campaign.engine`: expected \"compiled\" or \"reference\", got {engine!r}")
+    traj = camp.get("trajectory_dt", 0.0)
+    if isinstance(traj, bool) or not isinstance(traj, (int, float)) or not math.isfinite(traj) or traj < 0:
+        raise ConfigError(f"`campaign.trajectory_dt`: expected a number >= 0 (0: no trajectories), got {traj!r}")
+
+    overrides = data.get("overrides", {})
+    if not isinstance(overrides, dict):
+        raise ConfigError(f"`overrides`: expected a table, got {overrides!r}")
+    scenario_data = copy.deepcopy(base)
+    _merge(scenario_data, overrides, "overrides")
+
+    controllers = _parse_controllers(camp.get("controllers"), scenario_data)
+
+    raw_samples = data.get("sample", {})
+    if not isinstance(raw_samples, dict):
+        raise ConfigError(f"`sample`: expected a table of `[sample.\"KEY\"]` tables, got {raw_samples!r}")
+    samples: list[tuple[str, Distribution]] = []
+    for key, table in _flatten_samples(raw_samples):
+        leaf = _leaf(scenario_data, key)
+        dist = parse_distribution(key, table)
+        _check_leaf_type(key, leaf, dist)
+        for ctrl in controllers:
+            if key.startswith("controller.") and key.split(".", 1)[1] in ctrl.gains:
+                raise ConfigError(f"`sample.{key}`: also set by controller {ctrl.name!r}; sample it or set it, "
+                                  "not both")
+        samples.append((key, dist))
+
+    grid_points = int(np.prod([len(d.params["values"]) for _, d in samples if d.dist == "grid"])) \
+        if any(d.dist == "grid" for _, d in samples) else 1
+    if "runs" in camp:
+        runs = camp["runs"]
+        if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
+            raise ConfigError(f"`campaign.runs`: expected an integer >= 1, got {runs!r}")
+        if "repeats" in camp:
+            raise ConfigError("`campaign.repeats`: give `runs` or `repeats` (runs = grid points x repeats), not both")
+    elif any(d.dist == "grid" for _, d in samples):
+        runs = grid_points * repeats
+    else:
+        raise ConfigError("`campaign.runs`: missing (the number of sampled runs)")
+
+    spec = CampaignSpec(name=name, base=base, base_source=base_source, overrides=overrides,
+                        controllers=controllers, runs=runs, seed=seed, chunk_size=chunk_size, engine=engine,
+                        trajectory_dt=float(traj), samples=tuple(samples))
+    _probe(spec)
+    return spec
+
+
+def _denormalise(data: Mapping[str, Any]) -> dict[str, Any]:
+    if data.get("format") != SPEC_FORMAT:
+        raise ConfigError(f"`format`: this store was written by another campaign format ({data.get('format')!r})")
+    camp = {k: data[k] for k in ("name", "runs", "seed", "chunk_size", "engine", "trajectory_dt")}
+    camp["base"] = data["base"]
+    camp["controllers"] = data["controllers"]
+    return {"campaign": camp, "overrides": data["overrides"], "sample": data["sample"]}
+
+
+def _parse_controllers(raw: Any, scenario_data: dict[str, Any]) -> tuple[ControllerSpec, ...]:
+    if not isinstance(raw, list) or not raw:
+        raise ConfigError(f"`campaign.controllers`: expected a non-empty list of law names "
+                          f"({', '.join(sorted(LAWS))}) or tables with `name`, `law` and gains, got {raw!r}")
+    gains_allowed = {k for k in scenario_data.get("controller", {}) if k != "law"}
+    out: list[ControllerSpec] = []
+    for i, item in enumerate(raw):
+        where = f"campaign.controllers[{i}]"
+        if isinstance(item, str):
+            item = {"name": item, "law": item}
+        if not isinstance(item, dict):
+            raise ConfigError(f"`{where}`: expected a law name or a table, got {item!r}")
+        law = item.get("law", item.get("name"))
+        if law not in LAWS:
+            raise ConfigError(f"`{where}.law`: expected one of {', '.join(sorted(LAWS))}, got {law!r}")
+        label = item.get("name", law)
+        if not isinstance(label, str) or not label or not re.fullmatch(r"[A-Za-z0-9_.+-]+", label):
+            raise ConfigError(f"`{where}.name`: expected a label of letters, digits and _.+-, got {label!r}")
+        gains = {}
+        for key, value in item.items():
+            if key in ("name", "law"):
+                continue
+            if key not in gains_allowed:
+                raise ConfigError(f"`{where}.{key}`: unknown key (expected name, law or one of "
+                                  f"{', '.join(sorted(gains_allowed))})")
+            gains[key] = _number(f"{where}.{key}", value)
+        if label in {c.name for c in out}:
+            raise ConfigError(f"`{where}.name`: {label!r} appears twice; give each controller its own name")
+        out.append(ControllerSpec(label, law, gains))
+    return tuple(out)
+
+
+def _flatten_samples(table: Mapping[str, Any], prefix: str = "") -> Iterable[tuple[str, Any]]:
+    for key, value in table.items():
+        full = f"{prefix}{key}"
+        if isinstance(value, dict) and "dist" not in value:
+            if not value:
+                raise ConfigError(f"`sample.{full}`: empty table (expected `dist = ...`)")
+            yield from _flatten_samples(value, full + ".")
+        else:
+            yield full, value
+
+
+def _leaf(data: Mapping[str, Any], key: str) -> Any:
+    node: Any = data
+    parts = key.split(".")
+    for depth, part in enumerate(parts):
+        if not isinstance(node, dict) or part not in node:
+            where = ".".join(parts[:depth]) or "the scenario"
+            options = ", ".join(sorted(node)) if isinstance(node, dict) else "none (a value, not a section)"
+            raise ConfigError(f"`sample.{key}`: the scenario has no key `{key}` (`{where}` has: {options})")
+        node = node[part]
+    if isinstance(node, dict):
+        raise ConfigError(f"`sample.{key}`: `{key}` is a section, not a value; sample one of its keys "
+                          f"({', '.join(sorted(node))})")
+    return node
+
+
+def _check_leaf_type(key: str, leaf: Any, dist: Distribution) -> None:
+    if dist.dist == "seed":
+        if isinstance(leaf, bool) or not isinstance(leaf, int):
+            raise ConfigError(f"`sample.{key}`: dist = \"seed\" needs an integer key, `{key}` is {leaf!r}")
+        return
+    if isinstance(leaf, bool) or isinstance(leaf, str):
+        if dist.dist not in ("choice", "grid") or any(type(v) is not type(leaf) for v in dist.params["values"]):
+            raise ConfigError(f"`sample.{key}`: `{key}` is a {type(leaf).__name__} ({leaf!r}); use dist = "
+                              "\"choice\" or \"grid\" with values of that type")
+        return
+    if isinstance(leaf, int):
+        if dist.dist not in ("choice", "grid") or any(isinstance(v, bool) or not isinstance(v, int)
+                                                       for v in dist.params["values"]):
+            raise ConfigError(f"`sample.{key}`: `{key}` is an integer; use dist = \"choice\" or \"grid\" with "
+                              "integer values (or \"seed\")")
+        return
+    if dist.dist in ("choice", "grid") and any(_value_kind(v) != "number" for v in dist.params["values"]):
+        raise ConfigError(f"`sample.{key}`: `{key}` is a number; the values must be numbers")
+
+
+def _merge(target: dict[str, Any], changes: Mapping[str, Any], where: str) -> None:
+    """Deep-merge ``changes`` (dotted keys allowed) into ``target``; a table with ``kind``
+    replaces the section, since its kind decides its keys."""
+    for key, value in changes.items():
+        parts = key.split(".")
+        node = target
+        for depth, part in enumerate(parts[:-1]):
+            if not isinstance(node.get(part), dict):
+                raise ConfigError(f"`{where}.{key}`: the scenario has no section `{'.'.join(parts[:depth + 1])}`")
+            node = node[part]
+        last = parts[-1]
+        if last not in node:
+            raise ConfigError(f"`{where}.{key}`: the scenario has no key `{key}` (this section has: "
+                              f"{', '.join(sorted(node))})")
+        if isinstance(value, dict) and "kind" not in value:
+            if not isinstance(node[last], dict):
+                raise ConfigError(f"`{where}.{key}`: `{key}` is a value, not a section")
+            _merge(node[last], value, f"{where}.{key}")
+        else:
+            node[last] = copy.deepcopy(value)
+
+
+def _set(data: dict[str, Any], key: str, value: Any) -> None:
+    node = data
+    parts = key.split(".")
+    for part in parts[:-1]:
+        node = node[part]
+    node[parts[-1]] = value
+
+
+def _probe(spec: CampaignSpec) -> None:
+    """Reject a spec whose base or whose sampled values cannot make a valid scenario."""
+    from .scenarios import scenario_from_dict
+
+    base = spec.scenario_data
+    try:
+        scenario_from_dict(_with_controller(base, spec.controllers[0]))
+    except InfeasibleInitialState:
+        pass  # the sampled initial states may well be feasible
+    except ConfigError as exc:
+        raise ConfigError(f"`overrides`: the base scenario with the overrides is invalid: {exc}") from None
+    for ctrl in spec.controllers[1:]:
+        try:
+            scenario_from_dict(_with_controller(base, ctrl))
+        except InfeasibleInitialState:
+            pass
+        except ConfigError as exc:
+            raise ConfigError(f"`campaign.controllers`: {ctrl.name!r} makes an invalid scenario: {exc}") from None
+    for key, dist in spec.samples:
+        for value in dist.probes():
+            data = copy.deepcopy(base)
+            _set(data, key, _coerce(_leaf(base, key), value))
+            try:
+                scenario_from_dict(_with_controller(data, spec.controllers[0]))
+            except InfeasibleInitialState:
+                pass
+            except ConfigError as exc:
+                raise ConfigError(f"`sample.{key}`: the value {value!r} (in the distribution's support) makes an "
+                                  f"invalid scenario: {exc}") from None
+
+
+def _coerce(leaf: Any, value: Any) -> Any:
+    if isinstance(leaf, float) and not isinstance(value, bool) and isinstance(value, (int, float)):
+        return float(value)
+    return value
+
+
+def _with_controller(data: dict[str, Any], ctrl: ControllerSpec) -> dict[str, Any]:
+    data = copy.deepcopy(data)
+    data["controller"] = {**data["controller"], "law": ctrl.law, **dict(ctrl.gains)}
+    return data
+
+
+# ----------------------------------------------------------------------------- sampling
+def run_seed_sequence(seed: int, run: int, key: str) -> np.random.SeedSequence:
+    """The seed sequence of ``key`` in run ``run``: independent of order, worker and other keys."""
+    return np.random.SeedSequence(entropy=seed, spawn_key=(run, zlib.crc32(key.encode())))
+
+
+def grid_index(spec: CampaignSpec, run: int) -> tuple[int, ...]:
+    """Run ``run``'s position in the grid (first grid key slowest); () without a grid."""
+    if not spec.grid_keys:
+        return ()
+    return tuple(int(i) for i in np.unravel_index(run % spec.grid_points, spec.grid_shape))
+
+
+def sample_run(spec: CampaignSpec, run: int) -> dict[str, Any]:
+    """The sampled values of run ``run``, by scenario key, in spec order."""
+    if not 0 <= run < spec.runs:
+        raise ConfigError(f"`--run`: expected a run index in [0, {spec.runs - 1}], got {run}")
+    position = iter(grid_index(spec, run))
+    base = spec.scenario_data
+    values: dict[str, Any] = {}
+    for key, dist in spec.samples:
+        if dist.dist == "grid":
+            value = dist.params["values"][next(position)]
+        else:
+            value = dist.sample(np.random.default_rng(run_seed_sequence(spec.seed, run, key)))
+        values[key] = _coerce(_leaf(base, key), value)
+    return values
+
+
+def run_scenario_data(spec: CampaignSpec, values: Mapping[str, Any], controller: str) -> dict[str, Any]:
+    """The scenario (plain data) of one run and controller."""
+    ctrl = {c.name: c for c in spec.controllers}.get(controller)
+    if ctrl is None:
+        raise ConfigError(f"`--controller`: expected one of {', '.join(spec.controller_names)}, got {controller!r}")
+    data = spec.scenario_data
+    for key, value in values.items():
+        _set(data, key, value)
+    return _with_controller(data, ctrl)
+
+
+def run_scenario(spec: CampaignSpec, run: int, controller: str):
+    """The validated :class:`~wmr_ftc.scenario.Scenario` of one stored run (raises
+    ConfigError / InfeasibleInitialState as the campaign recorded)."""
+    from .scenarios import scenario_from_dict
+
+    data = run_scenario_data(spec, sample_run(spec, run), controller)
+    data["name"] = f"{spec.name}-run{run}-{controller}"
+    return scenario_from_dict(data)
+
+
+# ----------------------------------------------------------------------------- execution (worker side)
+def _compiled_available() -> bool:
+    return importlib.util.find_spec("wmr_ftc.engines.compiled") is not None
+
+
+def _simulate_many(scenarios: Sequence[Any], engine: str) -> list[Any]:
+    """Simulate in input order through the batch API (in-process: the campaign's
+    parallelism is Dask's), or a plain loop until that API exists."""
+    from .simulate import simulate
+
+    if engine == "compiled" and not _compiled_available():
+        engine = "reference"
+    try:
+        from .batch import simulate_batch
+    except ImportError:
+        simulate_batch = None
+    if simulate_batch is not None and engine == "compiled":
+        try:
+            return list(simulate_batch(list(scenarios), engine=engine, workers=1))
+        except Exception:  # noqa: BLE001 - fall back per run so one bad run is recorded alone
+            pass
+    out = []
+    for scn in scenarios:
+        try:
+            out.append(simulate(scn, engine=engine))
+        except Exception as exc:  # noqa: BLE001 - a crashed run is data, never a crashed campaign
+            out.append(exc)
+    return out
+
+
+def flatten_summary(summary: Mapping[str, Any]) -> dict[str, Any]:
+    """metrics.summarize's nested dict as flat columns: windows become ``w{j}_...``,
+    per-wheel pairs ``..._right`` / ``..._left``."""
+    out: dict[str, Any] = {}
+
+    def put(name: str, value: Any) -> None:
+        if isinstance(value, (list, tuple)) and len(value) == 2:
+            out[f"{name}_right"], out[f"{name}_left"] = value
+        else:
+            out[name] = value
+
+    for key, value in summary.items():
+        if key == "windows":
+            for j, window in enumerate(value):
+                for wkey, wvalue in window.items():
+                    put(f"w{j}_{wkey}", wvalue)
+        else:
+            put(key, value)
+    return out
+
+
+def _combined(result: Any) -> dict[str, Any]:
+    """Whole-run metrics over both wheels: the quantities the paired comparison uses."""
+    from .metrics import window_metrics
+
+    if len(result.t) < 2:
+        return {}
+    w = window_metrics(result, 0.0, float(result.t[-1]), closed=True)
+    out = {}
+    for key in ("u_peak", "tau_peak", "u_rms", "u_tv_per_s", "u_energy"):
+        out[f"all_{key}_right"], out[f"all_{key}_left"] = w[key]
+    out["u_peak"] = max(w["u_peak"])
+    out["tau_peak"] = max(w["tau_peak"])
+    out["u_rms"] = math.sqrt((w["u_rms"][0] ** 2 + w["u_rms"][1] ** 2) / 2.0)
+    out["u_tv_per_s"] = w["u_tv_per_s"][0] + w["u_tv_per_s"][1]
+    out["u_energy"] = w["u_energy"][0] + w["u_energy"][1]
+    return out
+
+
+def _envelope_fields(row: dict[str, Any]) -> None:
+    ratios = [row.get(k) for k in ("max_e_over_k", "max_z2_over_k2", "max_z3_over_k3", "max_z4_over_k4")]
+    ratios = [r for r in ratios if r is not None and math.isfinite(r)]
+    worst = max(ratios) if ratios else None
+    if row.get("status") == "envelope_violation":
+        worst = max(worst or 1.0, 1.0)
+    row["max_ratio"] = worst
+    row["envelope_margin"] = None if worst is None else 1.0 - worst
+    row["held"] = row.get("status") == "success"
+
+
+def result_row(result: Any) -> dict[str, Any]:
+    """Every metric of one result as flat columns (the store's metric columns)."""
+    from .metrics import summarize
+
+    row = flatten_summary(summarize(result))
+    row.update(_combined(result))
+    _envelope_fields(row)
+    return row
+
+
+@dataclass
+class ChunkResult:
+    chunk: int
+    table: Any            # pyarrow.Table, one row per (run, controller)
+    trajectories: Any     # pyarrow.Table or None
+    wall_s: float
+
+
+def run_chunk(spec: CampaignSpec, chunk: int) -> ChunkResult:
+    """Simulate every (run, controller) of one chunk and return its rows (never raises for
+    a run: infeasible, invalid and failed runs are rows with their status)."""
+    import pyarrow as pa
+
+    from .scenarios import scenario_from_dict
+
+    started = time.perf_counter()
+    cases: list[dict[str, Any]] = []
+    scenarios: list[Any] = []
+    for run in spec.chunk_runs(chunk):
+        values = sample_run(spec, run)
+        point = grid_index(spec, run)
+        for ctrl in spec.controllers:
+            row: dict[str, Any] = {"run": run, "controller": ctrl.name, "law": ctrl.law, "chunk": chunk,
+                                   "grid_point": run % spec.grid_points if point else -1}
+            row.update({f"sample.{k}": v for k, v in values.items()})
+            data = run_scenario_data(spec, values, ctrl.name)
+            data["name"] = f"{spec.name}-run{run}-{ctrl.name}"
+            try:
+                scenarios.append(scenario_from_dict(data))
+                row["status"] = None
+            except InfeasibleInitialState as exc:
+                row.update(status=STATUS_INFEASIBLE, message=str(exc))
+            except ConfigError as exc:
+                row.update(status=STATUS_INVALID, message=str(exc))
+            cases.append(row)
+    results = iter(_simulate_many(scenarios, spec.engine))
+    traj_rows: list[dict[str, Any]] = []
+    for row in cases:
+        if row["status"] is not None:
+            _envelope_fields(row)
+            continue
+        result = next(results)
+        if isinstance(result, Exception):
+            row.update(status=STATUS_ERROR, message=f"{type(result).__name__}: {result}")
+            _envelope_fields(row)
+            continue
+        row.update(result_row(result))
+        if spec.trajectory_dt > 0 and len(result.t):
+            traj_rows.append(_trajectory(result, row["run"], row["controller"], spec.trajectory_dt))
+    table = _table(cases)
+    traj = None
+    if traj_rows:
+        traj = pa.concat_tables([pa.table(t) for t in traj_rows])
+    return ChunkResult(chunk, table, traj, time.perf_counter() - started)
+
+
+def _trajectory(result: Any, run: int, controller: str, dt: float) -> dict[str, Any]:
+    t = result.t
+    step = max(1, int(round(dt / result.scenario.solver.output_dt)))
+    idx = np.arange(0, len(t), step)
+    if idx[-1] != len(t) - 1:
+        idx = np.append(idx, len(t) - 1)
+    out: dict[str, Any] = {"run": np.full(len(idx), run, dtype=np.int64),
+                           "controller": [controller] * len(idx), "t": t[idx]}
+    for name in TRAJECTORY_SIGNALS:
+        out[name] = result[name][idx]
+    return out
+
+
+_STRING_COLUMNS = {"controller", "law", "status", "message", "violated_constraint", "direction", "engine"}
+
+
+def _table(rows: list[dict[str, Any]]) -> Any:
+    import pyarrow as pa
+
+    names: list[str] = []
+    for row in rows:
+        for key in row:
+            if key not in names:
+                names.append(key)
+    columns = {}
+    for name in names:
+        values = [row.get(name) for row in rows]
+        if name in _STRING_COLUMNS:
+            columns[name] = pa.array(values, type=pa.string())
+        elif all(v is None for v in values):
+            columns[name] = pa.array(values, type=pa.float64())
+        else:
+            columns[name] = pa.array(values)
+    return pa.table(columns)
+
+
+# ----------------------------------------------------------------------------- the store
+def _now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def _atomic_write_table(path: Path, table: Any) -> None:
+    import pyarrow.parquet as pq
+
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "wb") as fh:
+        pq.write_table(table, fh)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def chunk_name(chunk: int) -> str:
+    return f"chunk-{chunk:06d}.parquet"
+
+
+def write_chunk(out: Path, result: ChunkResult) -> None:
+    """Commit one chunk: trajectories first, the runs file last (its presence marks the
+    chunk done); each through a temporary file and ``os.replace``."""
+    if result.trajectories is not None:
+        (out / TRAJ_DIR).mkdir(exist_ok=True)
+        _atomic_write_table(out / TRAJ_DIR / chunk_name(result.chunk), result.trajectories)
+    _atomic_write_table(out / RUNS_DIR / chunk_name(result.chunk), result.table)
+
+
+def read_manifest(out: str | Path) -> dict[str, Any]:
+    path = Path(out) / MANIFEST
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"`{out}`: not a campaign directory (no {MANIFEST}; run `wmr-ftc campaign run` first)") \
+            from None
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"`{path}`: unreadable manifest ({exc})") from None
+
+
+def _write_manifest(out: Path, manifest: dict[str, Any]) -> None:
+    _atomic_write_bytes(out / MANIFEST, json.dumps(manifest, indent=2, allow_nan=True).encode())
+
+
+def stored_spec(out: str | Path) -> CampaignSpec:
+    """The spec a store was written with (from its manifest)."""
+    return spec_from_dict(read_manifest(out)["spec"])
+
+
+def done_chunks(out: str | Path, spec: CampaignSpec) -> set[int]:
+    """Chunks completely in the store (a file with the expected number of rows)."""
+    import pyarrow.parquet as pq
+
+    runs_dir = Path(out) / RUNS_DIR
+    done = set()
+    if not runs_dir.is_dir():
+        return done
+    for path in runs_dir.iterdir():
+        match = CHUNK_RE.match(path.name)
+        if not match:
+            continue
+        chunk = int(match.group(1))
+        if chunk >= spec.n_chunks:
+            continue
+        try:
+            rows = pq.read_metadata(path).num_rows
+        except Exception:  # noqa: BLE001 - an unreadable file is re-run
+            continue
+        if rows == len(spec.chunk_runs(chunk)) * len(spec.controllers):
+            done.add(chunk)
+    return done
+
+
+def _spec_differences(old: Mapping[str, Any], new: Mapping[str, Any], prefix: str = "") -> list[str]:
+    diffs = []
+    for key in sorted(set(old) | set(new)):
+        if key == "base_source":
+            continue
+        a, b = old.get(key, "<absent>"), new.get(key, "<absent>")
+        if isinstance(a, dict) and isinstance(b, dict):
+            diffs += _spec_differences(a, b, f"{prefix}{key}.")
+        elif json.dumps(a, sort_keys=True, allow_nan=True) != json.dumps(b, sort_keys=True, allow_nan=True):
+            diffs.append(f"`{prefix}{key}`: stored {a!r}, given {b!r}")
+    return diffs
+
+
+def prepare_store(out: str | Path, spec: CampaignSpec, spec_text: str | None = None) -> dict[str, Any]:
+    """Create ``out`` for ``spec`` or check that it already holds ``spec``; returns the manifest."""
+    from .results import package_version
+
+    out = Path(out)
+    if (out / MANIFEST).exists():
+        manifest = read_manifest(out)
+        if manifest.get("spec_hash") != spec.hash:
+            diffs = _spec_differences(manifest.get("spec", {}), spec.to_dict())
+            detail = "; ".join(diffs[:5]) + (f"; and {len(diffs) - 5} more" if len(diffs) > 5 else "")
+            raise ConfigError(f"`--out {out}`: holds a different campaign (spec hash {manifest.get('spec_hash', '?')[:12]}"
+                              f", given {spec.hash[:12]}): {detail or 'the specs differ'}. Use a new directory, "
+                              "or the same spec to resume")
+        for stale in (out / RUNS_DIR).glob(".*.tmp-*"):
+            stale.unlink(missing_ok=True)
+        for stale in (out / TRAJ_DIR).glob(".*.tmp-*") if (out / TRAJ_DIR).is_dir() else ():
+            stale.unlink(missing_ok=True)
+        return manifest
+    if out.exists() and any(out.iterdir()):
+        raise ConfigError(f"`--out {out}`: exists, is not empty and holds no campaign ({MANIFEST}); "
+                          "choose a new or empty directory")
+    (out / RUNS_DIR).mkdir(parents=True, exist_ok=True)
+    if spec_text is None:
+        import tomli_w
+
+        spec_text = tomli_w.dumps(_spec_document(spec))
+    _atomic_write_bytes(out / SPEC_COPY, spec_text.encode())
+    manifest = {
+        "campaign": spec.name, "package_version": package_version(), "spec_hash": spec.hash,
+        "seed": spec.seed, "runs": spec.runs, "controllers": list(spec.controller_names),
+        "chunk_size": spec.chunk_size, "n_chunks": spec.n_chunks, "engine": spec.engine,
+        "start_time": _now(), "end_time": None, "complete": False, "sessions": [], "spec": spec.to_dict(),
+    }
+    _write_manifest(out, manifest)
+    return manifest
+
+
+def _spec_document(spec: CampaignSpec) -> dict[str, Any]:
+    camp = {"name": spec.name, "base": spec.base_source if spec.base_source != "<inline>" else "paper",
+            "controllers": [c.to_dict() for c in spec.controllers], "runs": spec.runs, "seed": spec.seed,
+            "chunk_size": spec.chunk_size, "engine": spec.engine, "trajectory_dt": spec.trajectory_dt}
+    return {"campaign": camp, "overrides": dict(spec.overrides), "sample": {k: d.to_dict() for k, d in spec.samples}}
+
+
+def read_store(out: str | Path, *, columns: Sequence[str] | None = None) -> Any:
+    """All stored rows as one pyarrow Table sorted by (run, controller); each (run,
+    controller) once (a chunk file is the unit: duplicates cannot arise, and are checked)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    runs_dir = Path(out) / RUNS_DIR
+    files = sorted(p for p in runs_dir.iterdir() if CHUNK_RE.match(p.name)) if runs_dir.is_dir() else []
+    if not files:
+        raise ConfigError(f"`{out}`: no stored runs in {runs_dir}")
+    tables = [pq.read_table(p, columns=list(columns) if columns else None) for p in files]
+    table = pa.concat_tables(tables, promote_options="permissive")
+    order = sorted(range(table.num_rows), key=lambda i: (table["run"][i].as_py(), table["controller"][i].as_py()))
+    table = table.take(pa.array(order, type=pa.int64()))
+    keys = list(zip(table["run"].to_pylist(), table["controller"].to_pylist()))
+    if len(set(keys)) != len(keys):
+        raise ConfigError(f"`{out}`: the store holds some (run, controller) twice")
+    return table
+
+
+# ----------------------------------------------------------------------------- execution (client side)
+@dataclass
+class CampaignSummary:
+    """What one ``run_campaign`` call did; ``new_runs`` were simulated in ``wall_s``."""
+
+    out: Path
+    runs: int
+    rows: int
+    chunks_run: int
+    chunks_skipped: int
+    chunks_failed: list[int]
+    wall_s: float
+    status_counts: dict[str, dict[str, int]]
+    new_runs: int = 0
+
+    @property
+    def runs_per_s(self) -> float:
+        return self.new_runs / self.wall_s if self.wall_s > 0 else float("nan")
+
+    @property
+    def complete(self) -> bool:
+        return not self.chunks_failed
+
+    def text(self) -> str:
+        lines = [f"campaign {self.out}: {self.runs} runs x {len(self.status_counts)} controllers, "
+                 f"{self.chunks_run} chunks run, {self.chunks_skipped} already stored"
+                 + (f", {len(self.chunks_failed)} FAILED ({self.chunks_failed[:10]})" if self.chunks_failed else "")]
+        lines.append(f"  {self.wall_s:.1f} s" + (f", {self.new_runs / self.wall_s:.1f} runs/s"
+                                                  if self.wall_s > 0 and self.new_runs else ""))
+        for ctrl, counts in self.status_counts.items():
+            total = sum(counts.values())
+            text = ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
+            lines.append(f"  {ctrl}: {counts.get('success', 0)}/{total} held ({text})")
+        return "\n".join(lines)
+
+
+def _status_counts(out: Path) -> dict[str, dict[str, int]]:
+    table = read_store(out, columns=["run", "controller", "status"])
+    counts: dict[str, dict[str, int]] = {}
+    for ctrl, status in zip(table["controller"].to_pylist(), table["status"].to_pylist()):
+        counts.setdefault(ctrl, {})
+        counts[ctrl][status] = counts[ctrl].get(status, 0) + 1
+    return counts
+
+
+def _make_progress(total: int, done: int):
+    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, ProgressColumn, TextColumn,
+                               TimeElapsedColumn, TimeRemainingColumn)
+    from rich.text import Text
+
+    class RateColumn(ProgressColumn):
+        def render(self, task):  # type: ignore[override]
+            speed = task.finished_speed or task.speed
+            return Text("— runs/s" if speed is None else f"{speed:.1f} runs/s")
+
+    progress = Progress(TextColumn("[bold]campaign"), BarColumn(), MofNCompleteColumn(), TextColumn("runs"),
+                        RateColumn(), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
+    task = progress.add_task("runs", total=total, completed=done)
+    return progress, task
+
+
+def run_campaign(spec: CampaignSpec, out: str | Path, *, workers: int | None = None, scheduler: str | None = None,
+                 client: Any = None, processes: bool = True, progress: bool = True, spec_text: str | None = None,
+                 on_chunk: Callable[[int], None] | None = None, retries: int = TASK_RETRIES) -> CampaignSummary:
+    """Run (or resume) ``spec`` into the store ``out`` on Dask.
+
+    Parameters
+    ----------
+    workers : worker processes of the LocalCluster started here (default: one per CPU).
+    scheduler : address of an existing Dask scheduler (``tcp://host:8786``) instead.
+    client : an existing ``distributed.Client`` (tests); wins over ``workers``/``scheduler``.
+    processes : LocalCluster workers as processes (default) or threads.
+    on_chunk : called with each chunk index after it is committed to the store.
+    retries : Dask retries of a chunk whose worker died or that raised.
+    """
+    out = Path(out)
+    if workers is not None and scheduler is not None:
+        raise ConfigError("`--workers` and `--scheduler`: give one of them (--workers starts a local cluster)")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise ConfigError(f"`--workers`: expected an integer >= 1, got {workers!r}")
+    manifest = prepare_store(out, spec, spec_text)
+    done = done_chunks(out, spec)
+    pending = [c for c in range(spec.n_chunks) if c not in done]
+    runs_done = sum(len(spec.chunk_runs(c)) for c in done)
+    started = time.perf_counter()
+    session = {"start_time": _now(), "end_time": None, "chunks_skipped": len(done), "chunks_run": 0,
+               "workers": workers, "scheduler": scheduler}
+    manifest.setdefault("sessions", []).append(session)
+    _write_manifest(out, manifest)
+    failed: list[int] = []
+    new_runs = 0
+    if pending:
+        own_cluster = None
+        if client is None:
+            from distributed import Client, LocalCluster
+
+            if scheduler is not None:
+                client = Client(scheduler)
+            else:
+                import logging
+
+                own_cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                                           processes=processes, dashboard_address=None,
+                                           silence_logs=logging.ERROR)
+                client = Client(own_cluster)
+            own_client = client
+        else:
+            own_client = None
+        bar = _make_progress(spec.runs, runs_done) if progress else None
+        try:
+            from distributed import as_completed
+
+            futures = client.map(run_chunk, [spec] * len(pending), pending, retries=retries, pure=False,
+                                 key=[f"wmr-ftc-{spec.hash[:12]}-chunk-{c}-{time.time_ns()}" for c in pending])
+            index = {f.key: c for f, c in zip(futures, pending)}
+            if bar:
+                bar[0].start()
+            for future in as_completed(futures):
+                chunk = index[future.key]
+                if future.status != "finished":
+                    failed.append(chunk)
+                    continue
+                result = future.result()
+                write_chunk(out, result)
+                future.release()
+                new_runs += len(spec.chunk_runs(chunk))
+                session["chunks_run"] += 1
+                if bar:
+                    bar[0].update(bar[1], advance=len(spec.chunk_runs(chunk)))
+                if on_chunk is not None:
+                    on_chunk(chunk)
+        finally:
+            if bar:
+                bar[0].stop()
+            if own_client is not None:
+                own_client.close()
+            if own_cluster is not None:
+                own_cluster.close()
+    wall = time.perf_counter() - started
+    session["end_time"] = _now()
+    session["wall_s"] = wall
+    complete = len(done_chunks(out, spec)) == spec.n_chunks
+    manifest["complete"] = complete
+    if complete:
+        manifest["end_time"] = session["end_time"]
+    _write_manifest(out, manifest)
+    summary = CampaignSummary(out=out, runs=spec.runs, rows=spec.runs * len(spec.controllers),
+                              chunks_run=session["chunks_run"], chunks_skipped=len(done), chunks_failed=sorted(failed),
+                              wall_s=wall, status_counts=_status_counts(out), new_runs=new_runs)
+    return summary
+
+
+# ----------------------------------------------------------------------------- replay
+REPLAY_RTOL = 1e-3
+REPLAY_ATOL = 1e-6
+# metrics of the engine, not of the run
+_REPLAY_SKIP = {"wall_time_s", "nfev", "engine", "message", "chunk"}
+
+
+@dataclass
+class ReplayReport:
+    run: int
+    controller: str
+    scenario: Any
+    result: Any
+    stored: dict[str, Any]
+    replayed: dict[str, Any]
+    mismatches: list[tuple[str, Any, Any]]
+    compared: int
+
+    @property
+    def matches(self) -> bool:
+        return not self.mismatches
+
+
+def replay(out: str | Path, run: int, controller: str, *, engine: str = "reference",
+           rtol: float = REPLAY_RTOL, atol: float = REPLAY_ATOL) -> ReplayReport:
+    """Re-simulate one stored run as a single scenario and compare its metrics with the store's."""
+    import pyarrow.compute as pc
+    import pyarrow.parquet as pq
+
+    from .scenarios import scenario_from_dict
+    from .simulate import simulate
+
+    spec = stored_spec(out)
+    if controller not in spec.controller_names:
+        raise ConfigError(f"`--controller`: expected one of {', '.join(spec.controller_names)}, got {controller!r}")
+    if isinstance(run, bool) or not isinstance(run, int) or not 0 <= run < spec.runs:
+        raise ConfigError(f"`--run`: expected a run index in [0, {spec.runs - 1}], got {run!r}")
+    chunk = run // spec.chunk_size
+    path = Path(out) / RUNS_DIR / chunk_name(chunk)
+    if not path.exists():
+        raise ConfigError(f"`--run {run}`: its chunk ({path.name}) is not in the store yet; resume the campaign")
+    table = pq.read_table(path)
+    table = table.filter(pc.and_(pc.equal(table["run"], run), pc.equal(table["controller"], controller)))
+    stored = {k: v[0] for k, v in table.to_pydict().items()}
+    values = sample_run(spec, run)
+    replayed: dict[str, Any] = {"run": run, "controller": controller, "law": stored["law"], "chunk": chunk,
+                                "grid_point": stored["grid_point"]}
+    replayed.update({f"sample.{k}": v for k, v in values.items()})
+    data = run_scenario_data(spec, values, controller)
+    data["name"] = f"{spec.name}-run{run}-{controller}"
+    scenario = result = None
+    try:
+        scenario = scenario_from_dict(data)
+    except InfeasibleInitialState as exc:
+        replayed.update(status=STATUS_INFEASIBLE, message=str(exc))
+    except ConfigError as exc:
+        replayed.update(status=STATUS_INVALID, message=str(exc))
+    if scenario is not None:
+        result = simulate(scenario, engine=engine)
+        replayed.update(result_row(result))
+    else:
+        _envelope_fields(replayed)
+    mismatches = []
+    compared = 0
+    for key, old in stored.items():
+        if key in _REPLAY_SKIP:
+            continue
+        new = replayed.get(key)
+        compared += 1
+        if not _close(old, new, key, rtol, atol):
+            mismatches.append((key, old, new))
+    return ReplayReport(run, controller, scenario, result, stored, replayed, mismatches, compared)
+
+
+def _close(old: Any, new: Any, key: str, rtol: float, atol: float) -> bool:
+    if isinstance(old, float) and isinstance(new, (int, float)) and not isinstance(new, bool):
+        if math.isnan(old) and math.isnan(new):
+            return True
+        if key.endswith("violation_time"):
+            return abs(old - new) <= max(1e-3, rtol * abs(old))
+        return math.isclose(old, new, rel_tol=rtol, abs_tol=atol)
+    if old is None and isinstance(new, float) and math.isnan(new):
+        return True
+    return old == new
