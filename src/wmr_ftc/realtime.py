@@ -1,0 +1,405 @@
+"""A real-time controller object: the paper's law, one sample at a time, on a robot.
+
+``RealTimeController(scenario).step(t, pose, wheel_speeds) -> (u_right, u_left)`` evaluates
+the same :func:`wmr_ftc.laws.control_law` as the engines (through
+:func:`wmr_ftc.laws.clamped_control_law`), inside ONE numba-compiled kernel that reads and
+writes preallocated arrays only: ``step`` allocates no array; the only objects created
+per call are the returned tuple of two Python floats.
+
+What it returns, and what a robot sends
+---------------------------------------
+``step`` returns the **designed input u** of eqs (23)/(24) (N·m, right wheel first), after
+the safety policy below. On a robot the actuator faults P(t) of eq (2) are unknown (that
+is the point of the paper's controller), so u *is* the command: send it to the motor
+drivers as the effort/torque set-point of each wheel; the faulty actuators then deliver
+tau = P(t) u themselves. (In simulation the plant applies P(t); see
+:mod:`wmr_ftc.sampled`.)
+
+Safety policy (:class:`SafetyPolicy`)
+-------------------------------------
+The barrier functions are logarithms that are undefined on and past an envelope. A real
+measurement is noisy, so ``step`` never evaluates them there and never raises nor returns
+NaN/inf for any measurement value:
+
+* **non-finite measurement** (NaN or ±inf in t, x, y, theta, v1 or v2; or a pose/speed
+  argument that is not 3/2 numbers): ``on_nonfinite="last_good"`` (default) replaces each
+  bad component by its last finite value (at reset: the scenario's initial state, or the
+  pose given to :meth:`RealTimeController.reset`); ``"hold"`` returns the previous output
+  unchanged. Flag :data:`FLAG_NONFINITE` (:data:`FLAG_MALFORMED` for a malformed argument).
+* **out-of-envelope measurement** (a normalised error |z_i| / k_i > 1 - epsilon):
+  ``on_envelope="clamp"`` (default) projects the measurement onto the shrunk envelope
+  (:func:`wmr_ftc.laws.clamped_control_law`: e, z2, z3, z4 clamped at (1 - epsilon) k_i)
+  and evaluates the law there; ``"hold"`` returns the previous output. Flags
+  :data:`FLAG_CLAMP_E`, :data:`FLAG_CLAMP_Z2`, :data:`FLAG_CLAMP_Z3`, :data:`FLAG_CLAMP_Z4`.
+  Near an envelope the law's gains grow like 1/epsilon: pair a small epsilon with
+  ``u_max``.
+* **torque limit**: each |u_i| is clipped at ``u_max`` (N·m, default inf); flag
+  :data:`FLAG_LIMITED`.
+* a computed output that is still not finite (it cannot happen with finite inputs, but the
+  guard is there) is replaced by the previous output; flag :data:`FLAG_BAD_OUTPUT`.
+
+Every event is counted; :attr:`RealTimeController.diagnostics` returns the last signals,
+the raw margins of the measurement, this step's flags and the counters.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import numpy as np
+
+from . import laws
+from ._jit import jit
+from ._validate import finite, in_range
+from .controllers import Controller
+from .errors import ConfigError, field_error
+from .scenario import Scenario
+
+DEFAULT_EPSILON = 0.01
+
+ON_ENVELOPE = {"clamp": 0, "hold": 1}
+ON_NONFINITE = {"last_good": 0, "hold": 1}
+
+# flags of one step (bit mask); the first four are laws.CLAMP_*
+FLAG_CLAMP_E = laws.CLAMP_E
+FLAG_CLAMP_Z2 = laws.CLAMP_Z2
+FLAG_CLAMP_Z3 = laws.CLAMP_Z3
+FLAG_CLAMP_Z4 = laws.CLAMP_Z4
+FLAG_NONFINITE = 16
+FLAG_LIMITED = 32
+FLAG_HELD = 64
+FLAG_BAD_OUTPUT = 128
+FLAG_MALFORMED = 256
+FLAG_NAMES = {FLAG_CLAMP_E: "clamp_e", FLAG_CLAMP_Z2: "clamp_z2", FLAG_CLAMP_Z3: "clamp_z3",
+              FLAG_CLAMP_Z4: "clamp_z4", FLAG_NONFINITE: "nonfinite", FLAG_LIMITED: "limited",
+              FLAG_HELD: "held", FLAG_BAD_OUTPUT: "bad_output", FLAG_MALFORMED: "malformed"}
+_CLAMP_ANY = FLAG_CLAMP_E | FLAG_CLAMP_Z2 | FLAG_CLAMP_Z3 | FLAG_CLAMP_Z4
+
+# ---- configuration vector (float64): epsilon, policies, torque limit
+CFG_EPS, CFG_ON_ENVELOPE, CFG_ON_NONFINITE, CFG_U_MAX, CFG_T0 = range(5)
+CFG_SIZE = 5
+
+# ---- memory vector: the last good measurement, the last output, then the diagnostics
+M_T, M_X, M_Y, M_THETA, M_V1, M_V2, M_OUT1, M_OUT2 = range(8)
+DIAG0 = 8
+DIAG_NAMES = (
+    "t", "x", "y", "theta", "v1", "v2",                  # the measurement used (after replacement)
+    "e", "k", "phi1", "z2", "s2", "k2", "phi2", "alpha1", "alpha2",
+    "z3", "z4", "k3", "k4", "phi3", "phi4", "rho3", "rho4",
+    "u1_law", "u2_law",                                   # the law at the (projected) measurement
+    "u1", "u2",                                           # the output (after hold / limit)
+    "margin_e", "margin_z2", "margin_z3", "margin_z4",   # 1 - |z_i|/k_i of the raw measurement
+    "flags", "steps", "n_clamped", "n_nonfinite", "n_limited", "n_held", "n_bad_output", "n_malformed",
+)
+_D = {name: DIAG0 + i for i, name in enumerate(DIAG_NAMES)}
+MEM_SIZE = DIAG0 + len(DIAG_NAMES)
+# diagnostics offsets as plain ints for the compiled kernel
+_DT, _DX = _D["t"], _D["x"]
+_DS0 = _D["e"]
+_DU1L, _DU2L, _DU1, _DU2 = _D["u1_law"], _D["u2_law"], _D["u1"], _D["u2"]
+_DME = _D["margin_e"]
+_DFLAGS, _DSTEPS = _D["flags"], _D["steps"]
+_DNCL, _DNNF, _DNLIM, _DNHELD, _DNBAD, _DNMAL = (_D["n_clamped"], _D["n_nonfinite"], _D["n_limited"],
+                                                 _D["n_held"], _D["n_bad_output"], _D["n_malformed"])
+
+
+@dataclass(frozen=True)
+class SafetyPolicy:
+    """What :meth:`RealTimeController.step` does with a measurement it cannot use as is.
+
+    epsilon : float in (0, 1) — normalised errors are clamped at 1 - epsilon (default 0.01).
+    on_envelope : ``"clamp"`` (project onto the shrunk envelope, default) or ``"hold"``
+        (repeat the previous output).
+    on_nonfinite : ``"last_good"`` (replace each NaN/inf component by its last finite value,
+        default) or ``"hold"`` (repeat the previous output).
+    u_max : float > 0 — clip each output |u_i| at u_max, N·m (default inf: no limit).
+    """
+
+    epsilon: float = DEFAULT_EPSILON
+    on_envelope: str = "clamp"
+    on_nonfinite: str = "last_good"
+    u_max: float = math.inf
+
+    def __post_init__(self) -> None:
+        eps = in_range("policy.epsilon", self.epsilon, 0.0, 1.0, low_open=True)
+        if eps >= 1.0:
+            raise field_error("policy.epsilon", "a number in (0, 1)", self.epsilon)
+        if self.on_envelope not in ON_ENVELOPE:
+            raise field_error("policy.on_envelope", f"one of {sorted(ON_ENVELOPE)}", self.on_envelope)
+        if self.on_nonfinite not in ON_NONFINITE:
+            raise field_error("policy.on_nonfinite", f"one of {sorted(ON_NONFINITE)}", self.on_nonfinite)
+        if isinstance(self.u_max, bool) or not isinstance(self.u_max, (int, float)) or math.isnan(self.u_max) \
+                or self.u_max <= 0:
+            raise field_error("policy.u_max", "a number > 0 (inf for no limit)", self.u_max)
+
+    def encode(self, t0: float = 0.0) -> np.ndarray:
+        return np.array([self.epsilon, ON_ENVELOPE[self.on_envelope], ON_NONFINITE[self.on_nonfinite],
+                         self.u_max, t0], dtype=float)
+
+
+# ------------------------------------------------------------------ the compiled kernel
+@jit
+def rt_reset(mem: np.ndarray, x: float, y: float, theta: float, v1: float, v2: float) -> None:
+    """Clear the memory vector and set the last good measurement (no output yet: u = 0)."""
+    for i in range(mem.shape[0]):
+        mem[i] = 0.0
+    mem[M_X] = x
+    mem[M_Y] = y
+    mem[M_THETA] = theta
+    mem[M_V1] = v1
+    mem[M_V2] = v2
+
+
+@jit
+def rt_step(params: np.ndarray, cfg: np.ndarray, mem: np.ndarray, t: float, x: float, y: float,
+            theta: float, v1: float, v2: float, extra_flags: int) -> tuple[float, float]:
+    """One controller sample: safety policy, clamped law, limit; writes ``mem`` only.
+
+    ``t`` is the time of the measurement in the caller's clock; the law is evaluated at
+    ``t - cfg[CFG_T0]``. Returns the output (u1, u2), N·m. Allocates nothing.
+    """
+    flags = extra_flags
+    held_nf = False
+    # 1. non-finite measurement components
+    bad = not (math.isfinite(t) and math.isfinite(x) and math.isfinite(y) and math.isfinite(theta)
+               and math.isfinite(v1) and math.isfinite(v2))
+    if bad or extra_flags != 0:
+        flags |= FLAG_NONFINITE
+        if cfg[CFG_ON_NONFINITE] == 1.0:
+            held_nf = True
+        if not math.isfinite(t):
+            t = mem[M_T] + cfg[CFG_T0]
+        if not math.isfinite(x):
+            x = mem[M_X]
+        if not math.isfinite(y):
+            y = mem[M_Y]
+        if not math.isfinite(theta):
+            theta = mem[M_THETA]
+        if not math.isfinite(v1):
+            v1 = mem[M_V1]
+        if not math.isfinite(v2):
+            v2 = mem[M_V2]
+    tl = t - cfg[CFG_T0]
+    mem[M_T] = tl
+    mem[M_X] = x
+    mem[M_Y] = y
+    mem[M_THETA] = theta
+    mem[M_V1] = v1
+    mem[M_V2] = v2
+    mem[_DT] = tl
+    mem[_DX] = x
+    mem[_DX + 1] = y
+    mem[_DX + 2] = theta
+    mem[_DX + 3] = v1
+    mem[_DX + 4] = v2
+    # 2. the law at the measurement projected into the shrunk envelopes
+    s, mask, m_e, m_z2, m_z3, m_z4 = laws.clamped_control_law(params, tl, x, y, theta, v1, v2, cfg[CFG_EPS])
+    flags |= mask
+    for j in range(4, 21):  # e ... rho4: DIAG_NAMES follows control_law's order
+        mem[_DS0 + j - 4] = s[j]
+    mem[_DU1L] = s[21]
+    mem[_DU2L] = s[22]
+    mem[_DME] = m_e
+    mem[_DME + 1] = m_z2
+    mem[_DME + 2] = m_z3
+    mem[_DME + 3] = m_z4
+    u1 = s[21]
+    u2 = s[22]
+    # 3. hold policies
+    if held_nf or (mask != 0 and cfg[CFG_ON_ENVELOPE] == 1.0):
+        u1 = mem[M_OUT1]
+        u2 = mem[M_OUT2]
+        flags |= FLAG_HELD
+    # 4. torque limit
+    u_max = cfg[CFG_U_MAX]
+    if u1 > u_max:
+        u1 = u_max
+        flags |= FLAG_LIMITED
+    elif u1 < -u_max:
+        u1 = -u_max
+        flags |= FLAG_LIMITED
+    if u2 > u_max:
+        u2 = u_max
+        flags |= FLAG_LIMITED
+    elif u2 < -u_max:
+        u2 = -u_max
+        flags |= FLAG_LIMITED
+    # 5. last guard: never a non-finite output
+    if not (math.isfinite(u1) and math.isfinite(u2)):
+        u1 = mem[M_OUT1]
+        u2 = mem[M_OUT2]
+        flags |= FLAG_BAD_OUTPUT
+    mem[M_OUT1] = u1
+    mem[M_OUT2] = u2
+    mem[_DU1] = u1
+    mem[_DU2] = u2
+    mem[_DFLAGS] = flags
+    mem[_DSTEPS] += 1.0
+    if flags & _CLAMP_ANY:
+        mem[_DNCL] += 1.0
+    if flags & FLAG_NONFINITE:
+        mem[_DNNF] += 1.0
+    if flags & FLAG_LIMITED:
+        mem[_DNLIM] += 1.0
+    if flags & FLAG_HELD:
+        mem[_DNHELD] += 1.0
+    if flags & FLAG_BAD_OUTPUT:
+        mem[_DNBAD] += 1.0
+    if flags & FLAG_MALFORMED:
+        mem[_DNMAL] += 1.0
+    return u1, u2
+
+
+@jit
+def rt_step_buffer(buf: np.ndarray, t: float, x: float, y: float, theta: float, v1: float,
+                   v2: float) -> tuple[float, float]:
+    """:func:`rt_step` on one buffer ``[params | cfg | mem]`` (one array to dispatch on)."""
+    n = laws.N_PARAMS
+    return rt_step(buf[:n], buf[n:n + CFG_SIZE], buf[n + CFG_SIZE:], t, x, y, theta, v1, v2, 0)
+
+
+@jit
+def rt_step_malformed(buf: np.ndarray) -> tuple[float, float]:
+    """:func:`rt_step` for a measurement that is not 3 + 2 numbers: all of it replaced."""
+    n = laws.N_PARAMS
+    nan = math.nan
+    return rt_step(buf[:n], buf[n:n + CFG_SIZE], buf[n + CFG_SIZE:], nan, nan, nan, nan, nan, nan,
+                   FLAG_MALFORMED)
+
+
+_STEP_SIGNATURE = "UniTuple(float64, 2)(float64[::1], float64, float64, float64, float64, float64, float64)"
+_typed_step = None
+
+
+def typed_step_kernel():
+    """:func:`rt_step_buffer` compiled for one fixed signature (built on first use, cached on
+    disk): any real number (int, numpy float32, bool) is converted to float64 by the
+    dispatcher instead of triggering a new compilation inside a control loop."""
+    global _typed_step
+    if _typed_step is None:
+        import numba
+
+        _typed_step = numba.njit(_STEP_SIGNATURE, cache=True, error_model="numpy", nogil=True)(
+            rt_step_buffer.py_func)
+    return _typed_step
+
+
+def _as_scenario(config: Any) -> Scenario:
+    if isinstance(config, Scenario):
+        return config
+    if isinstance(config, (Controller, str)):
+        from .scenarios import paper_scenario
+
+        return paper_scenario(config)
+    raise ConfigError(f"`scenario_or_controller_config`: expected a wmr_ftc.Scenario, a Controller or a law "
+                      f"name, got {type(config).__name__}")
+
+
+class RealTimeController:
+    """The controller (8)–(24) as a sampled, stateful object for a robot's control loop.
+
+    Parameters
+    ----------
+    scenario_or_controller_config : Scenario, Controller or law name
+        A :class:`~wmr_ftc.scenario.Scenario` supplies the reference, the envelopes, the
+        gains, the robot geometry (r, b) and the driving direction; a
+        :class:`~wmr_ftc.controllers.Controller` or a law name (``"mixed_gain"``…) uses the
+        paper's Section 5 scenario with that controller. The scenario's faults and
+        disturbance are the plant's, unknown to the controller, and are not used.
+    policy : SafetyPolicy
+        What to do with unusable measurements (see the module documentation).
+
+    Examples
+    --------
+    >>> ctrl = RealTimeController(paper_scenario())
+    >>> ctrl.reset(0.0)
+    >>> u_right, u_left = ctrl.step(0.0, (4.1355, 3.9355, 0.7584), (0.0, 0.0))
+    """
+
+    def __init__(self, scenario_or_controller_config: Any = "mixed_gain", *,
+                 policy: SafetyPolicy | None = None) -> None:
+        policy = SafetyPolicy() if policy is None else policy
+        if not isinstance(policy, SafetyPolicy):
+            raise ConfigError(f"`policy`: expected a wmr_ftc.realtime.SafetyPolicy, got {type(policy).__name__}")
+        self.scenario = _as_scenario(scenario_or_controller_config)
+        self.policy = policy
+        # one preallocated buffer [params | cfg | mem]: a single array for numba to dispatch on
+        n = laws.N_PARAMS
+        self._buf = np.concatenate([self.scenario.encode(), policy.encode(), np.zeros(MEM_SIZE)])
+        self._params = self._buf[:n]
+        self._cfg = self._buf[n:n + CFG_SIZE]
+        self._mem = self._buf[n + CFG_SIZE:]
+        self._kernel = typed_step_kernel()
+        self.reset(0.0)
+
+    def reset(self, t0: float = 0.0, pose: Sequence[float] | None = None,
+              wheel_speeds: Sequence[float] | None = None) -> None:
+        """Start a run: ``t0`` is the caller's clock at the scenario's t = 0 (the law is
+        evaluated at ``t - t0``); ``pose`` (x, y, theta) and ``wheel_speeds`` (v1, v2)
+        seed the last good measurement (default: the scenario's initial state). Clears
+        the diagnostics and the counters; the previous output becomes u = 0."""
+        self._cfg[CFG_T0] = finite("t0", t0)
+        init = self.scenario.initial
+        x, y, theta = (init.x, init.y, init.theta) if pose is None else (float(p) for p in pose)
+        v1, v2 = (init.v1, init.v2) if wheel_speeds is None else (float(w) for w in wheel_speeds)
+        for name, value in (("pose.x", x), ("pose.y", y), ("pose.theta", theta),
+                            ("wheel_speeds.v1", v1), ("wheel_speeds.v2", v2)):
+            finite(name, value)
+        rt_reset(self._mem, x, y, theta, v1, v2)
+
+    def step(self, t: float, pose: Sequence[float], wheel_speeds: Sequence[float]) -> tuple[float, float]:
+        """One control sample.
+
+        Parameters
+        ----------
+        t : float, s — the measurement time (caller's clock, see :meth:`reset`).
+        pose : (x, y, theta) — m, m, rad.
+        wheel_speeds : (v1, v2) — rad/s, right wheel first.
+
+        Returns
+        -------
+        (u_right, u_left) : tuple of float, N·m — the designed input u to send to the
+            actuators as their torque command (never NaN or inf; see the safety policy).
+        """
+        try:
+            x, y, theta = pose
+            v1, v2 = wheel_speeds
+            return self._kernel(self._buf, t, x, y, theta, v1, v2)
+        except (TypeError, ValueError):  # not 3 + 2 numbers: treat as a non-finite measurement
+            return rt_step_malformed(self._buf)
+
+    def step_arrays(self, t: float, x: float, y: float, theta: float, v1: float, v2: float) -> tuple[float, float]:
+        """:meth:`step` with the measurement as six scalars (skips the unpacking)."""
+        return self._kernel(self._buf, t, x, y, theta, v1, v2)
+
+    @property
+    def diagnostics(self) -> dict[str, Any]:
+        """The last step's signals (``e``, ``k``, ``z2``…``z4``, ``phi*``, ``rho*``, ``u*``),
+        the raw measurement margins ``margin_*`` (<= 0: out of the envelope), ``flags`` (a
+        list of names) and the counters. Builds a new dict: read it when needed, not in
+        the hot loop (:attr:`diagnostics_array` is the preallocated vector itself)."""
+        out: dict[str, Any] = {}
+        for name in DIAG_NAMES:
+            value = float(self._mem[_D[name]])
+            if name == "flags":
+                bits = int(value)
+                out["flag_bits"] = bits
+                out["flags"] = [label for bit, label in FLAG_NAMES.items() if bits & bit]
+            elif name == "steps" or name.startswith("n_"):
+                out[name] = int(value)
+            else:
+                out[name] = value
+        return out
+
+    @property
+    def diagnostics_array(self) -> np.ndarray:
+        """The preallocated diagnostics vector (read-only view), entries as :data:`DIAG_NAMES`."""
+        view = self._mem[DIAG0:]
+        view.flags.writeable = False
+        return view
+
+    @property
+    def last_output(self) -> tuple[float, float]:
+        return float(self._mem[M_OUT1]), float(self._mem[M_OUT2])

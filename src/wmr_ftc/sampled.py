@@ -1,0 +1,402 @@
+"""Sampled-data simulation: the controller at a finite rate, on noisy, quantised measurements,
+through saturating, rate-limited actuators, against the continuous plant.
+
+Model (one sample interval [t_k, t_k+1), T = 1 / rate_hz):
+
+1. **measure** at t_k: pose (x, y, theta) + Gaussian noise (std ``noise_x``, ``noise_y``,
+   ``noise_theta``); wheel speeds either exact (``encoder_cpr = 0``) or the encoder
+   estimate (floor(q_k / dq) - floor(q_k-1 / dq)) dq / T of the wheel angle q quantised to
+   dq = 2 pi / ``encoder_cpr`` (the average speed over the last interval; at t_0 the true
+   speed), + Gaussian noise (std ``noise_wheel``). Noise is drawn from
+   ``numpy.random.default_rng(seed)``: a seed gives the same run bit for bit.
+2. **compute** u_k with the real-time controller kernel
+   (:func:`wmr_ftc.realtime.rt_step`, the same code as :class:`~wmr_ftc.realtime.RealTimeController`,
+   with its safety policy: clamp at 1 - ``epsilon``).
+3. **apply** (zero-order hold): the command held on [t_k, t_k+1) is u_k, or u_k-1 with
+   ``delay = true`` (one-sample computation delay; u = 0 on the first interval), clipped at
+   ``u_max`` and slewed by at most ``u_rate_max`` T from the previous held command.
+4. **integrate** the continuous plant (:func:`wmr_ftc.laws.plant_rhs_into`: faults P(t),
+   actuator saturation of the scenario, disturbance, dynamics (1)) over the interval with
+   the command held, by classical RK4 with n = ceil(T / max_step) equal sub-steps (sub-steps
+   are split at the fault breakpoints). Measured: the error falls 16x per halving of
+   max_step (order 4); at the default max_step = 1 ms it is below 1e-9 m on the paper
+   scenario, far below any sampling effect. After every sub-step the four envelope margins
+   of the TRUE state are checked; a crossing ends the run with status
+   ``envelope_violation``, the constraint, and its time located by bisection within the
+   sub-step.
+
+The result is a normal :class:`~wmr_ftc.results.SimulationResult` on the sub-step grid
+(spacing <= max_step): states are the true states and the error signals are those of the
+true state (what the envelopes constrain), while ``u1``, ``u2`` are the commands actually
+held (right-continuous at the samples) and ``tau1``, ``tau2`` the torques delivered from
+them. ``provenance["sampled"]`` records the settings, ``provenance["controller_events"]``
+how often the safety policy acted.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+
+from . import laws
+from ._jit import jit
+from ._validate import non_negative, positive
+from .errors import ConfigError, field_error
+from .realtime import (CFG_SIZE, DIAG_NAMES, MEM_SIZE, DIAG0, SafetyPolicy, rt_reset, rt_step)
+from .results import ENVELOPE_VIOLATION, SUCCESS, SimulationResult, build_result, violation_message
+from .scenario import Scenario
+
+DEFAULT_MAX_STEP = 1e-3
+BISECTION_ITERATIONS = 40
+
+
+@dataclass(frozen=True)
+class SampledData:
+    """Sampled-data settings (TOML section ``[sampled]``, see :func:`load_sampled`).
+
+    rate_hz : control rate, Hz (> 0).
+    delay : one-sample computation delay (u_k applied on [t_k+1, t_k+2)).
+    noise_x, noise_y : pose noise std, m; noise_theta : heading noise std, rad.
+    noise_wheel : wheel-speed noise std, rad/s (both wheels).
+    seed : seed of the noise generator (int >= 0).
+    encoder_cpr : encoder counts per wheel revolution; 0 = exact wheel speeds.
+    u_max : actuator command saturation |u_i| <= u_max, N·m (inf: none).
+    u_rate_max : actuator command rate limit |du_i/dt| <= u_rate_max, N·m/s (inf: none).
+    epsilon : the controller's clamp margin (:class:`~wmr_ftc.realtime.SafetyPolicy`).
+    max_step : RK4 sub-step bound of the plant integration, s.
+    """
+
+    rate_hz: float = 1000.0
+    delay: bool = False
+    noise_x: float = 0.0
+    noise_y: float = 0.0
+    noise_theta: float = 0.0
+    noise_wheel: float = 0.0
+    seed: int = 0
+    encoder_cpr: int = 0
+    u_max: float = math.inf
+    u_rate_max: float = math.inf
+    epsilon: float = 0.01
+    max_step: float = DEFAULT_MAX_STEP
+
+    def __post_init__(self) -> None:
+        positive("sampled.rate_hz", self.rate_hz)
+        if not isinstance(self.delay, bool):
+            raise field_error("sampled.delay", "true or false", self.delay)
+        for name in ("noise_x", "noise_y", "noise_theta", "noise_wheel"):
+            non_negative(f"sampled.{name}", getattr(self, name))
+        for name in ("seed", "encoder_cpr"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise field_error(f"sampled.{name}", "an integer >= 0", value)
+        for name in ("u_max", "u_rate_max"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value) or value <= 0:
+                raise field_error(f"sampled.{name}", "a number > 0 (inf for no limit)", value)
+        if not (isinstance(self.epsilon, (int, float)) and not isinstance(self.epsilon, bool)
+                and 0.0 < self.epsilon < 1.0):
+            raise field_error("sampled.epsilon", "a number in (0, 1)", self.epsilon)
+        positive("sampled.max_step", self.max_step)
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def noisy(self) -> bool:
+        return any(getattr(self, n) > 0 for n in ("noise_x", "noise_y", "noise_theta", "noise_wheel"))
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+_FIELDS = {f.name: f for f in dataclasses.fields(SampledData)}
+
+
+def load_sampled(data: Mapping[str, Any]) -> SampledData:
+    """A :class:`SampledData` from a parsed ``[sampled]`` TOML table (a dict).
+
+    Unknown keys are rejected with a :class:`~wmr_ftc.errors.ConfigError` naming the key;
+    integers are accepted for float fields; ``"inf"`` strings are not (use ``inf``).
+    """
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"`sampled`: expected a table, got {type(data).__name__}")
+    kwargs: dict[str, Any] = {}
+    for key, value in data.items():
+        if key not in _FIELDS:
+            raise ConfigError(f"`sampled.{key}`: unknown key (expected one of {', '.join(_FIELDS)})")
+        if _FIELDS[key].type in ("float",) and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        kwargs[key] = value
+    return SampledData(**kwargs)
+
+
+# ------------------------------------------------------------------ compiled integrator
+@jit
+def _rhs7(params: np.ndarray, t: float, y: np.ndarray, u1: float, u2: float, out: np.ndarray) -> None:
+    laws.plant_rhs_into(params, t, y, u1, u2, out)
+    out[5] = y[3]   # wheel angles (encoders)
+    out[6] = y[4]
+
+
+@jit
+def _rk4(params: np.ndarray, t: float, h: float, y: np.ndarray, u1: float, u2: float,
+         out: np.ndarray, work: np.ndarray) -> None:
+    """One classical RK4 step of the held-input plant from (t, y) to out; work: (5, 7)."""
+    k1 = work[0]
+    k2 = work[1]
+    k3 = work[2]
+    k4 = work[3]
+    tmp = work[4]
+    _rhs7(params, t, y, u1, u2, k1)
+    for i in range(7):
+        tmp[i] = y[i] + 0.5 * h * k1[i]
+    _rhs7(params, t + 0.5 * h, tmp, u1, u2, k2)
+    for i in range(7):
+        tmp[i] = y[i] + 0.5 * h * k2[i]
+    _rhs7(params, t + 0.5 * h, tmp, u1, u2, k3)
+    for i in range(7):
+        tmp[i] = y[i] + h * k3[i]
+    _rhs7(params, t + h, tmp, u1, u2, k4)
+    for i in range(7):
+        out[i] = y[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+
+
+@jit
+def _advance(params: np.ndarray, t: float, h: float, y: np.ndarray, u1: float, u2: float,
+             breakpoints: np.ndarray, out: np.ndarray, mid: np.ndarray, work: np.ndarray) -> None:
+    """RK4 from t to t + h, split at a breakpoint inside (t, t + h) if there is one."""
+    for b in breakpoints:
+        if t < b < t + h and (b - t) > 1e-12 and (t + h - b) > 1e-12:
+            _rk4(params, t, b - t, y, u1, u2, mid, work)
+            _rk4(params, b, t + h - b, mid, u1, u2, out, work)
+            return
+    _rk4(params, t, h, y, u1, u2, out, work)
+
+
+@jit
+def _min_margin(params: np.ndarray, t: float, y: np.ndarray) -> tuple[float, int]:
+    """Smallest envelope margin of the true state and its constraint (NaN counts as -inf)."""
+    m = laws.constraint_margins(params, t, y)
+    worst = math.inf
+    which = 0
+    for i in range(4):
+        mi = m[i]
+        if not (mi == mi):
+            mi = -math.inf
+        if mi < worst:
+            worst = mi
+            which = i
+    return worst, which
+
+
+@jit
+def sampled_loop(params: np.ndarray, cfg: np.ndarray, mem: np.ndarray, y0: np.ndarray, horizon: float,
+                 period: float, n_sub: int, breakpoints: np.ndarray, noise: np.ndarray, dq: float,
+                 delay: bool, u_max: float, du_max: float, t_out: np.ndarray, y_out: np.ndarray,
+                 u_out: np.ndarray) -> tuple[int, int, float, int]:
+    """Run the sampled loop; fill t_out, y_out (n, 7), u_out (n, 2) with the sub-step grid.
+
+    Returns (rows written, violated constraint index or -1, violation time, RHS evaluations).
+    """
+    n_samples = noise.shape[0]
+    y = y0.copy()
+    ynew = np.empty(7)
+    mid = np.empty(7)
+    work = np.empty((5, 7))
+    rt_reset(mem, y0[0], y0[1], y0[2], y0[3], y0[4])
+    held1 = 0.0
+    held2 = 0.0
+    pending1 = 0.0
+    pending2 = 0.0
+    counts_prev1 = 0.0
+    counts_prev2 = 0.0
+    if dq > 0.0:
+        counts_prev1 = math.floor(y0[5] / dq)
+        counts_prev2 = math.floor(y0[6] / dq)
+    row = 0
+    nfev = 0
+    t_out[0] = 0.0
+    for i in range(7):
+        y_out[0, i] = y0[i]
+    for k in range(n_samples):
+        tk = k * period
+        t_next = min((k + 1) * period, horizon)
+        if t_next <= tk:
+            break
+        # 1. measure
+        if dq > 0.0 and k > 0:
+            c1 = math.floor(y[5] / dq)
+            c2 = math.floor(y[6] / dq)
+            w1 = (c1 - counts_prev1) * dq / period
+            w2 = (c2 - counts_prev2) * dq / period
+            counts_prev1 = c1
+            counts_prev2 = c2
+        else:
+            w1 = y[3]
+            w2 = y[4]
+        mx = y[0] + noise[k, 0]
+        my = y[1] + noise[k, 1]
+        mth = y[2] + noise[k, 2]
+        w1 += noise[k, 3]
+        w2 += noise[k, 4]
+        # 2. compute
+        c1u, c2u = rt_step(params, cfg, mem, tk, mx, my, mth, w1, w2, 0)
+        # 3. apply: delay, saturation, rate limit
+        if delay:
+            target1 = pending1
+            target2 = pending2
+            pending1 = c1u
+            pending2 = c2u
+        else:
+            target1 = c1u
+            target2 = c2u
+        target1 = max(-u_max, min(u_max, target1))
+        target2 = max(-u_max, min(u_max, target2))
+        slew = du_max * period  # the actuator command starts at rest (u = 0)
+        target1 = max(held1 - slew, min(held1 + slew, target1))
+        target2 = max(held2 - slew, min(held2 + slew, target2))
+        held1 = target1
+        held2 = target2
+        # 4. integrate the plant with the command held
+        h = (t_next - tk) / n_sub
+        for s in range(n_sub):
+            ts = tk + s * h
+            u_out[row, 0] = held1
+            u_out[row, 1] = held2
+            _advance(params, ts, h, y, held1, held2, breakpoints, ynew, mid, work)
+            nfev += 4
+            te = tk + (s + 1) * h if s + 1 < n_sub else t_next
+            margin, which = _min_margin(params, te, ynew)
+            if not (margin > 0.0):
+                # locate the crossing inside [ts, te] by bisection on the RK4 step length
+                lo = 0.0
+                hi = te - ts
+                for _ in range(40):
+                    md = 0.5 * (lo + hi)
+                    _rk4(params, ts, md, y, held1, held2, mid, work)
+                    m_mid, w_mid = _min_margin(params, ts + md, mid)
+                    if m_mid > 0.0:
+                        lo = md
+                    else:
+                        hi = md
+                        which = w_mid
+                return row + 1, which, ts + hi, nfev
+            row += 1
+            t_out[row] = te
+            for i in range(7):
+                y[i] = ynew[i]
+                y_out[row, i] = ynew[i]
+    u_out[row, 0] = held1
+    u_out[row, 1] = held2
+    return row + 1, -1, math.nan, nfev
+
+
+@jit
+def _delivered(params: np.ndarray, t: np.ndarray, u: np.ndarray, out: np.ndarray) -> None:
+    for i in range(t.shape[0]):
+        tau1, p1 = laws.actuator_torque(params, 0, t[i], u[i, 0])
+        tau2, p2 = laws.actuator_torque(params, 1, t[i], u[i, 1])
+        out[i, 0] = p1
+        out[i, 1] = p2
+        out[i, 2] = tau1
+        out[i, 3] = tau2
+
+
+def _noise(sampled: SampledData, n: int) -> np.ndarray:
+    noise = np.zeros((n, 5))
+    if sampled.noisy:
+        rng = np.random.default_rng(sampled.seed)
+        std = np.array([sampled.noise_x, sampled.noise_y, sampled.noise_theta, sampled.noise_wheel,
+                        sampled.noise_wheel])
+        noise[:] = rng.standard_normal((n, 5)) * std
+    return noise
+
+
+def simulate_sampled(scenario: Scenario, sampled: SampledData, *, max_step: float | None = None,
+                     throw: bool = False) -> SimulationResult:
+    """Simulate ``scenario`` under sampled-data control (see the module documentation).
+
+    Parameters
+    ----------
+    scenario : Scenario — plant, faults, reference, envelopes, controller, horizon.
+    sampled : SampledData — rate, delay, noise, quantisation, actuator limits.
+    max_step : override ``sampled.max_step`` (RK4 sub-step bound, s). The plant is
+        integrated by fixed-step RK4 (not adaptively: there are no rtol/atol), whose
+        error is measured to fall as max_step^4.
+    throw : raise :class:`~wmr_ftc.errors.SimulationError` if the run did not succeed.
+    """
+    if not isinstance(scenario, Scenario):
+        raise ConfigError(f"`scenario`: expected a wmr_ftc.Scenario, got {type(scenario).__name__}")
+    if not isinstance(sampled, SampledData):
+        raise ConfigError(f"`sampled`: expected a wmr_ftc.sampled.SampledData, got {type(sampled).__name__}")
+    if max_step is not None:
+        sampled = dataclasses.replace(sampled, max_step=max_step)
+    period = sampled.period
+    horizon = float(scenario.horizon)
+    n_samples = int(math.ceil(horizon / period - 1e-9))
+    n_sub = max(1, int(math.ceil(period / sampled.max_step - 1e-9)))
+    params = np.array(scenario.encode(), dtype=float)
+    cfg = SafetyPolicy(epsilon=sampled.epsilon).encode()
+    mem = np.zeros(MEM_SIZE)
+    y0 = np.zeros(7)
+    y0[:5] = scenario.initial.as_array()
+    n_rows = n_samples * n_sub + 1
+    t_out = np.empty(n_rows)
+    y_out = np.empty((n_rows, 7))
+    u_out = np.empty((n_rows, 2))
+    dq = 2.0 * math.pi / sampled.encoder_cpr if sampled.encoder_cpr else 0.0
+    started = time.perf_counter()
+    rows, which, t_viol, nfev = sampled_loop(
+        params, cfg, mem, y0, horizon, period, n_sub, np.array(scenario.breakpoints(), dtype=float),
+        _noise(sampled, n_samples), dq, sampled.delay, float(sampled.u_max), float(sampled.u_rate_max),
+        t_out, y_out, u_out)
+    wall = time.perf_counter() - started
+    if which >= 0:
+        status = ENVELOPE_VIOLATION
+        violated: str | None = laws.CONSTRAINT_NAMES[which]
+        violation_time: float | None = float(t_viol)
+        message = violation_message(violated, violation_time) + f" under sampled-data control at {sampled.rate_hz:g} Hz"
+    else:
+        status, violated, violation_time = SUCCESS, None, None
+        message = f"the run completed; every envelope held under sampled-data control at {sampled.rate_hz:g} Hz"
+    diag = {name: float(mem[DIAG0 + i]) for i, name in enumerate(DIAG_NAMES)}
+    events = {key: int(diag[key]) for key in ("steps", "n_clamped", "n_nonfinite", "n_limited", "n_held",
+                                                "n_bad_output")}
+    provenance = {"engine": "sampled", "integrator": "rk4", "max_step": sampled.max_step,
+                  "substeps_per_sample": n_sub, "samples": events["steps"], "nfev": nfev,
+                  "wall_time_s": wall, "breakpoints": list(scenario.breakpoints()),
+                  "sampled": sampled.to_dict(), "controller_events": events}
+    t = t_out[:rows]
+    result = build_result(scenario, t, y_out[:rows, :5], status=status, message=message,
+                          provenance=provenance, violation_time=violation_time, violated_constraint=violated)
+    n = len(result.t)
+    signals = np.array(result.signals)
+    u = np.ascontiguousarray(u_out[:n])
+    delivered = np.empty((n, 4))
+    _delivered(params, result.t, u, delivered)
+    names = laws.SIGNAL_NAMES
+    signals[:, names.index("u1")] = u[:, 0]
+    signals[:, names.index("u2")] = u[:, 1]
+    for j, name in enumerate(("p1", "p2", "tau1", "tau2")):
+        signals[:, names.index(name)] = delivered[:, j]
+    result = dataclasses.replace(result, signals=signals)
+    if throw and not result.success:
+        from .errors import SimulationError
+
+        raise SimulationError(f"{result.status}: {result.message}")
+    return result
+
+
+def min_envelope_margin(result: SimulationResult) -> float:
+    """Smallest normalised margin 1 - |z_i| / k_i over the run and the four envelopes
+    (0 for a run that left an envelope)."""
+    if not result.success or not len(result.t):
+        return 0.0
+    ratios = [np.abs(result[z]) / result[k] for z, k in (("e", "k"), ("z2", "k2"), ("z3", "k3"), ("z4", "k4"))]
+    return float(1.0 - max(float(np.max(r)) for r in ratios))
