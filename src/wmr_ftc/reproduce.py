@@ -133,8 +133,11 @@ def evaluate_claims(summaries: dict[str, dict[str, Any]], horizon: float) -> lis
 def claims_markdown(claims: list[Claim], summaries: dict[str, dict[str, Any]], horizon: float) -> str:
     lines = [f"# The paper's claims, measured (paper scenario, {horizon:g} s)", "",
              "| claim | statement | measured | verdict | rule / reason |", "|---|---|---|---|---|"]
+    def cell(text: str) -> str:
+        return text.replace("|", "\\|")  # a literal bar inside a table cell
+
     for c in claims:
-        lines.append(f"| ({c.key}) | {c.statement} | {c.measured} | **{c.verdict}** | {c.reason} |")
+        lines.append(f"| ({c.key}) | {cell(c.statement)} | {cell(c.measured)} | **{c.verdict}** | {cell(c.reason)} |")
     lines += ["", "| law | status | max e/k | max abs(z2)/k2 | max abs(z3)/k3 | max abs(z4)/k4 | final e (m) | IAE e |",
               "|---|---|---|---|---|---|---|---|"]
     for law, s in summaries.items():
