@@ -66,6 +66,8 @@ MIN_FACTOR = 0.2
 MAX_FACTOR = 10.0
 # a step smaller than this many spacings of floating-point numbers at t has collapsed
 MIN_STEP_ULPS = 10.0
+# fixed steps: a remainder below this fraction of the step is merged into the last step
+FIXED_SNAP = 1e-9
 
 # kernel status codes (mapped to results.STATUSES by run())
 _OK, _COLLAPSE, _BUDGET, _BAD_START, _FIXED_NONFINITE = 0, 1, 2, 3, 4
@@ -232,7 +234,7 @@ def _kernel(params, y0, edges, grid, rtol, atol, fixed_h, max_steps,
                     status = _COLLAPSE
                     break
                 t_new = t + h_abs
-                if t_new > b:
+                if t_new > b or (fixed_h > 0.0 and b - t_new < FIXED_SNAP * fixed_h):
                     t_new = b
                 h = t_new - t
                 h_abs = h
@@ -459,8 +461,11 @@ def integrator_for(rhs: Callable, margins: Callable | None = None) -> Callable:
 
     ``rhs(params, t, y, out)`` and ``margins(params, t, y) -> tuple`` must be numba
     functions; they replace ``laws.closed_loop_rhs_into`` and ``laws.constraint_margins``.
-    The returned kernel is compiled on first use and not cached.
+    The returned kernel is compiled on first use (not cached on disk; kept per process).
     """
+    key = (rhs, margins)
+    if key in _CUSTOM_KERNELS:
+        return _CUSTOM_KERNELS[key]
     fake = types.ModuleType("laws_substitute")
     fake.closed_loop_rhs_into = rhs  # type: ignore[attr-defined]
     fake.constraint_margins = margins or laws.constraint_margins  # type: ignore[attr-defined]
@@ -469,7 +474,12 @@ def integrator_for(rhs: Callable, margins: Callable | None = None) -> Callable:
     scope["laws"] = fake
     fn = types.FunctionType(py.__code__, scope, "_kernel_for_" + getattr(rhs, "__name__", "rhs"),
                             py.__defaults__, py.__closure__)
-    return numba.njit(error_model="numpy", nogil=True)(fn)
+    kernel = numba.njit(error_model="numpy", nogil=True)(fn)
+    _CUSTOM_KERNELS[key] = kernel
+    return kernel
+
+
+_CUSTOM_KERNELS: dict[tuple, Callable] = {}
 
 
 def _outcome(scenario: Scenario, params: np.ndarray, info: np.ndarray, y_last: np.ndarray,
