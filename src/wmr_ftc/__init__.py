@@ -9,6 +9,7 @@ from .envelopes import Envelope, Envelopes
 from .errors import ConfigError, InfeasibleInitialState, SimulationError, UnsupportedByEngine
 from .faults import Bias, Constant, Dropout, Healthy, Ramp, Sinusoid, Step, Stuck, paper_faults
 from .plant import RobotParams
+from .realtime import RealTimeController
 from .references import Circle, FigureEight, Line
 from .results import SimulationResult
 from .scenario import Faults, InitialState, Scenario, Solver
@@ -24,7 +25,7 @@ __all__ = [
     "Envelope", "Envelopes",
     "ConfigError", "InfeasibleInitialState", "SimulationError", "UnsupportedByEngine",
     "Bias", "Constant", "Dropout", "Healthy", "Ramp", "Sinusoid", "Step", "Stuck", "paper_faults",
-    "RobotParams", "Circle", "FigureEight", "Line",
+    "RobotParams", "RealTimeController", "Circle", "FigureEight", "Line",
     "SimulationResult", "Faults", "InitialState", "Scenario", "Solver",
     "load_scenario", "paper_scenario", "scenario_from_toml", "scenario_to_toml", "simulate", "simulate_batch",
 ]

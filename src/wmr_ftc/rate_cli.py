@@ -1,0 +1,244 @@
+"""``wmr-ftc stress rate``: how fast must the control loop be, and how much noise can it take.
+
+For each compared controller (mixed_gain, variable_gain, fixed_gain) on the paper scenario:
+
+* the lowest control rate at which every envelope holds, found by geometric bisection on
+  the rate (:func:`minimum_rate`), without noise and (``--noise``) with the sensor noise of
+  :data:`NOISE` (seeded);
+* the envelope margin min_t,i (1 - |z_i| / k_i) against the rate (a sweep, plotted);
+* with ``--noise``: the control fluctuation (total variation of u per second,
+  :func:`wmr_ftc.metrics.window_metrics`) against the noise level (multiples of
+  :data:`NOISE`) at a fixed rate.
+
+Writes ``rate.md``, ``rate.json``, ``rate_margin.png`` (and ``rate_noise.png``) under ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from .controllers import COMPARED
+from .sampled import SampledData, min_envelope_margin, simulate_sampled
+
+# sensor noise of the "with noise" study (std): pose x, y (m), heading (rad), wheel speeds (rad/s)
+NOISE = {"noise_x": 1e-5, "noise_y": 1e-5, "noise_theta": 1e-4, "noise_wheel": 0.01}
+RATE_LOW, RATE_HIGH = 5.0, 5000.0          # Hz, the bisection bracket
+REL_TOL = 0.02                             # bisection stops when hi / lo < 1 + REL_TOL
+SWEEP_RATES = tuple(float(r) for r in np.round(np.geomspace(20.0, 3000.0, 13), 1))
+NOISE_LEVELS = (0.0, 0.3, 1.0, 3.0, 10.0)  # multiples of NOISE
+NOISE_STUDY_RATE = 1000.0                  # Hz
+
+
+def _settings(rate: float, noise_scale: float, seed: int) -> SampledData:
+    return SampledData(rate_hz=rate, seed=seed, **{k: v * noise_scale for k, v in NOISE.items()})
+
+
+def minimum_rate(holds: Callable[[float], bool], *, low: float = RATE_LOW, high: float = RATE_HIGH,
+                 rel_tol: float = REL_TOL) -> dict[str, Any]:
+    """Geometric bisection for the lowest rate at which ``holds(rate)`` is true.
+
+    Assumes monotonicity (a faster loop never hurts); returns ``{"min_rate_hz": hi,
+    "max_failing_hz": lo, "evaluations": n, "bracket": "ok" | "fails_at_high" |
+    "holds_at_low"}``; ``min_rate_hz`` is None when even ``high`` fails.
+    """
+    n = 0
+    n += 1
+    if not holds(high):
+        return {"min_rate_hz": None, "max_failing_hz": high, "evaluations": n, "bracket": "fails_at_high"}
+    n += 1
+    if holds(low):
+        return {"min_rate_hz": low, "max_failing_hz": None, "evaluations": n, "bracket": "holds_at_low"}
+    lo, hi = low, high
+    while hi / lo > 1.0 + rel_tol:
+        mid = math.sqrt(lo * hi)
+        n += 1
+        if holds(mid):
+            hi = mid
+        else:
+            lo = mid
+    return {"min_rate_hz": hi, "max_failing_hz": lo, "evaluations": n, "bracket": "ok"}
+
+
+def rate_study(*, noise: bool, horizon: float = 60.0, seed: int = 0,
+               progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Run the study (see the module documentation); returns JSON-ready data."""
+    from .metrics import window_metrics
+    from .scenarios import paper_scenario
+
+    say = progress or (lambda _msg: None)
+    cases = [("noise-free", 0.0)] + ([("noisy", 1.0)] if noise else [])
+    out: dict[str, Any] = {"scenario": "paper", "horizon_s": horizon, "seed": seed, "noise": NOISE,
+                           "bracket_hz": [RATE_LOW, RATE_HIGH], "rel_tol": REL_TOL,
+                           "sweep_rates_hz": list(SWEEP_RATES), "controllers": {}}
+    for law in COMPARED:
+        scn = paper_scenario(law, horizon=horizon)
+        entry: dict[str, Any] = {}
+        for label, scale in cases:
+            def holds(rate: float) -> bool:
+                return simulate_sampled(scn, _settings(rate, scale, seed)).success
+
+            found = minimum_rate(holds)
+            sweep = []
+            for rate in SWEEP_RATES:
+                res = simulate_sampled(scn, _settings(rate, scale, seed))
+                sweep.append({"rate_hz": rate, "status": res.status, "margin": min_envelope_margin(res),
+                              "violation_time": res.violation_time, "violated": res.violated_constraint})
+            m = found["min_rate_hz"]
+            found["monotone_in_sweep"] = m is None or all(s["status"] == "success" for s in sweep if s["rate_hz"] >= m)
+            entry[label] = {"bisection": found, "sweep": sweep}
+            say(f"{law} {label}: min rate {m if m is None else round(m, 1)} Hz")
+        if noise:
+            study = []
+            for level in NOISE_LEVELS:
+                res = simulate_sampled(scn, _settings(NOISE_STUDY_RATE, level, seed))
+                t_end = float(res.t[-1]) if len(res.t) else 0.0
+                w = window_metrics(res, 0.0, t_end, closed=True)
+                study.append({"noise_scale": level, "status": res.status, "t_end": t_end,
+                              "violated": res.violated_constraint,
+                              "u_tv_per_s": w["u_tv_per_s"], "u_peak": w["u_peak"],
+                              "margin": min_envelope_margin(res)})
+            entry["noise_study"] = {"rate_hz": NOISE_STUDY_RATE, "levels": study}
+            say(f"{law}: noise study done")
+        out["controllers"][law] = entry
+    return out
+
+
+def _fmt_rate(found: dict[str, Any]) -> str:
+    m = found["min_rate_hz"]
+    if m is None:
+        return f"> {RATE_HIGH:g} (fails at {RATE_HIGH:g})"
+    if found["bracket"] == "holds_at_low":
+        return f"<= {RATE_LOW:g}"
+    text = f"{m:.1f} (fails at {found['max_failing_hz']:.1f})"
+    return text if found.get("monotone_in_sweep", True) else text + " (not monotone in the sweep)"
+
+
+def report_markdown(study: dict[str, Any]) -> str:
+    noisy = any("noisy" in e for e in study["controllers"].values())
+    lines = ["# Minimum control rate (paper scenario, sampled-data control)", "",
+             f"Zero-order hold, no computation delay, horizon {study['horizon_s']:g} s; bisection on the rate "
+             f"in [{RATE_LOW:g}, {RATE_HIGH:g}] Hz to {100 * REL_TOL:g} %. A rate holds when the TRUE state "
+             "keeps every envelope (6), (11), (18) for the whole run.", ""]
+    if noisy:
+        n = study["noise"]
+        lines += [f"Noise (std, seed {study['seed']}): x, y {n['noise_x']:g} m, theta {n['noise_theta']:g} rad, "
+                  f"wheel speeds {n['noise_wheel']:g} rad/s.", ""]
+    header = "| controller | min rate, noise-free (Hz) |" + (" min rate, noisy (Hz) |" if noisy else "")
+    lines += [header, "|---|---|" + ("---|" if noisy else "")]
+    for law, entry in study["controllers"].items():
+        row = f"| {law} | {_fmt_rate(entry['noise-free']['bisection'])} |"
+        if noisy:
+            row += f" {_fmt_rate(entry['noisy']['bisection'])} |"
+        lines.append(row)
+    lines += ["", "## Envelope margin against rate", "",
+              "min over t and the four envelopes of 1 - |z_i|/k_i (0: the run left an envelope).", "",
+              "| rate (Hz) | " + " | ".join(f"{law}{' ' + lab if noisy else ''}" for law in study["controllers"]
+                                           for lab in (("noise-free", "noisy") if noisy else ("",))) + " |",
+              "|---|" + "---|" * (len(study["controllers"]) * (2 if noisy else 1))]
+    for i, rate in enumerate(study["sweep_rates_hz"]):
+        cells = []
+        for entry in study["controllers"].values():
+            for lab in (("noise-free", "noisy") if noisy else ("noise-free",)):
+                s = entry[lab]["sweep"][i]
+                cells.append(f"{s['margin']:.3f}" if s["status"] == "success"
+                             else f"fails {s['violation_time']:.1f} s")
+        lines.append(f"| {rate:g} | " + " | ".join(cells) + " |")
+    if noisy:
+        lines += ["", f"## Control fluctuation against noise level ({NOISE_STUDY_RATE:g} Hz)", "",
+                  "Total variation of u per second (right, left), N·m/s, over the run (up to a violation).", "",
+                  "| controller | noise x | TV u1 | TV u2 | status |", "|---|---|---|---|---|"]
+        for law, entry in study["controllers"].items():
+            for lv in entry["noise_study"]["levels"]:
+                tv = lv["u_tv_per_s"]
+                status = lv["status"] if lv["status"] == "success" else f"{lv['violated']} at {lv['t_end']:.1f} s"
+                lines.append(f"| {law} | {lv['noise_scale']:g} | {tv[0]:.3g} | {tv[1]:.3g} | {status} |")
+    return "\n".join(lines) + "\n"
+
+
+def figures(study: dict[str, Any]) -> dict[str, Any]:
+    """``{"rate_margin": Figure, "rate_noise": Figure (with noise)}`` (matplotlib Figure, no pyplot)."""
+    from matplotlib.figure import Figure
+
+    figs = {}
+    fig = Figure(figsize=(7, 4.5), layout="constrained")
+    ax = fig.add_subplot()
+    for law, entry in study["controllers"].items():
+        for lab, style in (("noise-free", "-o"), ("noisy", "--s")):
+            if lab not in entry:
+                continue
+            rates = [s["rate_hz"] for s in entry[lab]["sweep"]]
+            margins = [s["margin"] for s in entry[lab]["sweep"]]
+            ax.semilogx(rates, margins, style, label=f"{law} ({lab})", markersize=4)
+    ax.set_xlabel("control rate (Hz)")
+    ax.set_ylabel("min envelope margin  1 - |z|/k  (0 = violated)")
+    ax.set_title("Envelope margin against control rate (paper scenario)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    figs["rate_margin"] = fig
+    if any("noise_study" in e for e in study["controllers"].values()):
+        fig = Figure(figsize=(7, 4.5), layout="constrained")
+        ax = fig.add_subplot()
+        for law, entry in study["controllers"].items():
+            levels = entry["noise_study"]["levels"]
+            x = [max(lv["noise_scale"], 0.1) for lv in levels]
+            for wheel, style in ((0, "-o"), (1, "--s")):
+                ax.loglog(x, [lv["u_tv_per_s"][wheel] for lv in levels], style, markersize=4,
+                          label=f"{law} u{wheel + 1}")
+            for xi, lv in zip(x, levels):
+                if lv["status"] != "success":
+                    ax.plot([xi], [lv["u_tv_per_s"][0]], "kx", markersize=8)
+        ax.set_xlabel("noise level (multiple of the base noise; 0 drawn at 0.1)")
+        ax.set_ylabel("total variation of u per second (N·m/s)")
+        ax.set_title(f"Control fluctuation against sensor noise at {NOISE_STUDY_RATE:g} Hz (x: run violated)")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7, ncol=2)
+        figs["rate_noise"] = fig
+    return figs
+
+
+def _cmd_rate(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    study = rate_study(noise=args.noise, horizon=args.horizon, seed=args.seed,
+                       progress=None if args.quiet else print)
+    (out / "rate.json").write_text(json.dumps(study, indent=2), encoding="utf-8")
+    text = report_markdown(study)
+    (out / "rate.md").write_text(text, encoding="utf-8")
+    for name, fig in figures(study).items():
+        fig.savefig(out / f"{name}.png", dpi=120)
+    print(text)
+    print(f"wrote {out}/rate.md, rate.json, rate_margin.png" + (", rate_noise.png" if args.noise else ""))
+    return 0
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
+    if not (value > 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return value
+
+
+def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
+    from .cli import subgroup
+
+    grp = subgroup(sub, groups, "stress", "stress tests")
+    p = grp.add_parser("rate", help="lowest control rate keeping the envelopes, per controller (sampled-data)")
+    p.add_argument("--out", default="stress-rate", help="output directory (default stress-rate)")
+    p.add_argument("--noise", action="store_true",
+                   help="also with sensor noise, and the noise-level study of the control fluctuation")
+    p.add_argument("--horizon", type=_positive, default=60.0, help="seconds (default 60)")
+    p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(func=_cmd_rate)
+
+
+__all__ = ["NOISE", "minimum_rate", "rate_study", "report_markdown", "figures", "register_cli"]
