@@ -129,13 +129,13 @@ def main(argv: list[str] | None = None) -> int:
     worst = -math.inf
     log = []
     wall = time.perf_counter()
-    step_time = 0.0
+    step_times = []
     for tick in range(int(round(args.horizon * args.rate))):
         node.on_odom(robot.odometry())        # executor delivers the latest messages
         node.on_joints(robot.joint_states())
         t0 = time.perf_counter()
         u = node.on_timer(clock_start + robot.t)
-        step_time += time.perf_counter() - t0
+        step_times.append(time.perf_counter() - t0)
         robot.advance(dt, u)                  # the motors hold the command until the next tick
         margins = laws.constraint_margins(robot.params, robot.t, robot.state)
         worst = max(worst, 1.0 - min(margins))
@@ -144,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     d = node.ctrl.diagnostics
     n = d["steps"]
     print(f"{n} timer callbacks at {args.rate:g} Hz over {args.horizon:g} s in {wall:.2f} s wall; "
-          f"step() {1e6 * step_time / n:.1f} us mean")
+          f"step() {1e6 * float(np.median(step_times)):.1f} us median (timer included)")
     print(f"max normalised error of the true state {worst:.3f} "
           f"({'envelopes held' if worst < 1 else 'an envelope was violated'}); "
           f"clamped {d['n_clamped']}, non-finite {d['n_nonfinite']}, limited {d['n_limited']}")
