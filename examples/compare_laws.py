@@ -1,12 +1,12 @@
 """Compare the three control laws on the paper scenario under a harsher fault.
 
-Run:  python examples/compare_laws.py [OUT_DIR]
-Writes OUT_DIR/compare_u1.png and prints a table of peak torque and tracking error.
+Run:  python examples/compare_laws.py [--out DIR]
+Writes DIR/compare_u1.png and prints a table of peak torque and tracking error.
 """
 
 from __future__ import annotations
 
-import sys
+import argparse
 from dataclasses import replace
 from pathlib import Path
 
@@ -36,4 +36,6 @@ def main(out: Path, horizon: float = 30.0) -> dict[str, dict]:
 
 
 if __name__ == "__main__":
-    main(Path(sys.argv[1]) if len(sys.argv) > 1 else Path("compare_out"))
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=Path("compare_out"))
+    main(parser.parse_args().out)
