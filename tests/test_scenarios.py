@@ -83,3 +83,15 @@ def test_infeasible_initial_state_has_its_own_type():
 def test_unreadable_file(tmp_path):
     with pytest.raises(wmr_ftc.ConfigError, match=r"cannot read the scenario file"):
         load_scenario(tmp_path / "missing.toml")
+
+
+def test_sampled_section_round_trips_and_routes_simulate():
+    scn = dataclasses.replace(wmr_ftc.paper_scenario(horizon=2.0), sampled=wmr_ftc.SampledData(rate_hz=250.0))
+    text = scenario_to_toml(scn)
+    assert "[sampled]" in text and "[sampled]" not in PAPER
+    assert scenario_from_toml(text) == scn
+    for engine in ("reference", "compiled"):
+        r = wmr_ftc.simulate(scn, engine=engine)
+        assert r.provenance["engine"] == "sampled" and r.provenance["sampled"]["rate_hz"] == 250.0
+    with pytest.raises(wmr_ftc.ConfigError, match=r"`sampled.rate_hz`: expected a number > 0"):
+        scenario_from_toml(text.replace("rate_hz = 250.0", "rate_hz = -1.0"))

@@ -12,7 +12,7 @@ from .plant import RobotParams
 from .realtime import RealTimeController
 from .references import Circle, FigureEight, Line
 from .results import SimulationResult
-from .scenario import Faults, InitialState, Scenario, Solver
+from .scenario import Faults, InitialState, SampledData, Scenario, Solver
 from .scenarios import load_scenario, paper_scenario, scenario_from_toml, scenario_to_toml
 from .simulate import simulate
 from .batch import simulate_batch
@@ -26,6 +26,6 @@ __all__ = [
     "ConfigError", "InfeasibleInitialState", "SimulationError", "UnsupportedByEngine",
     "Bias", "Constant", "Dropout", "Healthy", "Ramp", "Sinusoid", "Step", "Stuck", "paper_faults",
     "RobotParams", "RealTimeController", "Circle", "FigureEight", "Line",
-    "SimulationResult", "Faults", "InitialState", "Scenario", "Solver",
+    "SimulationResult", "Faults", "InitialState", "SampledData", "Scenario", "Solver",
     "load_scenario", "paper_scenario", "scenario_from_toml", "scenario_to_toml", "simulate", "simulate_batch",
 ]

@@ -6,15 +6,16 @@ turns it into the flat parameter vector that :mod:`wmr_ftc.laws` reads.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Annotated
+from typing import Annotated, Any
 
 import numpy as np
 from pydantic import Field
 
 from . import laws
-from ._validate import finite, positive
+from ._validate import finite, non_negative, positive
 from .controllers import Controller
 from .disturbances import Disturbance, NoDisturbance
 from .envelopes import Envelopes
@@ -31,6 +32,7 @@ DEFAULT_RTOL = 1e-8
 DEFAULT_ATOL = 1e-10
 DEFAULT_OUTPUT_DT = 1e-3
 DEFAULT_MAX_STEPS = 2_000_000
+DEFAULT_SAMPLED_MAX_STEP = 1e-3
 
 
 @dataclass(frozen=True)
@@ -108,9 +110,71 @@ class Solver:
 
 
 @dataclass(frozen=True)
+class SampledData:
+    """Sampled-data control (TOML section ``[sampled]``; simulated by :mod:`wmr_ftc.sampled`).
+
+    rate_hz : control rate, Hz (> 0).
+    delay : one-sample computation delay (u_k applied on [t_k+1, t_k+2)).
+    noise_x, noise_y : pose noise std, m; noise_theta : heading noise std, rad.
+    noise_wheel : wheel-speed noise std, rad/s (both wheels).
+    seed : seed of the noise generator (int >= 0).
+    encoder_cpr : encoder counts per wheel revolution; 0 = exact wheel speeds.
+    u_max : actuator command saturation |u_i| <= u_max, N·m (inf: none).
+    u_rate_max : actuator command rate limit |du_i/dt| <= u_rate_max, N·m/s (inf: none).
+    epsilon : the controller's clamp margin (:class:`~wmr_ftc.realtime.SafetyPolicy`).
+    max_step : RK4 sub-step bound of the plant integration, s.
+    """
+
+    rate_hz: float = 1000.0
+    delay: bool = False
+    noise_x: float = 0.0
+    noise_y: float = 0.0
+    noise_theta: float = 0.0
+    noise_wheel: float = 0.0
+    seed: int = 0
+    encoder_cpr: int = 0
+    u_max: float = math.inf
+    u_rate_max: float = math.inf
+    epsilon: float = 0.01
+    max_step: float = DEFAULT_SAMPLED_MAX_STEP
+
+    def __post_init__(self) -> None:
+        positive("sampled.rate_hz", self.rate_hz)
+        if not isinstance(self.delay, bool):
+            raise field_error("sampled.delay", "true or false", self.delay)
+        for name in ("noise_x", "noise_y", "noise_theta", "noise_wheel"):
+            non_negative(f"sampled.{name}", getattr(self, name))
+        for name in ("seed", "encoder_cpr"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise field_error(f"sampled.{name}", "an integer >= 0", value)
+        for name in ("u_max", "u_rate_max"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value) or value <= 0:
+                raise field_error(f"sampled.{name}", "a number > 0 (inf for no limit)", value)
+        if not (isinstance(self.epsilon, (int, float)) and not isinstance(self.epsilon, bool)
+                and 0.0 < self.epsilon < 1.0):
+            raise field_error("sampled.epsilon", "a number in (0, 1)", self.epsilon)
+        positive("sampled.max_step", self.max_step)
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def noisy(self) -> bool:
+        return any(getattr(self, n) > 0 for n in ("noise_x", "noise_y", "noise_theta", "noise_wheel"))
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
 class Scenario:
     """One closed-loop simulation: plant, faults, disturbance, reference, envelopes,
-    controller, initial state, horizon (s) and solver settings.
+    controller, initial state, horizon (s), solver settings and, optionally, sampled-data
+    control (``sampled``: a control rate, noise, quantisation, actuator limits; ``None``
+    is the paper's continuous-time controller on exact state).
 
     Construction checks the initial conditions (7), (12) and (19) and raises
     :class:`~wmr_ftc.errors.InfeasibleInitialState` naming the violated one.
@@ -126,6 +190,7 @@ class Scenario:
     controller: Controller = Controller()
     initial: InitialState = InitialState()
     solver: Solver = Solver()
+    sampled: SampledData | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:

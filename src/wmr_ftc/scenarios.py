@@ -153,8 +153,8 @@ def load_scenario(path: str | Path) -> Scenario:
 
 
 def scenario_to_dict(scn: Scenario) -> dict[str, Any]:
-    """The scenario as plain data (the TOML layout)."""
-    return _adapter().dump_python(scn, mode="python")
+    """The scenario as plain data (the TOML layout); absent optional sections are left out."""
+    return _adapter().dump_python(scn, mode="python", exclude_none=True)
 
 
 def scenario_to_toml(scn: Scenario) -> str:
