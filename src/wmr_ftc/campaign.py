@@ -274,6 +274,7 @@ class CampaignSpec:
     engine: str
     trajectory_dt: float
     samples: tuple[tuple[str, Distribution], ...]
+    source_text: str | None = field(default=None, repr=False)   # the spec file as written
 
     # ---- derived
     @property
@@ -323,10 +324,18 @@ class CampaignSpec:
 
     @property
     def hash(self) -> str:
-        data = self.to_dict()
+        """sha256 of the normalised spec; None-valued (absent optional) scenario entries are
+        left out, so a package that adds an optional section keeps the hash of old stores."""
+        data = _drop_none(self.to_dict())
         data.pop("base_source")
         text = json.dumps(data, sort_keys=True, allow_nan=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _drop_none(data: Any) -> Any:
+    if isinstance(data, dict):
+        return {k: _drop_none(v) for k, v in data.items() if v is not None}
+    return data
 
 
 _CAMPAIGN_KEYS = {"name", "base", "controllers", "runs", "seed", "chunk_size", "engine", "trajectory_dt", "repeats"}
@@ -341,7 +350,8 @@ def load_spec(path: str | Path) -> CampaignSpec:
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"`{path}`: cannot read the campaign spec ({exc.__class__.__name__}: "
                           f"{getattr(exc, 'strerror', None) or exc})") from None
-    return spec_from_toml(text, base_dir=path.parent, source=str(path))
+    spec = spec_from_toml(text, base_dir=path.parent, source=str(path))
+    return dataclasses.replace(spec, source_text=text)
 
 
 def spec_from_toml(text: str, *, base_dir: str | Path = ".", source: str = "<string>") -> CampaignSpec:
@@ -379,7 +389,9 @@ def spec_from_dict(data: Mapping[str, Any], *, base_dir: str | Path = ".") -> Ca
     """Validate a parsed spec document (or a normalised spec from a manifest)."""
     if not isinstance(data, Mapping):
         raise ConfigError(f"`campaign spec`: expected a table, got {type(data).__name__}")
+    source = None
     if "format" in data:  # normalised form (manifest)
+        source = data.get("base_source")
         data = _denormalise(data)
     for key in data:
         if key not in _TOP_KEYS:
@@ -393,6 +405,8 @@ def spec_from_dict(data: Mapping[str, Any], *, base_dir: str | Path = ".") -> Ca
     if "base" not in camp:
         raise ConfigError("`campaign.base`: missing (a preset name such as \"paper\" or a scenario file)")
     base, base_source = _resolve_base(camp["base"], Path(base_dir))
+    if source is not None:
+        base_source = source
 
     name = camp.get("name", "campaign")
     if not isinstance(name, str) or not name:
@@ -950,7 +964,7 @@ def prepare_store(out: str | Path, spec: CampaignSpec, spec_text: str | None = N
     if (out / MANIFEST).exists():
         manifest = read_manifest(out)
         if manifest.get("spec_hash") != spec.hash:
-            diffs = _spec_differences(manifest.get("spec", {}), spec.to_dict())
+            diffs = _spec_differences(_drop_none(manifest.get("spec", {})), _drop_none(spec.to_dict()))
             detail = "; ".join(diffs[:5]) + (f"; and {len(diffs) - 5} more" if len(diffs) > 5 else "")
             raise ConfigError(f"`--out {out}`: holds a different campaign (spec hash {manifest.get('spec_hash', '?')[:12]}"
                               f", given {spec.hash[:12]}): {detail or 'the specs differ'}. Use a new directory, "
@@ -964,6 +978,8 @@ def prepare_store(out: str | Path, spec: CampaignSpec, spec_text: str | None = N
         raise ConfigError(f"`--out {out}`: exists, is not empty and holds no campaign ({MANIFEST}); "
                           "choose a new or empty directory")
     (out / RUNS_DIR).mkdir(parents=True, exist_ok=True)
+    if spec_text is None:
+        spec_text = spec.source_text
     if spec_text is None:
         import tomli_w
 
