@@ -20,9 +20,11 @@ from .errors import field_error
 def _block(constant: tuple[float, float], terms: list[list[tuple[float, float, float]]]) -> np.ndarray:
     block = np.zeros(laws.DIST_SIZE)
     block[0:2] = constant
+    offset = laws.DIST_TERMS0 - laws.DIST0
     for wheel in range(2):
+        block[laws.DIST_ACTIVE0 - laws.DIST0 + wheel] = len(terms[wheel])
         for n, (amp, omega, phase) in enumerate(terms[wheel]):
-            j = 2 + wheel * laws.N_DIST_TERMS * 3 + 3 * n
+            j = offset + wheel * laws.N_DIST_TERMS * 3 + 3 * n
             block[j: j + 3] = (amp, omega, phase)
     return block
 

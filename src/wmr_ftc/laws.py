@@ -29,11 +29,13 @@ PLANT_SIZE = 9
 FAULT_WIDTH = 11
 FAULT0 = PLANT_SIZE
 
-# disturbance torque block: constant per wheel, then N_DIST_TERMS sinusoids per wheel
+# disturbance torque block: constant per wheel, number of active sinusoids per wheel,
+# then N_DIST_TERMS sinusoids (amplitude, omega, phase) per wheel
 N_DIST_TERMS = 32
 DIST0 = FAULT0 + 2 * FAULT_WIDTH
-DIST_TERMS0 = DIST0 + 2
-DIST_SIZE = 2 + 2 * N_DIST_TERMS * 3
+DIST_ACTIVE0 = DIST0 + 2
+DIST_TERMS0 = DIST0 + 4
+DIST_SIZE = 4 + 2 * N_DIST_TERMS * 3
 
 # reference block: kind, six parameters
 REF_CIRCLE, REF_FIGURE_EIGHT, REF_LINE = 0, 1, 2
@@ -161,10 +163,8 @@ def disturbance_torque(params: np.ndarray, wheel: int, t: float) -> float:
     """
     d = params[DIST0 + wheel]
     j = DIST_TERMS0 + wheel * N_DIST_TERMS * 3
-    for n in range(N_DIST_TERMS):
-        a = params[j + 3 * n]
-        if a != 0.0:
-            d += a * math.sin(params[j + 3 * n + 1] * t + params[j + 3 * n + 2])
+    for n in range(int(params[DIST_ACTIVE0 + wheel])):  # only the active terms: cheap when none
+        d += params[j + 3 * n] * math.sin(params[j + 3 * n + 1] * t + params[j + 3 * n + 2])
     return d
 
 

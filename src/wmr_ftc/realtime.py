@@ -279,10 +279,7 @@ def typed_step_kernel():
     dispatcher instead of triggering a new compilation inside a control loop."""
     global _typed_step
     if _typed_step is None:
-        import numba
-
-        _typed_step = numba.njit(_STEP_SIGNATURE, cache=True, error_model="numpy", nogil=True)(
-            rt_step_buffer.py_func)
+        _typed_step = jit(rt_step_buffer.py_func, signature=_STEP_SIGNATURE)
     return _typed_step
 
 

@@ -245,7 +245,7 @@ class Scenario:
         return tuple(sorted(points))
 
     def output_times(self) -> np.ndarray:
-        """The output grid [0, horizon] with spacing solver.output_dt plus the breakpoints."""
+        """The output grid [0, horizon] with spacing solver.output_dt (and the horizon itself)."""
         n = int(math.floor(self.horizon / self.solver.output_dt + 1e-9))
         grid = np.arange(n + 1) * self.solver.output_dt
         if grid[-1] < self.horizon:
