@@ -323,22 +323,10 @@ def closed_loop_rhs_into(params: np.ndarray, t: float, state: np.ndarray, out: n
     outside any envelope yields NaN, which every engine treats as a rejected step.
     """
     s = control_law(params, t, state[0], state[1], state[2], state[3], state[4])
-    tau1, _ = actuator_torque(params, 0, t, s[21])
-    tau2, _ = actuator_torque(params, 1, t, s[22])
-    theta = state[2]
-    v1 = state[3]
-    v2 = state[4]
-    xdot, ydot, thetadot = kinematics(params, theta, v1, v2)
-    v1dot, v2dot = wheel_dynamics(params, theta, v1, v2, tau1, tau2,
-                                  disturbance_torque(params, 0, t), disturbance_torque(params, 1, t))
+    plant_rhs_into(params, t, state, s[21], s[22], out)
     inside = (s[4] < s[5]) and (abs(s[7]) < s[9]) and (abs(s[13]) < s[15]) and (abs(s[14]) < s[16])
     if not inside:
-        xdot = math.nan
-    out[0] = xdot
-    out[1] = ydot
-    out[2] = thetadot
-    out[3] = v1dot
-    out[4] = v2dot
+        out[0] = math.nan
 
 
 @jit
