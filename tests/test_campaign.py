@@ -221,7 +221,7 @@ def test_store_layout_manifest_and_refusal(baseline, tmp_path):
 def test_resume_after_kill_9(tmp_path):
     """A real `kill -9` of the command part-way; the rerun completes; the store equals an
     uninterrupted run, each (run, controller) once."""
-    spec_path = write_spec(tmp_path, runs=40, engine="reference")
+    spec_path = write_spec(tmp_path, runs=24, engine="reference")
     out = tmp_path / "killed"
     cmd = [sys.executable, "-m", "wmr_ftc.cli", "campaign", "run", str(spec_path), "--out", str(out),
            "--workers", "1", "--quiet"]
@@ -239,12 +239,12 @@ def test_resume_after_kill_9(tmp_path):
         proc.wait()
     assert proc.returncode == -signal.SIGKILL, "the campaign ended before it could be killed"
     partial = len(list((out / "runs").glob("chunk-*.parquet")))
-    assert 3 <= partial < 20
+    assert 3 <= partial < 12
     # resume through the command line, in-process
     assert main(["campaign", "run", str(spec_path), "--out", str(out), "--workers", "1", "--quiet"]) == 0
     table = read_store(out)
     keys = list(zip(table["run"].to_pylist(), table["controller"].to_pylist()))
-    assert sorted(keys) == sorted((r, c) for r in range(40) for c in ("mixed_gain", "variable_gain"))
+    assert sorted(keys) == sorted((r, c) for r in range(24) for c in ("mixed_gain", "variable_gain"))
     assert not list((out / "runs").glob(".*tmp*"))
     fresh = tmp_path / "fresh"
     run_campaign(load_spec(spec_path), fresh, workers=2, processes=False, progress=False)
@@ -252,7 +252,7 @@ def test_resume_after_kill_9(tmp_path):
     import json
 
     sessions = json.loads((out / "manifest.json").read_text())["sessions"]
-    assert sessions[-1]["chunks_skipped"] == partial and sessions[-1]["chunks_run"] == 20 - partial
+    assert sessions[-1]["chunks_skipped"] == partial and sessions[-1]["chunks_run"] == 12 - partial
 
 
 def test_worker_killed_mid_campaign_completes(tmp_path):

@@ -69,6 +69,11 @@ DEFAULT_CHUNK_SIZE = 25
 DEFAULT_SEED = 0
 # Dask: how often a chunk whose worker died (or that raised) is re-run before it counts as failed
 TASK_RETRIES = 3
+# scenarios per call of the batch API inside a chunk (bounds a worker's memory: a 60 s
+# result at 1 ms output is ~16 MB)
+SUB_BATCH = 8
+# without a terminal, a progress line at most this often (s)
+PLAIN_PROGRESS_EVERY_S = 15.0
 # at most this many values of a sampled key are tried when the spec is validated
 _VALIDATION_PROBES = 16
 # normal distributions whose bounds keep less probability than this are impossible
@@ -570,7 +575,8 @@ def _merge(target: dict[str, Any], changes: Mapping[str, Any], where: str) -> No
         if last not in node:
             raise ConfigError(f"`{where}.{key}`: the scenario has no key `{key}` (this section has: "
                               f"{', '.join(sorted(node))})")
-        if isinstance(value, dict) and "kind" not in value:
+        if isinstance(value, dict) and "kind" not in value and node[last] is not None:
+            # (an absent optional section, None, is set wholesale from the table)
             if not isinstance(node[last], dict):
                 raise ConfigError(f"`{where}.{key}`: `{key}` is a value, not a section")
             _merge(node[last], value, f"{where}.{key}")
@@ -804,20 +810,21 @@ def run_chunk(spec: CampaignSpec, chunk: int) -> ChunkResult:
             except ConfigError as exc:
                 row.update(status=STATUS_INVALID, message=str(exc))
             cases.append(row)
-    results = iter(_simulate_many(scenarios, spec.engine))
     traj_rows: list[dict[str, Any]] = []
+    to_run = [row for row in cases if row["status"] is None]   # in the order of `scenarios`
+    # sub-batches: a full result holds every signal at 1 ms; summarise and drop it soon
+    for start in range(0, len(scenarios), SUB_BATCH):
+        batch = _simulate_many(scenarios[start:start + SUB_BATCH], spec.engine)
+        for scn_row, result in zip(to_run[start:start + SUB_BATCH], batch, strict=True):
+            if isinstance(result, Exception):
+                scn_row.update(status=STATUS_ERROR, message=f"{type(result).__name__}: {result}")
+                continue
+            scn_row.update(result_row(result))
+            if spec.trajectory_dt > 0 and len(result.t):
+                traj_rows.append(_trajectory(result, scn_row["run"], scn_row["controller"], spec.trajectory_dt))
     for row in cases:
-        if row["status"] is not None:
+        if "held" not in row:
             _envelope_fields(row)
-            continue
-        result = next(results)
-        if isinstance(result, Exception):
-            row.update(status=STATUS_ERROR, message=f"{type(result).__name__}: {result}")
-            _envelope_fields(row)
-            continue
-        row.update(result_row(result))
-        if spec.trajectory_dt > 0 and len(result.t):
-            traj_rows.append(_trajectory(result, row["run"], row["controller"], spec.trajectory_dt))
     table = _table(cases)
     traj = None
     if traj_rows:
@@ -1067,20 +1074,49 @@ def _status_counts(out: Path) -> dict[str, dict[str, int]]:
     return counts
 
 
-def _make_progress(total: int, done: int):
-    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, ProgressColumn, TextColumn,
-                               TimeElapsedColumn, TimeRemainingColumn)
-    from rich.text import Text
+class _Progress:
+    """Runs done, runs/s and ETA: a rich bar on a terminal, a line every
+    PLAIN_PROGRESS_EVERY_S seconds otherwise (logs, CI)."""
 
-    class RateColumn(ProgressColumn):
-        def render(self, task):  # type: ignore[override]
-            speed = task.finished_speed or task.speed
-            return Text("— runs/s" if speed is None else f"{speed:.1f} runs/s")
+    def __init__(self, total: int, done: int) -> None:
+        from rich.console import Console
 
-    progress = Progress(TextColumn("[bold]campaign"), BarColumn(), MofNCompleteColumn(), TextColumn("runs"),
-                        RateColumn(), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
-    task = progress.add_task("runs", total=total, completed=done)
-    return progress, task
+        self.total, self.done, self.start_done = total, done, done
+        self.started = self.last_line = time.perf_counter()
+        self.console = Console(stderr=True)
+        self.bar = None
+        if self.console.is_terminal:
+            from rich.progress import (BarColumn, MofNCompleteColumn, Progress, ProgressColumn, TextColumn,
+                                       TimeElapsedColumn, TimeRemainingColumn)
+            from rich.text import Text
+
+            class RateColumn(ProgressColumn):
+                def render(self, task):  # type: ignore[override]
+                    speed = task.finished_speed or task.speed
+                    return Text("— runs/s" if speed is None else f"{speed:.1f} runs/s")
+
+            self.bar = Progress(TextColumn("[bold]campaign"), BarColumn(), MofNCompleteColumn(), TextColumn("runs"),
+                                RateColumn(), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+                                console=self.console)
+            self.task = self.bar.add_task("runs", total=total, completed=done)
+            self.bar.start()
+
+    def advance(self, runs: int) -> None:
+        self.done += runs
+        if self.bar is not None:
+            self.bar.update(self.task, advance=runs)
+            return
+        now = time.perf_counter()
+        if now - self.last_line >= PLAIN_PROGRESS_EVERY_S or self.done >= self.total:
+            self.last_line = now
+            rate = (self.done - self.start_done) / max(now - self.started, 1e-9)
+            eta = (self.total - self.done) / rate if rate > 0 else math.inf
+            self.console.print(f"campaign: {self.done}/{self.total} runs, {rate:.2f} runs/s, ETA "
+                               f"{'?' if math.isinf(eta) else f'{eta:.0f} s'}", highlight=False)
+
+    def stop(self) -> None:
+        if self.bar is not None:
+            self.bar.stop()
 
 
 def run_campaign(spec: CampaignSpec, out: str | Path, *, workers: int | None = None, scheduler: str | None = None,
@@ -1130,15 +1166,14 @@ def run_campaign(spec: CampaignSpec, out: str | Path, *, workers: int | None = N
             own_client = client
         else:
             own_client = None
-        bar = _make_progress(spec.runs, runs_done) if progress else None
+        bar = None
         try:
             from distributed import as_completed
 
             futures = client.map(run_chunk, [spec] * len(pending), pending, retries=retries, pure=False,
                                  key=[f"wmr-ftc-{spec.hash[:12]}-chunk-{c}-{time.time_ns()}" for c in pending])
             index = {f.key: c for f, c in zip(futures, pending)}
-            if bar:
-                bar[0].start()
+            bar = _Progress(spec.runs, runs_done) if progress else None
             for future in as_completed(futures):
                 chunk = index[future.key]
                 if future.status != "finished":
@@ -1150,12 +1185,12 @@ def run_campaign(spec: CampaignSpec, out: str | Path, *, workers: int | None = N
                 new_runs += len(spec.chunk_runs(chunk))
                 session["chunks_run"] += 1
                 if bar:
-                    bar[0].update(bar[1], advance=len(spec.chunk_runs(chunk)))
+                    bar.advance(len(spec.chunk_runs(chunk)))
                 if on_chunk is not None:
                     on_chunk(chunk)
         finally:
             if bar:
-                bar[0].stop()
+                bar.stop()
             if own_client is not None:
                 own_client.close()
             if own_cluster is not None:
