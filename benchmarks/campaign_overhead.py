@@ -33,7 +33,7 @@ def main() -> None:
     bare = time.perf_counter() - started
     print(f"bare batch API, 1 process: {bare:.2f} s, {spec.runs / bare:.2f} runs/s "
           f"({spec.runs * len(spec.controllers) / bare:.1f} simulations/s)")
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
                            silence_logs=logging.ERROR)
     client = Client(cluster)
     client.run(run_chunk, spec, 0)  # warm every worker

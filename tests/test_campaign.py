@@ -261,7 +261,7 @@ def test_worker_killed_mid_campaign_completes(tmp_path):
     spec = load_spec(write_spec(tmp_path, runs=12, engine="reference"))
     spec = spec.__class__(**{**spec.__dict__, "chunk_size": 1})
     killed: list[int] = []
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
                       silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
         pids = client.run(os.getpid)
 

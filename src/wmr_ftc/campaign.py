@@ -1160,7 +1160,7 @@ def run_campaign(spec: CampaignSpec, out: str | Path, *, workers: int | None = N
                 import logging
 
                 own_cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                                           processes=processes, dashboard_address=None,
+                                           processes=processes, dashboard_address=":0",
                                            silence_logs=logging.ERROR)
                 client = Client(own_cluster)
             own_client = client
