@@ -177,7 +177,7 @@ def compile_times():
             "print(t1 - t0, t2 - t1, t3 - t2)")
     out = {}
     with tempfile.TemporaryDirectory() as cache:
-        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        env = dict(os.environ, WMR_FTC_CACHE_DIR=cache)
         for label in ("fresh_cache", "warm_cache"):
             text = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                                   check=True).stdout.split()
