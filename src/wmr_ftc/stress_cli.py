@@ -1,0 +1,145 @@
+"""``wmr-ftc stress theorem`` and ``wmr-ftc stress breakdown``: thin commands over :mod:`wmr_ftc.stress`."""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import time
+from pathlib import Path
+
+from .cli import EXIT_FAILURE, EXIT_OK, subgroup
+from .errors import ConfigError
+
+
+def _positive_float(name: str):
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
+        if not (value > 0 and value != float("inf")):
+            raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+        return value
+    return parse
+
+
+def _positive_int(name: str):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
+        if value < 1:
+            raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+        return value
+    return parse
+
+
+def _non_negative_int(name: str):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+        if value < 0:
+            raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
+        return value
+    return parse
+
+
+def _cmd_theorem(args: argparse.Namespace) -> int:
+    from . import stress
+    from .scenarios import scenario_to_toml
+
+    started = time.perf_counter()
+    counts: collections.Counter = collections.Counter()
+    findings, artefacts = [], []
+    out = Path(args.out) if args.out else None
+    done = 0
+    while done < args.cases:
+        n = min(args.batch, args.cases - done)
+        scns = stress.sample_admissible(args.seed + done, n, space=args.space, horizon=args.horizon)
+        for o in stress.check_theorem(scns, engine=args.engine, workers=args.workers):
+            if o.holds:
+                counts["held"] += 1
+            elif o.inconclusive:
+                counts["inconclusive (step budget)"] += 1
+            elif o.finding:
+                counts["broken (confirmed at rtol 1e-10)"] += 1
+                findings.append(o)
+            else:
+                counts["broken at rtol 1e-7 only (numerical artefact)"] += 1
+                artefacts.append(o)
+        done += n
+        print(f"{done}/{args.cases} cases: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())), flush=True)
+    for o in findings:
+        print(f"FINDING {o.scenario.name}: {o.message}")
+    if out:
+        out.mkdir(parents=True, exist_ok=True)
+        for o in findings:
+            (out / f"{o.scenario.name}.toml").write_text(scenario_to_toml(o.scenario), encoding="utf-8")
+        (out / "theorem.json").write_text(json.dumps({
+            "cases": args.cases, "seed": args.seed, "space": args.space, "horizon": args.horizon,
+            "counts": dict(counts), "wall_time_s": time.perf_counter() - started,
+            "findings": [{"name": o.scenario.name, "message": o.message, "constraint": o.violated_constraint,
+                          "time": o.violation_time} for o in findings],
+            "artefacts": [{"name": o.scenario.name, "message": o.message} for o in artefacts]}, indent=2),
+            encoding="utf-8")
+        print(f"wrote {out}/theorem.json" + (f" and {len(findings)} counterexample TOML files" if findings else ""))
+    print(f"{args.cases} admissible cases in {time.perf_counter() - started:.1f} s")
+    return EXIT_FAILURE if findings else EXIT_OK
+
+
+def _cmd_breakdown(args: argparse.Namespace) -> int:
+    from . import stress
+
+    controllers = args.controllers.split(",")
+    families = args.families.split(",") if args.families else list(stress.FAMILIES)
+    from .controllers import LAWS
+
+    for c in controllers:
+        if c not in LAWS:
+            raise ConfigError(f"`--controllers`: expected names from {sorted(LAWS)}, got {c!r}")
+    for f in families:
+        if f not in stress.FAMILIES:
+            raise ConfigError(f"`--families`: expected names from {sorted(stress.FAMILIES)}, got {f!r}")
+    searches = stress.breakdown(controllers, families, iterations=args.iterations, horizon=args.horizon,
+                                engine=args.engine, workers=args.workers, progress=print)
+    rows = stress.breakdown_table(searches)
+    table = stress.breakdown_markdown(rows)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "breakdown.md").write_text(table, encoding="utf-8")
+    (out / "breakdown.json").write_text(json.dumps(rows, indent=2), encoding="utf-8")
+    fig = stress.breakdown_figure(rows)
+    fig.savefig(out / "breakdown.png", dpi=120)
+    print(table)
+    print(f"wrote {out}/breakdown.md, breakdown.json, breakdown.png")
+    return EXIT_OK
+
+
+def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
+    """Add ``stress theorem`` and ``stress breakdown`` to the ``stress`` group."""
+    grp = subgroup(sub, groups, "stress", "stress tests")
+    th = grp.add_parser("theorem", help="Theorem 1 on random admissible scenarios (mixed_gain)")
+    th.add_argument("--cases", type=_positive_int("--cases"), default=1000)
+    th.add_argument("--seed", type=_non_negative_int("--seed"), default=0)
+    th.add_argument("--horizon", type=_positive_float("--horizon"), default=None,
+                    help="seconds (default: random in the space's range)")
+    th.add_argument("--space", choices=("wide", "ci"), default="wide")
+    th.add_argument("--batch", type=_positive_int("--batch"), default=200)
+    th.add_argument("--engine", choices=("reference", "compiled"), default=None)
+    th.add_argument("--workers", type=_positive_int("--workers"), default=None)
+    th.add_argument("--out", default=None, help="directory for theorem.json and counterexample TOML files")
+    th.set_defaults(func=_cmd_theorem)
+
+    bd = grp.add_parser("breakdown", help="bisect the most severe fault level each controller survives")
+    bd.add_argument("--out", default="breakdown", help="output directory (default ./breakdown)")
+    bd.add_argument("--controllers", default="mixed_gain,variable_gain,fixed_gain")
+    bd.add_argument("--families", default=None, help="comma-separated (default: all)")
+    bd.add_argument("--iterations", type=_non_negative_int("--iterations"), default=10)
+    bd.add_argument("--horizon", type=_positive_float("--horizon"), default=60.0)
+    bd.add_argument("--engine", choices=("reference", "compiled"), default=None)
+    bd.add_argument("--workers", type=_positive_int("--workers"), default=None)
+    bd.set_defaults(func=_cmd_breakdown)
