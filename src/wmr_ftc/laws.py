@@ -89,6 +89,29 @@ def envelope_at(params: np.ndarray, which: int, t: float) -> tuple[float, float]
     return envelope(params[j], params[j + 1], params[j + 2], t)
 
 
+@jit
+def _envelope_after(params: np.ndarray, which: int, t: float, mu: float, decay: float) -> tuple[float, float, float]:
+    """(k, mu, exp(-mu t)) of envelope ``which``, reusing ``decay`` when its rate is ``mu``."""
+    j = ENV0 + 3 * which
+    if params[j + 2] != mu:
+        mu = params[j + 2]
+        decay = math.exp(-mu * t)
+    return (params[j] - params[j + 1]) * decay + params[j + 1], mu, decay
+
+
+@jit
+def envelope_values(params: np.ndarray, t: float) -> tuple[float, float, float, float]:
+    """k(t), k2(t), k3(t), k4(t) of eqs (6), (11), (18), with one exp per distinct rate mu
+    (the envelopes usually share it, and exp is a good part of an RHS evaluation)."""
+    mu = params[ENV0 + 2]
+    decay = math.exp(-mu * t)
+    k, mu, decay = _envelope_after(params, ENV_K, t, mu, decay)
+    k2, mu, decay = _envelope_after(params, ENV_K2, t, mu, decay)
+    k3, mu, decay = _envelope_after(params, ENV_K3, t, mu, decay)
+    k4, mu, decay = _envelope_after(params, ENV_K4, t, mu, decay)
+    return k, k2, k3, k4
+
+
 # ---------------------------------------------------------------------- actuators (2)
 @jit
 def effectiveness(params: np.ndarray, wheel: int, t: float) -> float:
@@ -263,7 +286,7 @@ def control_law(params: np.ndarray, t: float, x: float, y: float, theta: float,
     ex = xd - x                                              # (4)
     ey = yd - y
     e = math.sqrt(ex * ex + ey * ey)                         # (5)
-    k, _ = envelope_at(params, ENV_K, t)                     # (6)
+    k, k2, k3, k4 = envelope_values(params, t)               # (6), (11), (18)
     direction = params[CTRL0 + C_DIRECTION]
     if e >= E_FLOOR:
         z2 = (ex * math.sin(theta) - ey * math.cos(theta)) / e   # (9)
@@ -273,7 +296,6 @@ def control_law(params: np.ndarray, t: float, x: float, y: float, theta: float,
         s2 = direction
         e = E_FLOOR
     phi1 = math.log(e / (k - e))                             # (8)
-    k2, _ = envelope_at(params, ENV_K2, t)                   # (11)
     phi2 = barrier(z2, k2)                                   # (13)
     # sign(s2) is constant while |z2| < k2 < 1 (eq 27); the encoded direction is its value.
     lam1 = params[CTRL0 + C_LAMBDA1]
@@ -283,8 +305,6 @@ def control_law(params: np.ndarray, t: float, x: float, y: float, theta: float,
     alpha2 = -lam2 * direction * phi2                        # (15)
     z3 = 0.5 * alpha1 + 0.5 * alpha2 - v1                    # (16)
     z4 = 0.5 * alpha1 - 0.5 * alpha2 - v2                    # (17)
-    k3, _ = envelope_at(params, ENV_K3, t)                   # (18)
-    k4, _ = envelope_at(params, ENV_K4, t)
     phi3 = barrier(z3, k3)                                   # (20)
     phi4 = barrier(z4, k4)
     rho3 = coupling_gain(z3, k3)                             # (21)
