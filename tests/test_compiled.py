@@ -117,11 +117,6 @@ def _known_rhs(params, t, y, out):
     out[4] = -2.0 * t * y[4]          # y4 = exp(-t^2)
 
 
-@numba.njit
-def _no_margins(params, t, y):
-    return 1.0, 1.0, 1.0, 1.0
-
-
 def _exact(t):
     t = np.asarray(t, dtype=float)
     return np.stack([np.sin(t), np.cos(t), 1.0 / (1.0 + t), np.exp(np.sin(t)), np.exp(-t * t)], axis=-1)
@@ -134,7 +129,7 @@ def _exact(t):
 def test_measured_convergence_order(method, order, dense_order, steps):
     """Fixed steps of the same kernel on a problem with a known solution: the error at the
     end point falls as h^order, the dense output at mid-step points at least as h^dense_order."""
-    kernel = compiled.integrator_for(_known_rhs, _no_margins)
+    kernel = compiled.integrator_for(_known_rhs)
     horizon = 2.0
     end_err, mid_err = [], []
     for h in steps:
@@ -153,7 +148,7 @@ def test_measured_convergence_order(method, order, dense_order, steps):
 
 @pytest.mark.parametrize("method", compiled.METHODS)
 def test_adaptive_error_follows_tolerance(method):
-    kernel = compiled.integrator_for(_known_rhs, _no_margins)
+    kernel = compiled.integrator_for(_known_rhs)
     errors = []
     for rtol in (1e-6, 1e-8, 1e-10):
         t, y, _ = compiled.integrate(np.zeros(1), _exact(0.0), np.array([0.0, 2.0]), np.linspace(0, 2, 11),

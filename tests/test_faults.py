@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import wmr_ftc
-from wmr_ftc.faults import Dropout, Ramp, Sinusoid, Step, Stuck, paper_faults
+from wmr_ftc.faults import Dropout, Ramp, Step, Stuck, paper_faults
 
 
 def test_paper_profiles():

@@ -5,7 +5,6 @@ the [sampled] loader, and the stress rate command on a short horizon."""
 from __future__ import annotations
 
 import json
-import math
 import tomllib
 
 import numpy as np

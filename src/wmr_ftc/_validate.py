@@ -35,3 +35,10 @@ def in_range(field: str, value: float, low: float, high: float, *, low_open: boo
         bracket = "(" if low_open else "["
         raise field_error(field, f"a number in {bracket}{low}, {high}]", value)
     return value
+
+
+def integer(field: str, value: int, minimum: int | None = None) -> int:
+    """An int (not a bool), at least ``minimum`` when given."""
+    if isinstance(value, bool) or not isinstance(value, int) or (minimum is not None and value < minimum):
+        raise field_error(field, "an integer" + ("" if minimum is None else f" >= {minimum}"), value)
+    return value

@@ -27,15 +27,28 @@ class _Parser(argparse.ArgumentParser):
         raise ConfigError(message)
 
 
-def _positive_float() -> Callable[[str], float]:
-    def parse(text: str) -> float:
-        # argparse reports this as "argument NAME: MESSAGE" (exit 2)
+# Argument parsers for every sub-command: argparse reports ArgumentTypeError as
+# "argument NAME: MESSAGE" and exits 2.
+def positive_float(text: str) -> float:
+    """A finite number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
+    if not 0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return value
+
+
+def int_at_least(minimum: int) -> Callable[[str], int]:
+    """A parser of integers >= minimum."""
+    def parse(text: str) -> int:
         try:
-            value = float(text)
+            value = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
-        if not value > 0 or value != value or value == float("inf"):
-            raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {text!r}")
         return value
     return parse
 
@@ -94,7 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     rep = sub.add_parser("reproduce", help="reproduce the paper's Section 5 (figures, metrics.json, claims.md)")
     rep.add_argument("--out", required=True, help="output directory")
-    rep.add_argument("--horizon", type=_positive_float(), default=60.0, help="seconds (default 60)")
+    rep.add_argument("--horizon", type=positive_float, default=60.0, help="seconds (default 60)")
     rep.add_argument("--engine", default="reference", choices=("reference", "compiled"))
     rep.add_argument("--quiet", action="store_true", help="no progress display")
     rep.set_defaults(func=_cmd_reproduce)

@@ -2,7 +2,9 @@
 
 Integrals use the trapezoidal rule on the output grid (<= 1 ms by default), the total
 variation is the sum of |Δu| over that grid; windows are delimited by the fault onsets
-(the paper's: before faults [0, 20), one fault [20, 40), both faults [40, T]).
+(the paper's: before faults [0, 20), one fault [20, 40), both faults [40, T]). Peaks are
+taken over the half-open window; integrals and total variation over the closed one, so
+that the windows' integrals add up to the whole run's.
 """
 
 from __future__ import annotations
@@ -45,29 +47,44 @@ def max_ratio(result: SimulationResult, signal: str, bound: str) -> float | None
     return float(np.max(np.abs(result[signal]) / result[bound]))
 
 
+ENVELOPES = (("e", "k"), ("z2", "k2"), ("z3", "k3"), ("z4", "k4"))
+
+
+def envelope_margin(result: SimulationResult) -> float:
+    """Smallest normalised margin 1 - max_t |z_i| / k_i over the four envelopes (e/k for
+    the first), 0 for a run that left an envelope or has no samples. The engines also
+    stop at e = 0 (the lower side of |z1| < k1, eq 25), which no completed run reaches."""
+    if not result.success or not len(result.t):
+        return 0.0
+    return float(1.0 - max(max_ratio(result, z, k) for z, k in ENVELOPES))
+
+
 def window_metrics(result: SimulationResult, t_start: float, t_end: float, *, closed: bool = False) -> dict[str, Any]:
     """Peak |u_i|, peak |tau_i|, RMS u_i, total variation of u_i per second, control energy
-    int u_i^2 dt, for wheels (right, left), over [t_start, t_end) (or closed)."""
+    int u_i^2 dt, for wheels (right, left): peaks over [t_start, t_end) (closed when
+    ``closed``), integrals and variation over [t_start, t_end]."""
     t = result.t
     mask = (t >= t_start) & ((t <= t_end) if closed else (t < t_end))
-    tw = t[mask]
+    closed_mask = (t >= t_start) & (t <= t_end)
+    tw = t[closed_mask]
     out: dict[str, Any] = {"t_start": t_start, "t_end": t_end, "samples": int(mask.sum())}
     keys = ("u_peak", "tau_peak", "u_rms", "u_tv_per_s", "u_energy")
     for key in keys:
         out[key] = []
     for wheel in (1, 2):
-        u = result[f"u{wheel}"][mask]
-        tau = result[f"tau{wheel}"][mask]
-        if len(tw) < 2:
+        u_all = result[f"u{wheel}"]
+        u, tau = u_all[mask], result[f"tau{wheel}"][mask]
+        uc = u_all[closed_mask]
+        if len(tw) < 2 or not len(u):
             for key in keys:
                 out[key].append(None)
             continue
         span = tw[-1] - tw[0]
-        energy = _trapezoid(u * u, tw)
+        energy = _trapezoid(uc * uc, tw)
         out["u_peak"].append(float(np.max(np.abs(u))))
         out["tau_peak"].append(float(np.max(np.abs(tau))))
         out["u_rms"].append(float(np.sqrt(energy / span)))
-        out["u_tv_per_s"].append(float(np.sum(np.abs(np.diff(u))) / span))
+        out["u_tv_per_s"].append(float(np.sum(np.abs(np.diff(uc))) / span))
         out["u_energy"].append(energy)
     return out
 
@@ -83,6 +100,7 @@ def summarize(result: SimulationResult) -> dict[str, Any]:
         "violated_constraint": result.violated_constraint,
         "t_end": float(t[-1]) if len(t) else 0.0,
         "direction": "forward" if result.scenario.direction > 0 else "reverse",
+        "envelope_margin": envelope_margin(result),
         "max_e_over_k": max_ratio(result, "e", "k"),
         "max_z2_over_k2": max_ratio(result, "z2", "k2"),
         "max_z3_over_k3": max_ratio(result, "z3", "k3"),

@@ -16,13 +16,13 @@ Writes ``rate.md``, ``rate.json``, ``rate_margin.png`` (and ``rate_noise.png``) 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 
+from ._io import write_json
 from .controllers import COMPARED
 from .sampled import SampledData, min_envelope_margin, simulate_sampled
 
@@ -207,7 +207,7 @@ def _cmd_rate(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     study = rate_study(noise=args.noise, horizon=args.horizon, seed=args.seed,
                        progress=None if args.quiet else print)
-    (out / "rate.json").write_text(json.dumps(study, indent=2), encoding="utf-8")
+    write_json(out / "rate.json", study)
     text = report_markdown(study)
     (out / "rate.md").write_text(text, encoding="utf-8")
     for name, fig in figures(study).items():
@@ -217,26 +217,16 @@ def _cmd_rate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
-    if not (value > 0 and math.isfinite(value)):
-        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
-    return value
-
-
 def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
-    from .cli import subgroup
+    from .cli import int_at_least, positive_float, subgroup
 
     grp = subgroup(sub, groups, "stress", "stress tests")
     p = grp.add_parser("rate", help="lowest control rate keeping the envelopes, per controller (sampled-data)")
     p.add_argument("--out", default="stress-rate", help="output directory (default stress-rate)")
     p.add_argument("--noise", action="store_true",
                    help="also with sensor noise, and the noise-level study of the control fluctuation")
-    p.add_argument("--horizon", type=_positive, default=60.0, help="seconds (default 60)")
-    p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+    p.add_argument("--horizon", type=positive_float, default=60.0, help="seconds (default 60)")
+    p.add_argument("--seed", type=int_at_least(0), default=0, help="noise seed (default 0)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=_cmd_rate)
 

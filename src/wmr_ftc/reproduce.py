@@ -8,7 +8,6 @@ measured metrics by the rules stated in each row, whichever way they come out.
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from dataclasses import dataclass
@@ -16,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from . import metrics
+from ._io import write_json
 from .controllers import COMPARED
 from .results import SimulationResult
 from .scenario import Scenario
@@ -188,7 +188,7 @@ def reproduce(out: Path, *, horizon: float = 60.0, engine: str = "reference", pr
         "extra_controllers": {"variable_gain_printed": summaries["variable_gain_printed"]},
         "claims": [c.__dict__ for c in claims],
     }
-    (out / "metrics.json").write_text(json.dumps(document, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+    write_json(out / "metrics.json", document)
     (out / "claims.md").write_text(markdown, encoding="utf-8")
     return Report(summaries, claims, markdown, wall, written)
 
@@ -202,7 +202,7 @@ def simulate_to_dir(scenario: Scenario, out: Path, *, engine: str = "reference",
     result.save(out / "result.npz")
     summary = metrics.summarize(result)
     document = {"scenario": scenario.name, "horizon_s": scenario.horizon, "controllers": {scenario.controller.law: summary}}
-    (out / "metrics.json").write_text(json.dumps(document, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+    write_json(out / "metrics.json", document)
     if figures and len(result.t) > 1:
         from . import plotting
 

@@ -38,18 +38,15 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from dataclasses import dataclass
 from typing import Any, Mapping
 
 import numpy as np
 
 from . import laws
 from ._jit import jit
-from ._validate import non_negative, positive
-from .errors import ConfigError, field_error
-from .realtime import (CFG_SIZE, DIAG_NAMES, MEM_SIZE, DIAG0, SafetyPolicy, rt_reset, rt_step)
+from .errors import ConfigError
+from .realtime import DIAG0, DIAG_NAMES, MEM_SIZE, SafetyPolicy, rt_reset, rt_step
 from .results import ENVELOPE_VIOLATION, SUCCESS, SimulationResult, build_result, violation_message
-from .scenario import DEFAULT_SAMPLED_MAX_STEP as DEFAULT_MAX_STEP  # noqa: F401  (re-exported)
 from .scenario import SampledData, Scenario
 
 BISECTION_ITERATIONS = 40
@@ -214,13 +211,14 @@ def sampled_loop(params: np.ndarray, cfg: np.ndarray, mem: np.ndarray, y0: np.nd
             te = tk + (s + 1) * h if s + 1 < n_sub else t_next
             margin, which = _min_margin(params, te, ynew)
             if not (margin > 0.0):
-                # locate the crossing inside [ts, te] by bisection on the RK4 step length
+                # locate the crossing inside [ts, te] by bisection on the step length, on the
+                # same (breakpoint-split) trajectory that detected it
                 lo = 0.0
                 hi = te - ts
-                for _ in range(40):
+                for _ in range(BISECTION_ITERATIONS):
                     md = 0.5 * (lo + hi)
-                    _rk4(params, ts, md, y, held1, held2, mid, work)
-                    m_mid, w_mid = _min_margin(params, ts + md, mid)
+                    _advance(params, ts, md, y, held1, held2, breakpoints, ynew, mid, work)
+                    m_mid, w_mid = _min_margin(params, ts + md, ynew)
                     if m_mid > 0.0:
                         lo = md
                     else:
@@ -334,9 +332,7 @@ def simulate_sampled(scenario: Scenario, sampled: SampledData, *, max_step: floa
 
 
 def min_envelope_margin(result: SimulationResult) -> float:
-    """Smallest normalised margin 1 - |z_i| / k_i over the run and the four envelopes
-    (0 for a run that left an envelope)."""
-    if not result.success or not len(result.t):
-        return 0.0
-    ratios = [np.abs(result[z]) / result[k] for z, k in (("e", "k"), ("z2", "k2"), ("z3", "k3"), ("z4", "k4"))]
-    return float(1.0 - max(float(np.max(r)) for r in ratios))
+    """:func:`wmr_ftc.metrics.envelope_margin` (kept under this name for the rate study)."""
+    from .metrics import envelope_margin
+
+    return envelope_margin(result)

@@ -247,7 +247,7 @@ class Scenario:
     def output_times(self) -> np.ndarray:
         """The output grid [0, horizon] with spacing solver.output_dt (and the horizon itself)."""
         n = int(math.floor(self.horizon / self.solver.output_dt + 1e-9))
-        grid = np.arange(n + 1) * self.solver.output_dt
+        grid = np.minimum(np.arange(n + 1) * self.solver.output_dt, self.horizon)
         if grid[-1] < self.horizon:
             grid = np.append(grid, self.horizon)
         return grid

@@ -3,8 +3,9 @@
 The whole run — every segment between the fault breakpoints, the step-size control, the
 dense output on the output grid and the envelope checks — is one numba function
 (:func:`_kernel`, ``cache=True``, ``nogil=True``) that calls
-:func:`wmr_ftc.laws.closed_loop_rhs_into` and :func:`wmr_ftc.laws.constraint_margins`
-directly: the closed loop (eqs (1), (2), (4)–(24)) is written once, in :mod:`wmr_ftc.laws`,
+:func:`wmr_ftc.laws.closed_loop_rhs_into` directly (a state outside an envelope makes
+it NaN, which rejects the step; :func:`wmr_ftc.laws.constraint_margins` names the
+envelope afterwards): the closed loop (eqs (1), (2), (4)–(24)) is written once, in :mod:`wmr_ftc.laws`,
 and this module only decides *how* to integrate it.
 
 Methods
@@ -456,26 +457,24 @@ def integrate(params: np.ndarray, y0: np.ndarray, edges: np.ndarray, grid: np.nd
     return t_out[:m].copy(), y_out[:m].copy(), np.append(info, last)
 
 
-def integrator_for(rhs: Callable, margins: Callable | None = None) -> Callable:
+def integrator_for(rhs: Callable) -> Callable:
     """The same integrator kernel (same bytecode) over another RHS, for tests.
 
-    ``rhs(params, t, y, out)`` and ``margins(params, t, y) -> tuple`` must be numba
-    functions; they replace ``laws.closed_loop_rhs_into`` and ``laws.constraint_margins``.
-    The returned kernel is compiled on first use (not cached on disk; kept per process).
+    ``rhs(params, t, y, out)`` must be a numba function; it replaces
+    ``laws.closed_loop_rhs_into``. The returned kernel is compiled on first use (not
+    cached on disk; kept per process).
     """
-    key = (rhs, margins)
-    if key in _CUSTOM_KERNELS:
-        return _CUSTOM_KERNELS[key]
+    if rhs in _CUSTOM_KERNELS:
+        return _CUSTOM_KERNELS[rhs]
     fake = types.ModuleType("laws_substitute")
     fake.closed_loop_rhs_into = rhs  # type: ignore[attr-defined]
-    fake.constraint_margins = margins or laws.constraint_margins  # type: ignore[attr-defined]
     py = _kernel.py_func
     scope = dict(py.__globals__)
     scope["laws"] = fake
     fn = types.FunctionType(py.__code__, scope, "_kernel_for_" + getattr(rhs, "__name__", "rhs"),
                             py.__defaults__, py.__closure__)
     kernel = numba.njit(error_model="numpy", nogil=True)(fn)
-    _CUSTOM_KERNELS[key] = kernel
+    _CUSTOM_KERNELS[rhs] = kernel
     return kernel
 
 
@@ -499,6 +498,9 @@ def _outcome(scenario: Scenario, params: np.ndarray, info: np.ndarray, y_last: n
         detail = (f"the step size collapsed at margin {margins[i]:.2e}" if code == _COLLAPSE
                   else "the state left the envelope at a breakpoint")
         return ENVELOPE_VIOLATION, violation_message(violated, t_end) + f" ({detail})", t_end, violated
+    if code == _FIXED_NONFINITE:
+        return (INTEGRATION_FAILURE, f"compiled {method} fixed step produced a non-finite state at "
+                                     f"t = {t_end:.6g} s (smallest margin {margins[i]:.2e})", None, None)
     return (INTEGRATION_FAILURE, f"compiled {method} failed at t = {t_end:.6g} s: the step size collapsed "
                                  f"(smallest margin {margins[i]:.2e}, far from every envelope)", None, None)
 
