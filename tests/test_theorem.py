@@ -1,0 +1,176 @@
+"""Theorem 1 as a property test, the known counterexamples, and numerical robustness."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import wmr_ftc
+from wmr_ftc import laws, stress
+from wmr_ftc.results import STATUSES, STEP_BUDGET
+from wmr_ftc.scenarios import load_scenario, paper_scenario
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "scenarios"
+BATCH = 20
+EXAMPLES_PER_RUN = 12  # 240 admissible cases in CI
+# A stiff case may exhaust the step budget (inconclusive, reported); it must stay the exception.
+MAX_INCONCLUSIVE_FRACTION = 0.2
+
+
+def _assert_theorem(outcomes):
+    for o in outcomes:
+        # whatever happens, the outcome is data: a known status, a message, a time and constraint if broken
+        assert o.status in STATUSES and o.message
+        if not o.holds and not o.inconclusive:
+            assert o.violated_constraint in laws.CONSTRAINT_NAMES and o.violation_time is not None
+    broken = [o for o in outcomes if not o.holds and not o.inconclusive]
+    assert not broken, "Theorem 1 broken:\n" + "\n".join(
+        f"{o.scenario.name}: {o.message} (tight re-check: {o.tight_status})\n"
+        f"{wmr_ftc.scenario_to_toml(o.scenario)}" for o in broken)
+
+
+@settings(max_examples=EXAMPLES_PER_RUN, derandomize=True, deadline=None, database=None,
+          suppress_health_check=list(HealthCheck))
+@given(st.integers(0, 2**31 - 1))
+def test_theorem1_envelopes_hold_on_admissible_scenarios(seed):
+    """BATCH admissible scenarios (seeded numpy sampler, one batched simulation) per example."""
+    outcomes = stress.check_theorem(stress.sample_admissible(seed, BATCH, space="ci"))
+    _assert_theorem(outcomes)
+    assert sum(o.inconclusive for o in outcomes) <= MAX_INCONCLUSIVE_FRACTION * len(outcomes)
+
+
+@settings(max_examples=20, derandomize=True, deadline=None, database=None,
+          suppress_health_check=list(HealthCheck))
+@given(stress.admissible_scenarios(space="ci", horizon=8.0,
+                                   solver=dataclasses.replace(stress.PROPERTY_SOLVER, max_steps=5_000)))
+def test_theorem1_hypothesis_strategy(scenario):
+    """The hypothesis-native strategy (shrinks a counterexample); hypothesis favours the corners of
+    the space, where stiff cases end inconclusive (step budget), which is allowed here."""
+    _assert_theorem(stress.check_theorem([scenario]))
+
+
+@pytest.mark.parametrize("space", ["ci", "wide"])
+def test_generated_initial_states_are_admissible_without_filtering(space):
+    # every draw constructs a valid Scenario (conditions (7), (12), (19) checked at construction)
+    scns = stress.sample_admissible(11, 300, space=space)
+    assert len(scns) == 300
+    for s in scns:
+        sig = laws.closed_loop_signals(s.encode(), np.array([0.0]), s.initial.as_array()[None, :])[0]
+        names = laws.SIGNAL_NAMES
+        assert 0 < sig[names.index("e")] < sig[names.index("k")]
+        assert abs(sig[names.index("z2")]) < sig[names.index("k2")] < 1
+        assert abs(sig[names.index("z3")]) < sig[names.index("k3")]
+        assert abs(sig[names.index("z4")]) < sig[names.index("k4")]
+        for profile in (s.faults.right, s.faults.left):
+            rep = profile.assumption1(s.horizon)
+            assert rep.holds and rep.p_min >= stress.P_MIN - 1e-12
+            assert rep.p_dot_max <= stress.P_DOT_MAX + 1e-9
+
+
+def test_seeded_sampler_is_reproducible():
+    a = stress.sample_admissible(3, 5)
+    b = stress.sample_admissible(3, 5)
+    assert [wmr_ftc.scenario_to_toml(x) for x in a] == [wmr_ftc.scenario_to_toml(x) for x in b]
+
+
+def test_known_counterexample_survives_tight_tolerance():
+    """A finding kept as a scenario: Theorem 1's |z2| < k2 breaks at t = 0.2494 s on an admissible
+    scenario, at rtol 1e-7 and 1e-10 alike (reported, not hidden)."""
+    scn = load_scenario(EXAMPLES / "theorem1-counterexample-2.toml")
+    for rtol in (1e-7, stress.TIGHT_RTOL):
+        r = wmr_ftc.simulate(scn, engine=stress.default_engine(), rtol=rtol, atol=rtol * 1e-2)
+        assert r.status == "envelope_violation"
+        assert r.violated_constraint == laws.CONSTRAINT_NAMES[1]
+        assert r.violation_time == pytest.approx(0.2494, abs=1e-3)
+
+
+# ------------------------------------------------------------------ numerical robustness
+def test_zero_position_error_gives_finite_signals():
+    scn = paper_scenario()
+    params = scn.encode()
+    xd, yd, _, _ = laws.reference(params, 0.0)
+    at_rest = laws.control_law(params, 0.0, xd, yd, 0.3, 0.0, 0.0)
+    # e = 0 exactly; wheel speeds equal to the commands (z3 = z4 = 0) so every envelope holds
+    state = np.array([[xd, yd, 0.3, at_rest[13], at_rest[14]]])
+    sig = laws.closed_loop_signals(params, np.array([0.0]), state)
+    assert np.isfinite(sig).all()
+    names = laws.SIGNAL_NAMES
+    assert sig[0, names.index("z2")] == 0.0
+    assert sig[0, names.index("s2")] == scn.direction
+    # e below the floor is treated as E_FLOOR, so phi1 = ln(E_FLOOR / (k - E_FLOOR))
+    k = sig[0, names.index("k")]
+    assert sig[0, names.index("phi1")] == pytest.approx(math.log(laws.E_FLOOR / (k - laws.E_FLOOR)))
+    out = np.empty(5)
+    laws.closed_loop_rhs_into(params, 0.0, state[0], out)
+    assert np.isfinite(out).all()
+
+
+def test_start_on_the_reference_is_infeasible():
+    scn = paper_scenario()
+    xd, yd, _, _ = scn.reference(0.0)
+    with pytest.raises(wmr_ftc.InfeasibleInitialState):
+        dataclasses.replace(scn, initial=wmr_ftc.InitialState(x=xd, y=yd))
+
+
+@pytest.mark.xfail(strict=True, reason="bug: Scenario checks (7) on the E_FLOOR-guarded e, so e(0) = 0 "
+                   "passes 0 < e(0) when the wheel speeds make (19) hold")
+def test_start_on_the_reference_is_rejected_by_condition_7():
+    scn = paper_scenario()
+    params = scn.encode()
+    xd, yd, _, _ = laws.reference(params, 0.0)
+    at_rest = laws.control_law(params, 0.0, xd, yd, 0.3, 0.0, 0.0)
+    with pytest.raises(wmr_ftc.InfeasibleInitialState, match=r"condition \(7\)"):
+        dataclasses.replace(scn, initial=wmr_ftc.InitialState(x=xd, y=yd, theta=0.3, v1=at_rest[13],
+                                                              v2=at_rest[14]))
+
+
+def test_long_horizon_with_decimated_output_has_bounded_memory():
+    scn = dataclasses.replace(paper_scenario(horizon=1000.0),
+                              solver=wmr_ftc.Solver(rtol=1e-6, atol=1e-8, output_dt=0.5))
+    tracemalloc.start()
+    r = wmr_ftc.simulate(scn, engine=stress.default_engine())
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    assert r.success, r.message
+    assert len(r.t) == 2001 and r.t[-1] == 1000.0
+    assert np.isfinite(r.signals).all()
+    assert peak < 50e6  # bytes
+
+
+def test_step_budget_is_reported():
+    scn = dataclasses.replace(paper_scenario(horizon=10.0), solver=wmr_ftc.Solver(max_steps=10))
+    for engine in ("reference", stress.default_engine()):
+        r = wmr_ftc.simulate(scn, engine=engine)
+        assert r.status == STEP_BUDGET
+        assert "step budget" in r.message and "solver.max_steps" in r.message
+
+
+def test_stiff_gains_end_with_a_clear_status():
+    ctrl = wmr_ftc.Controller(lambda3=1e5)
+    scn = dataclasses.replace(paper_scenario(horizon=5.0), controller=ctrl,
+                              solver=wmr_ftc.Solver(output_dt=0.01, max_steps=20_000))
+    r = wmr_ftc.simulate(scn, engine=stress.default_engine())
+    assert r.status in STATUSES and r.message
+    assert np.isfinite(r.signals).all()
+    if not r.success:
+        assert r.status in ("step_budget", "envelope_violation", "integration_failure")
+
+
+def test_not_strongly_controllable_preset_loses_strong_controllability():
+    from wmr_ftc.metrics import summarize
+
+    r = wmr_ftc.simulate(stress.not_strongly_controllable(), engine=stress.default_engine())
+    m = summarize(r)
+    assert 0.05 < m["fraction_not_strongly_controllable"] < 0.95
+    assert m["min_controllability_margin"] < 0
+    toml = load_scenario(EXAMPLES / "not-strongly-controllable.toml")
+    assert wmr_ftc.scenario_to_toml(toml) == wmr_ftc.scenario_to_toml(stress.not_strongly_controllable())
+    for p in (toml.faults.right, toml.faults.left):  # inside Assumption 1
+        assert p.assumption1(toml.horizon).holds
