@@ -4,13 +4,16 @@ few runs) so the whole file runs in well under a minute on two cores."""
 
 from __future__ import annotations
 
+import contextlib
+import json
 import logging
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
-import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -19,9 +22,12 @@ import pytest
 pytest.importorskip("distributed")
 pytest.importorskip("pyarrow")
 
-from wmr_ftc.campaign import (NONDETERMINISTIC_COLUMNS, STATUS_INFEASIBLE, load_spec, read_store, replay,  # noqa: E402
-                              run_campaign, run_chunk, sample_run, spec_from_toml)
-from wmr_ftc.campaign_report import analyse, bootstrap_median_ci, wilson_interval, write_report  # noqa: E402
+from wmr_ftc import campaign  # noqa: E402
+from wmr_ftc.campaign import (NONDETERMINISTIC_COLUMNS, STATUS_ERROR, STATUS_INFEASIBLE, load_spec,  # noqa: E402
+                              read_store, replay, run_campaign, run_chunk, sample_run, spec_from_toml, store_lock,
+                              versions)
+from wmr_ftc.campaign_report import (_columns, analyse, bootstrap_median_ci, heatmap_figure,  # noqa: E402
+                                     heatmap_grid, sweep_line_figure, wilson_interval, write_report)
 from wmr_ftc.cli import main  # noqa: E402
 from wmr_ftc.errors import ConfigError  # noqa: E402
 
@@ -124,6 +130,22 @@ def baseline(tmp_path_factory):
      "low=1.0\nhigh=2.0\n", r"`sample.solver.max_steps`: `solver.max_steps` is an integer"),
     ("[campaign]\nbase='paper'\ncontrollers=['mixed_gain', 'mixed_gain']\nruns=2\n",
      r"`campaign.controllers\[1\].name`: 'mixed_gain' appears twice"),
+    # keys each run sets itself: sampling or overriding them would be silently ignored
+    ("[campaign]\nbase='paper'\ncontrollers=['mixed_gain']\nruns=2\n[sample.'controller.law']\ndist='choice'\n"
+     "values=['mixed_gain', 'fixed_gain']\n",
+     r"`sample.controller.law`: cannot be sampled or overridden: each run's law is chosen in `campaign.controllers`"),
+    ("[campaign]\nbase='paper'\ncontrollers=['mixed_gain']\nruns=2\n[sample.name]\ndist='choice'\nvalues=['a', 'b']\n",
+     r"`sample.name`: cannot be sampled or overridden: each run is named"),
+    ("[campaign]\nbase='paper'\ncontrollers=['mixed_gain']\nruns=2\n[overrides]\n'controller.law'='fixed_gain'\n",
+     r"`overrides.controller.law`: cannot be sampled or overridden: each run's law is chosen in "
+     r"`campaign.controllers`"),
+    ("[campaign]\nbase='paper'\ncontrollers=['mixed_gain']\nruns=2\n[overrides]\ncontroller={law='fixed_gain'}\n",
+     r"`overrides.controller.law`: cannot be sampled or overridden"),
+    ("[campaign]\nbase='paper'\ncontrollers=['mixed_gain']\nruns=2\n[overrides]\nname='mine'\n",
+     r"`overrides.name`: cannot be sampled or overridden: .*set `campaign.name`"),
+    ("[campaign]\nbase='paper'\ncontrollers=['mixed_gain']\nruns=0\n", r"`campaign.runs`: expected an integer >= 1, got 0"),
+    ("[campaign]\nbase='paper'\ncontrollers=['mixed_gain']\nruns=2\nseed=true\n",
+     r"`campaign.seed`: expected an integer >= 0, got True"),
 ])
 def test_spec_validation_errors(change, message):
     with pytest.raises(ConfigError, match=message):
@@ -198,19 +220,29 @@ def test_infeasible_sample_is_a_recorded_row(tmp_path):
 
 
 # --------------------------------------------------------------------------- store, resume, refusal
-def test_store_layout_manifest_and_refusal(baseline, tmp_path):
-    import json
+def strict_json(path: Path) -> dict:
+    def refuse(name):
+        raise AssertionError(f"{path.name} is not strict JSON: {name}")
+    return json.loads(path.read_text(), parse_constant=refuse)
 
+
+def test_store_layout_manifest_and_refusal(baseline, tmp_path):
     out, spec_path = baseline
-    manifest = json.loads((out / "manifest.json").read_text())
+    manifest = strict_json(out / "manifest.json")
     for key in ("package_version", "spec_hash", "seed", "start_time", "end_time"):
         assert manifest[key] is not None
-    assert manifest["complete"] and manifest["seed"] == 11
-    assert (out / "spec.toml").read_text() == spec_path.read_text()
+    assert manifest["complete"] and manifest["seed"] == 11 and manifest["base_source"] == "paper"
+    assert manifest["sessions"][0]["versions"] == versions()
+    assert set(versions()) == {"wmr_ftc", "numpy", "scipy", "numba"}
+    # spec.toml: the normalised spec (base inlined), which loads to the same campaign
+    copy_spec = load_spec(out / "spec.toml")
+    assert isinstance(tomllib.loads((out / "spec.toml").read_text())["campaign"]["base"], dict)
+    assert copy_spec.hash == load_spec(spec_path).hash == manifest["spec_hash"]
     assert sorted(p.name for p in (out / "runs").iterdir()) == [f"chunk-00000{i}.parquet" for i in range(3)]
-    # the same spec again: nothing to do
+    # the same spec again, or the stored copy: nothing to do
     again = run_campaign(load_spec(spec_path), out, workers=1, processes=False, progress=False)
     assert again.chunks_run == 0 and again.chunks_skipped == 3
+    assert main(["campaign", "run", str(out / "spec.toml"), "--out", str(out), "--quiet"]) == 0
     # a different spec: refused, naming what differs
     other = write_spec(tmp_path, runs=7)
     with pytest.raises(ConfigError, match=r"holds a different campaign .*`runs`: stored 6, given 7"):
@@ -218,41 +250,111 @@ def test_store_layout_manifest_and_refusal(baseline, tmp_path):
     assert main(["campaign", "run", str(other), "--out", str(out), "--quiet"]) == 2
 
 
+def test_spec_copy_of_a_runs_override_resumes(tmp_path, capsys):
+    """With --runs the stored spec.toml says runs = that value, so running DIR/spec.toml
+    on DIR is the same campaign (resumed), and the unbounded normal stays unbounded."""
+    text = write_spec(tmp_path, runs=6).read_text().replace("low = 0.65\nhigh = 0.85\n", "")
+    spec = spec_from_toml(text).with_runs(4)
+    out = tmp_path / "store"
+    run_campaign(spec, out, workers=1, processes=False, progress=False)
+    (out / "runs" / "chunk-000001.parquet").unlink()    # as if interrupted
+    stored = tomllib.loads((out / "spec.toml").read_text())
+    assert stored["campaign"]["runs"] == 4 and stored["sample"]["initial.theta"] == {
+        "dist": "normal", "mean": 0.7584, "std": 0.05}
+    summary = run_campaign(load_spec(out / "spec.toml"), out, workers=1, processes=False, progress=False)
+    assert summary.chunks_skipped == 1 and summary.chunks_run == 1 and summary.complete
+    assert main(["campaign", "run", str(out / "spec.toml"), "--out", str(out), "--quiet"]) == 0
+    assert "0 chunks run, 2 already stored" in capsys.readouterr().out
+    strict_json(out / "manifest.json")
+
+
+def test_second_writer_is_refused_and_live_tmp_files_kept(baseline, tmp_path):
+    out, spec_path = baseline
+    spec = load_spec(spec_path)
+    with store_lock(out):   # another run holds the store
+        with pytest.raises(ConfigError, match=r"is being written by another campaign run \(pid %d\)" % os.getpid()):
+            run_campaign(spec, out, workers=1, processes=False, progress=False)
+        assert main(["campaign", "run", str(spec_path), "--out", str(out), "--quiet"]) == 2
+    # temporary files: a dead writer's are removed, a live process's are left alone
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    live = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        stale = out / "runs" / f".chunk-000001.parquet.tmp-{dead.pid}"
+        busy = out / "runs" / f".chunk-000002.parquet.tmp-{live.pid}"
+        stale.write_bytes(b"partial")
+        busy.write_bytes(b"in flight")
+        run_campaign(spec, out, workers=1, processes=False, progress=False)
+        assert not stale.exists() and busy.exists()
+    finally:
+        live.kill()
+        live.wait()
+        busy.unlink(missing_ok=True)
+
+
+def test_resume_with_other_versions_is_refused_unless_forced(baseline, tmp_path, monkeypatch):
+    out = tmp_path / "store"
+    shutil.copytree(baseline[0], out)
+    (out / "runs" / "chunk-000002.parquet").unlink()
+    spec = load_spec(baseline[1])
+    other = {**versions(), "numpy": "0.0.1"}
+    monkeypatch.setattr(campaign, "versions", lambda: other)
+    with pytest.raises(ConfigError, match=r"session 1 of \d+ of this store ran numpy \S+ \(now 0.0.1\); "
+                                          r"resuming would mix"):
+        run_campaign(spec, out, workers=1, processes=False, progress=False)
+    assert main(["campaign", "run", str(baseline[1]), "--out", str(out), "--quiet"]) == 2
+    summary = run_campaign(spec, out, workers=1, processes=False, progress=False, force_resume=True)
+    assert summary.complete and summary.chunks_run == 1
+    session = strict_json(out / "manifest.json")["sessions"][-1]
+    assert session["versions"] == other and session["force_resume"] is True
+
+
+def test_failed_chunk_records_its_exception(tmp_path, monkeypatch):
+    def run_chunk_failing(spec, chunk):
+        if chunk == 1:
+            raise RuntimeError("chunk 1 broke")
+        return run_chunk(spec, chunk)
+
+    monkeypatch.setattr(campaign, "run_chunk", run_chunk_failing)
+    out = tmp_path / "store"
+    summary = run_campaign(load_spec(write_spec(tmp_path, runs=4)), out, workers=1, processes=False,
+                           progress=False, retries=0)
+    assert summary.chunks_failed == [1] and not summary.complete
+    assert summary.failures == {1: "RuntimeError('chunk 1 broke')"}
+    assert "chunk 1 failed: RuntimeError('chunk 1 broke')" in summary.text()
+    assert strict_json(out / "manifest.json")["sessions"][-1]["failures"] == {"1": "RuntimeError('chunk 1 broke')"}
+
+
 def test_resume_after_kill_9(tmp_path):
-    """A real `kill -9` of the command part-way; the rerun completes; the store equals an
+    """A real SIGKILL of the command right after its 2nd chunk is committed (the test-only
+    WMR_FTC_CAMPAIGN_KILL_AFTER_CHUNKS); the rerun completes; the store equals an
     uninterrupted run, each (run, controller) once."""
-    spec_path = write_spec(tmp_path, runs=24, engine="reference")
+    spec_path = write_spec(tmp_path, runs=8, engine="reference")
     out = tmp_path / "killed"
     cmd = [sys.executable, "-m", "wmr_ftc.cli", "campaign", "run", str(spec_path), "--out", str(out),
            "--workers", "1", "--quiet"]
-    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 120
+    env = {**os.environ, campaign.KILL_AFTER_CHUNKS_ENV: "2"}
+    proc = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
     try:
-        while time.monotonic() < deadline:
-            done = list((out / "runs").glob("chunk-*.parquet")) if (out / "runs").is_dir() else []
-            if len(done) >= 3 or proc.poll() is not None:
-                break
-            time.sleep(0.02)
+        proc.wait(timeout=120)
     finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)  # the command and its LocalCluster workers
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)  # what is left of its LocalCluster workers
         proc.wait()
-    assert proc.returncode == -signal.SIGKILL, "the campaign ended before it could be killed"
-    partial = len(list((out / "runs").glob("chunk-*.parquet")))
-    assert 3 <= partial < 12
+    assert proc.returncode == -signal.SIGKILL
+    assert len(list((out / "runs").glob("chunk-*.parquet"))) == 2
     # resume through the command line, in-process
     assert main(["campaign", "run", str(spec_path), "--out", str(out), "--workers", "1", "--quiet"]) == 0
     table = read_store(out)
     keys = list(zip(table["run"].to_pylist(), table["controller"].to_pylist()))
-    assert sorted(keys) == sorted((r, c) for r in range(24) for c in ("mixed_gain", "variable_gain"))
+    assert sorted(keys) == sorted((r, c) for r in range(8) for c in ("mixed_gain", "variable_gain"))
     assert not list((out / "runs").glob(".*tmp*"))
     fresh = tmp_path / "fresh"
-    run_campaign(load_spec(spec_path), fresh, workers=2, processes=False, progress=False)
+    run_campaign(load_spec(spec_path), fresh, workers=1, processes=False, progress=False)
     assert same_rows(rows(table), rows(read_store(fresh)))
-    import json
-
-    sessions = json.loads((out / "manifest.json").read_text())["sessions"]
-    assert sessions[-1]["chunks_skipped"] == partial and sessions[-1]["chunks_run"] == 12 - partial
+    sessions = strict_json(out / "manifest.json")["sessions"]
+    assert len(sessions) == 2 and sessions[-1]["chunks_skipped"] == 2 and sessions[-1]["chunks_run"] == 2
 
 
 def test_worker_killed_mid_campaign_completes(tmp_path):

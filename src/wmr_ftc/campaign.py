@@ -33,34 +33,40 @@ crc32(key)))``, so its sample depends on nothing but the master seed, the run in
 the key — not on the order, the worker or the number of workers — and every controller
 simulates exactly the same sampled scenario.
 
-Store (``DIR``): ``spec.toml`` (the spec as given), ``manifest.json`` (package version,
-spec hash, seed, start/end times, the normalised spec with the base scenario inlined),
-``runs/chunk-NNNNNN.parquet`` (one row per run and controller; each file is written to a
-temporary name and renamed, so a chunk is in the store completely or not at all) and,
-with ``trajectory_dt > 0``, ``trajectories/chunk-NNNNNN.parquet``. Running the same spec
-again on ``DIR`` skips the chunks present; a different spec is refused.
+Store (``DIR``): ``spec.toml`` (the normalised spec: the base scenario inlined, ``runs``
+the value run; running it on ``DIR`` resumes), ``manifest.json`` (strict JSON: package
+version, spec hash, seed, start/end times and per session the package versions, chunks
+run and failures), ``runs/chunk-NNNNNN.parquet`` (one row per run and controller; each
+file is written to a temporary name and renamed, so a chunk is in the store completely
+or not at all) and, with ``trajectory_dt > 0``, ``trajectories/chunk-NNNNNN.parquet``.
+Running the same spec again on ``DIR`` skips the chunks present; a different spec, or
+other package versions than the earlier sessions', is refused. One run writes a store at
+a time (``DIR/.lock``).
 """
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import datetime as _dt
 import hashlib
-import importlib.util
 import json
 import math
 import os
 import re
+import signal
 import time
 import tomllib
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 
+from ._io import write_json
+from ._validate import finite, integer
 from .controllers import LAWS
 from .errors import ConfigError, InfeasibleInitialState
 
@@ -88,6 +94,13 @@ MANIFEST = "manifest.json"
 SPEC_COPY = "spec.toml"
 RUNS_DIR = "runs"
 TRAJ_DIR = "trajectories"
+LOCK_FILE = ".lock"              # held (flock) by the run writing the store
+_TMP_MARK = ".tmp-"              # temporary files: .<name>.tmp-<pid of the writer>
+# besides wmr_ftc itself, the packages whose versions a session records (a resume with
+# other versions is refused unless forced)
+VERSIONED_PACKAGES = ("numpy", "scipy", "numba")
+# test-only (see _kill_after_chunks): SIGKILL this process after N committed chunks
+KILL_AFTER_CHUNKS_ENV = "WMR_FTC_CAMPAIGN_KILL_AFTER_CHUNKS"
 
 # columns excluded when two stores are compared (measured time, not results)
 NONDETERMINISTIC_COLUMNS = ("wall_time_s",)
@@ -95,12 +108,6 @@ TRAJECTORY_SIGNALS = ("x", "y", "theta", "v1", "v2", "e", "u1", "u2", "tau1", "t
 
 
 # ----------------------------------------------------------------------------- distributions
-def _number(key: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ConfigError(f"`{key}`: expected a finite number, got {value!r}")
-    return float(value)
-
-
 @dataclass(frozen=True)
 class Distribution:
     """A sampled key's distribution (see the module docstring for the kinds)."""
@@ -150,7 +157,7 @@ class Distribution:
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {"dist": self.dist}
         for k, v in self.params.items():
-            if v is None:
+            if v is None or (isinstance(v, float) and math.isinf(v)):  # absent (normal's bounds: unbounded)
                 continue
             out[k] = list(v) if isinstance(v, tuple) else v
         return out
@@ -184,18 +191,18 @@ def parse_distribution(key: str, table: Any) -> Distribution:
             raise ConfigError(f"`{where}.{name}`: missing (dist = \"{dist}\" needs {', '.join(sorted(required))})")
     params: dict[str, Any] = {}
     if dist in ("uniform", "log_uniform"):
-        low, high = _number(f"{where}.low", table["low"]), _number(f"{where}.high", table["high"])
+        low, high = finite(f"{where}.low", table["low"]), finite(f"{where}.high", table["high"])
         if not low < high:
             raise ConfigError(f"`{where}`: expected low < high, got low = {low:g}, high = {high:g}")
         if dist == "log_uniform" and low <= 0:
             raise ConfigError(f"`{where}.low`: a log-uniform distribution needs low > 0, got {low:g}")
         params = {"low": low, "high": high}
     elif dist == "normal":
-        mean, std = _number(f"{where}.mean", table["mean"]), _number(f"{where}.std", table["std"])
+        mean, std = finite(f"{where}.mean", table["mean"]), finite(f"{where}.std", table["std"])
         if std <= 0:
             raise ConfigError(f"`{where}.std`: expected a number > 0, got {std:g}")
-        low = _number(f"{where}.low", table["low"]) if "low" in table else -math.inf
-        high = _number(f"{where}.high", table["high"]) if "high" in table else math.inf
+        low = finite(f"{where}.low", table["low"]) if "low" in table else -math.inf
+        high = finite(f"{where}.high", table["high"]) if "high" in table else math.inf
         if not low < high:
             raise ConfigError(f"`{where}`: expected low < high, got low = {low:g}, high = {high:g}")
         from scipy.stats import norm
@@ -210,10 +217,8 @@ def parse_distribution(key: str, table: Any) -> Distribution:
             for name in ("start", "stop", "num"):
                 if name not in table:
                     raise ConfigError(f"`{where}`: a grid needs `values = [...]` or `start`, `stop` and `num`")
-            start, stop = _number(f"{where}.start", table["start"]), _number(f"{where}.stop", table["stop"])
-            num = table["num"]
-            if isinstance(num, bool) or not isinstance(num, int) or num < 1:
-                raise ConfigError(f"`{where}.num`: expected an integer >= 1, got {num!r}")
+            start, stop = finite(f"{where}.start", table["start"]), finite(f"{where}.stop", table["stop"])
+            num = integer(f"{where}.num", table["num"], 1)
             values: tuple[Any, ...] = tuple(float(v) for v in np.linspace(start, stop, num))
         else:
             if dist == "grid" and {"start", "stop", "num"} & set(table):
@@ -233,7 +238,7 @@ def parse_distribution(key: str, table: Any) -> Distribution:
             if not isinstance(w, list) or len(w) != len(values):
                 raise ConfigError(f"`{where}.weights`: expected a list of {len(values)} numbers (one per value), "
                                   f"got {w!r}")
-            w = [_number(f"{where}.weights", x) for x in w]
+            w = [finite(f"{where}.weights", x) for x in w]
             if min(w) < 0 or sum(w) <= 0:
                 raise ConfigError(f"`{where}.weights`: expected numbers >= 0 with a positive sum, got {w!r}")
             weights = tuple(w)
@@ -313,9 +318,8 @@ class CampaignSpec:
         return range(chunk * self.chunk_size, min((chunk + 1) * self.chunk_size, self.runs))
 
     def with_runs(self, runs: int) -> "CampaignSpec":
-        if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
-            raise ConfigError(f"`--runs`: expected an integer >= 1, got {runs!r}")
-        return dataclasses.replace(self, runs=runs)
+        """The same campaign with ``runs`` runs."""
+        return dataclasses.replace(self, runs=integer("runs", runs, 1))
 
     def to_dict(self) -> dict[str, Any]:
         """The normalised spec (what the hash covers, with ``base_source`` left out of it)."""
@@ -370,7 +374,7 @@ def spec_from_toml(text: str, *, base_dir: str | Path = ".", source: str = "<str
 def _resolve_base(base: Any, base_dir: Path) -> tuple[dict[str, Any], str]:
     from .scenarios import PRESETS, get_preset, load_scenario, scenario_to_dict
 
-    if isinstance(base, dict):  # an inlined scenario (the manifest's normalised spec)
+    if isinstance(base, dict):  # an inlined scenario (a store's normalised spec.toml)
         from .scenarios import scenario_from_dict
 
         try:
@@ -391,13 +395,9 @@ def _resolve_base(base: Any, base_dir: Path) -> tuple[dict[str, Any], str]:
 
 
 def spec_from_dict(data: Mapping[str, Any], *, base_dir: str | Path = ".") -> CampaignSpec:
-    """Validate a parsed spec document (or a normalised spec from a manifest)."""
+    """Validate a parsed spec document (``base`` may be an inlined scenario table)."""
     if not isinstance(data, Mapping):
         raise ConfigError(f"`campaign spec`: expected a table, got {type(data).__name__}")
-    source = None
-    if "format" in data:  # normalised form (manifest)
-        source = data.get("base_source")
-        data = _denormalise(data)
     for key in data:
         if key not in _TOP_KEYS:
             raise ConfigError(f"`{key}`: unknown section (expected {', '.join(sorted(_TOP_KEYS))})")
@@ -410,31 +410,25 @@ def spec_from_dict(data: Mapping[str, Any], *, base_dir: str | Path = ".") -> Ca
     if "base" not in camp:
         raise ConfigError("`campaign.base`: missing (a preset name such as \"paper\" or a scenario file)")
     base, base_source = _resolve_base(camp["base"], Path(base_dir))
-    if source is not None:
-        base_source = source
 
     name = camp.get("name", "campaign")
     if not isinstance(name, str) or not name:
         raise ConfigError(f"`campaign.name`: expected a non-empty string, got {name!r}")
-    seed = camp.get("seed", DEFAULT_SEED)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ConfigError(f"`campaign.seed`: expected an integer >= 0, got {seed!r}")
-    chunk_size = camp.get("chunk_size", DEFAULT_CHUNK_SIZE)
-    if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
-        raise ConfigError(f"`campaign.chunk_size`: expected an integer >= 1, got {chunk_size!r}")
-    repeats = camp.get("repeats", 1)
-    if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
-        raise ConfigError(f"`campaign.repeats`: expected an integer >= 1, got {repeats!r}")
+    seed = integer("campaign.seed", camp.get("seed", DEFAULT_SEED), 0)
+    chunk_size = integer("campaign.chunk_size", camp.get("chunk_size", DEFAULT_CHUNK_SIZE), 1)
+    repeats = integer("campaign.repeats", camp.get("repeats", 1), 1)
     engine = camp.get("engine", "compiled")
     if engine not in ("compiled", "reference"):
         raise ConfigError(f"`campaign.engine`: expected \"compiled\" or \"reference\", got {engine!r}")
-    traj = camp.get("trajectory_dt", 0.0)
-    if isinstance(traj, bool) or not isinstance(traj, (int, float)) or not math.isfinite(traj) or traj < 0:
+    traj = finite("campaign.trajectory_dt", camp.get("trajectory_dt", 0.0))
+    if traj < 0:
         raise ConfigError(f"`campaign.trajectory_dt`: expected a number >= 0 (0: no trajectories), got {traj!r}")
 
     overrides = data.get("overrides", {})
     if not isinstance(overrides, dict):
         raise ConfigError(f"`overrides`: expected a table, got {overrides!r}")
+    for key in _dotted_keys(overrides):
+        _check_not_fixed(f"overrides.{key}", key)
     scenario_data = copy.deepcopy(base)
     _merge(scenario_data, overrides, "overrides")
 
@@ -445,6 +439,7 @@ def spec_from_dict(data: Mapping[str, Any], *, base_dir: str | Path = ".") -> Ca
         raise ConfigError(f"`sample`: expected a table of `[sample.\"KEY\"]` tables, got {raw_samples!r}")
     samples: list[tuple[str, Distribution]] = []
     for key, table in _flatten_samples(raw_samples):
+        _check_not_fixed(f"sample.{key}", key)
         leaf = _leaf(scenario_data, key)
         dist = parse_distribution(key, table)
         _check_leaf_type(key, leaf, dist)
@@ -457,9 +452,7 @@ def spec_from_dict(data: Mapping[str, Any], *, base_dir: str | Path = ".") -> Ca
     grid_points = int(np.prod([len(d.params["values"]) for _, d in samples if d.dist == "grid"])) \
         if any(d.dist == "grid" for _, d in samples) else 1
     if "runs" in camp:
-        runs = camp["runs"]
-        if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
-            raise ConfigError(f"`campaign.runs`: expected an integer >= 1, got {runs!r}")
+        runs = integer("campaign.runs", camp["runs"], 1)
         if "repeats" in camp:
             raise ConfigError("`campaign.repeats`: give `runs` or `repeats` (runs = grid points x repeats), not both")
     elif any(d.dist == "grid" for _, d in samples):
@@ -472,15 +465,6 @@ def spec_from_dict(data: Mapping[str, Any], *, base_dir: str | Path = ".") -> Ca
                         trajectory_dt=float(traj), samples=tuple(samples))
     _probe(spec)
     return spec
-
-
-def _denormalise(data: Mapping[str, Any]) -> dict[str, Any]:
-    if data.get("format") != SPEC_FORMAT:
-        raise ConfigError(f"`format`: this store was written by another campaign format ({data.get('format')!r})")
-    camp = {k: data[k] for k in ("name", "runs", "seed", "chunk_size", "engine", "trajectory_dt")}
-    camp["base"] = data["base"]
-    camp["controllers"] = data["controllers"]
-    return {"campaign": camp, "overrides": data["overrides"], "sample": data["sample"]}
 
 
 def _parse_controllers(raw: Any, scenario_data: dict[str, Any]) -> tuple[ControllerSpec, ...]:
@@ -508,11 +492,33 @@ def _parse_controllers(raw: Any, scenario_data: dict[str, Any]) -> tuple[Control
             if key not in gains_allowed:
                 raise ConfigError(f"`{where}.{key}`: unknown key (expected name, law or one of "
                                   f"{', '.join(sorted(gains_allowed))})")
-            gains[key] = _number(f"{where}.{key}", value)
+            gains[key] = finite(f"{where}.{key}", value)
         if label in {c.name for c in out}:
             raise ConfigError(f"`{where}.name`: {label!r} appears twice; give each controller its own name")
         out.append(ControllerSpec(label, law, gains))
     return tuple(out)
+
+
+# scenario keys each run sets itself: a sampled or overridden value would be ignored
+_FIXED_KEYS = {
+    "controller.law": "each run's law is chosen in `campaign.controllers` (e.g. controllers = "
+                      "[\"mixed_gain\", \"variable_gain\"])",
+    "name": "each run is named <campaign name>-run<i>-<controller>; set `campaign.name`",
+}
+
+
+def _check_not_fixed(where: str, key: str) -> None:
+    if key in _FIXED_KEYS:
+        raise ConfigError(f"`{where}`: cannot be sampled or overridden: {_FIXED_KEYS[key]}")
+
+
+def _dotted_keys(table: Mapping[str, Any], prefix: str = "") -> Iterable[str]:
+    """Every key an overrides table sets, dotted (``controller.law`` for both ``"controller.law" = ...``
+    and ``controller = { law = ... }``)."""
+    for key, value in table.items():
+        yield prefix + key
+        if isinstance(value, dict):
+            yield from _dotted_keys(value, f"{prefix}{key}.")
 
 
 def _flatten_samples(table: Mapping[str, Any], prefix: str = "") -> Iterable[tuple[str, Any]]:
@@ -651,7 +657,7 @@ def grid_index(spec: CampaignSpec, run: int) -> tuple[int, ...]:
 def sample_run(spec: CampaignSpec, run: int) -> dict[str, Any]:
     """The sampled values of run ``run``, by scenario key, in spec order."""
     if not 0 <= run < spec.runs:
-        raise ConfigError(f"`--run`: expected a run index in [0, {spec.runs - 1}], got {run}")
+        raise ConfigError(f"`run`: expected a run index in [0, {spec.runs - 1}], got {run}")
     position = iter(grid_index(spec, run))
     base = spec.scenario_data
     values: dict[str, Any] = {}
@@ -668,7 +674,7 @@ def run_scenario_data(spec: CampaignSpec, values: Mapping[str, Any], controller:
     """The scenario (plain data) of one run and controller."""
     ctrl = {c.name: c for c in spec.controllers}.get(controller)
     if ctrl is None:
-        raise ConfigError(f"`--controller`: expected one of {', '.join(spec.controller_names)}, got {controller!r}")
+        raise ConfigError(f"`controller`: expected one of {', '.join(spec.controller_names)}, got {controller!r}")
     data = spec.scenario_data
     for key, value in values.items():
         _set(data, key, value)
@@ -680,39 +686,27 @@ def run_scenario(spec: CampaignSpec, run: int, controller: str):
     ConfigError / InfeasibleInitialState as the campaign recorded)."""
     from .scenarios import scenario_from_dict
 
-    data = run_scenario_data(spec, sample_run(spec, run), controller)
-    data["name"] = f"{spec.name}-run{run}-{controller}"
-    return scenario_from_dict(data)
+    return scenario_from_dict(_run_data(spec, run, sample_run(spec, run), controller))
 
 
 # ----------------------------------------------------------------------------- execution (worker side)
-def _compiled_available() -> bool:
-    return importlib.util.find_spec("wmr_ftc.engines.compiled") is not None
-
-
-def _simulate_many(scenarios: Sequence[Any], engine: str) -> list[Any]:
-    """Simulate in input order through the batch API (in-process: the campaign's
-    parallelism is Dask's), or a plain loop until that API exists."""
+def _simulate_sub_batch(scenarios: Sequence[Any], engine: str) -> list[Any]:
+    """Results in input order through the batch API (in-process: the campaign's parallelism
+    is Dask's). Should the batch raise, its runs are re-run one by one and each exception
+    becomes that run's entry: a crashed run is data, never a crashed campaign."""
+    from .batch import simulate_batch
     from .simulate import simulate
 
-    if engine == "compiled" and not _compiled_available():
-        engine = "reference"
     try:
-        from .batch import simulate_batch
-    except ImportError:
-        simulate_batch = None
-    if simulate_batch is not None and engine == "compiled":
-        try:
-            return list(simulate_batch(list(scenarios), engine=engine, workers=1))
-        except Exception:  # noqa: BLE001 - fall back per run so one bad run is recorded alone
-            pass
-    out = []
-    for scn in scenarios:
-        try:
-            out.append(simulate(scn, engine=engine))
-        except Exception as exc:  # noqa: BLE001 - a crashed run is data, never a crashed campaign
-            out.append(exc)
-    return out
+        return list(simulate_batch(scenarios, engine=engine, workers=1))
+    except Exception:  # noqa: BLE001 - find the run(s) that raised
+        out: list[Any] = []
+        for scn in scenarios:
+            try:
+                out.append(simulate(scn, engine=engine))
+            except Exception as exc:  # noqa: BLE001
+                out.append(exc)
+        return out
 
 
 def flatten_summary(summary: Mapping[str, Any]) -> dict[str, Any]:
@@ -754,24 +748,20 @@ def _combined(result: Any) -> dict[str, Any]:
     return out
 
 
-def _envelope_fields(row: dict[str, Any]) -> None:
-    ratios = [row.get(k) for k in ("max_e_over_k", "max_z2_over_k2", "max_z3_over_k3", "max_z4_over_k4")]
-    ratios = [r for r in ratios if r is not None and math.isfinite(r)]
-    worst = max(ratios) if ratios else None
-    if row.get("status") == "envelope_violation":
-        worst = max(worst or 1.0, 1.0)
-    row["max_ratio"] = worst
-    row["envelope_margin"] = None if worst is None else 1.0 - worst
-    row["held"] = row.get("status") == "success"
-
-
 def result_row(result: Any) -> dict[str, Any]:
-    """Every metric of one result as flat columns (the store's metric columns)."""
+    """Every metric of one result as flat columns (the store's metric columns), including
+    :func:`wmr_ftc.metrics.envelope_margin` (``envelope_margin``) and ``held``."""
     from .metrics import summarize
 
     row = flatten_summary(summarize(result))
     row.update(_combined(result))
-    _envelope_fields(row)
+    row["held"] = row["status"] == "success"
+    return row
+
+
+def _not_simulated(row: dict[str, Any], status: str, message: str) -> dict[str, Any]:
+    """A row of a run that has no result (infeasible, invalid, the engine raised)."""
+    row.update(status=status, message=message, envelope_margin=None, held=False)
     return row
 
 
@@ -783,12 +773,37 @@ class ChunkResult:
     wall_s: float
 
 
+def _run_data(spec: CampaignSpec, run: int, values: Mapping[str, Any], controller: str) -> dict[str, Any]:
+    data = run_scenario_data(spec, values, controller)
+    data["name"] = f"{spec.name}-run{run}-{controller}"
+    return data
+
+
+def _scenario_or_row(data: dict[str, Any], row: dict[str, Any]) -> Any:
+    """The validated scenario (``row["status"] = None``: to be simulated), or None with
+    ``row`` marked infeasible or invalid."""
+    from .scenarios import scenario_from_dict
+
+    try:
+        scenario = scenario_from_dict(data)
+    except InfeasibleInitialState as exc:
+        _not_simulated(row, STATUS_INFEASIBLE, str(exc))
+        return None
+    except ConfigError as exc:
+        _not_simulated(row, STATUS_INVALID, str(exc))
+        return None
+    row["status"] = None
+    return scenario
+
+
+def _error_message(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {exc}"
+
+
 def run_chunk(spec: CampaignSpec, chunk: int) -> ChunkResult:
     """Simulate every (run, controller) of one chunk and return its rows (never raises for
     a run: infeasible, invalid and failed runs are rows with their status)."""
     import pyarrow as pa
-
-    from .scenarios import scenario_from_dict
 
     started = time.perf_counter()
     cases: list[dict[str, Any]] = []
@@ -800,31 +815,22 @@ def run_chunk(spec: CampaignSpec, chunk: int) -> ChunkResult:
             row: dict[str, Any] = {"run": run, "controller": ctrl.name, "law": ctrl.law, "chunk": chunk,
                                    "grid_point": run % spec.grid_points if point else -1}
             row.update({f"sample.{k}": v for k, v in values.items()})
-            data = run_scenario_data(spec, values, ctrl.name)
-            data["name"] = f"{spec.name}-run{run}-{ctrl.name}"
-            try:
-                scenarios.append(scenario_from_dict(data))
-                row["status"] = None
-            except InfeasibleInitialState as exc:
-                row.update(status=STATUS_INFEASIBLE, message=str(exc))
-            except ConfigError as exc:
-                row.update(status=STATUS_INVALID, message=str(exc))
+            scenario = _scenario_or_row(_run_data(spec, run, values, ctrl.name), row)
+            if scenario is not None:
+                scenarios.append(scenario)
             cases.append(row)
     traj_rows: list[dict[str, Any]] = []
     to_run = [row for row in cases if row["status"] is None]   # in the order of `scenarios`
     # sub-batches: a full result holds every signal at 1 ms; summarise and drop it soon
     for start in range(0, len(scenarios), SUB_BATCH):
-        batch = _simulate_many(scenarios[start:start + SUB_BATCH], spec.engine)
+        batch = _simulate_sub_batch(scenarios[start:start + SUB_BATCH], spec.engine)
         for scn_row, result in zip(to_run[start:start + SUB_BATCH], batch, strict=True):
             if isinstance(result, Exception):
-                scn_row.update(status=STATUS_ERROR, message=f"{type(result).__name__}: {result}")
+                _not_simulated(scn_row, STATUS_ERROR, _error_message(result))
                 continue
             scn_row.update(result_row(result))
             if spec.trajectory_dt > 0 and len(result.t):
                 traj_rows.append(_trajectory(result, scn_row["run"], scn_row["controller"], spec.trajectory_dt))
-    for row in cases:
-        if "held" not in row:
-            _envelope_fields(row)
     table = _table(cases)
     traj = None
     if traj_rows:
@@ -873,24 +879,20 @@ def _now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
 
 
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-
-
-def _atomic_write_table(path: Path, table: Any) -> None:
-    import pyarrow.parquet as pq
-
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "wb") as fh:
-        pq.write_table(table, fh)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+def _atomic_write(path: Path, write: Callable[[Path], Any]) -> None:
+    """``write(tmp)`` a temporary file beside ``path`` (named after this process's pid),
+    fsync it and rename it over ``path``: readers see the old file or the new one."""
+    tmp = path.with_name(f".{path.name}{_TMP_MARK}{os.getpid()}")
+    try:
+        write(tmp)
+        fd = os.open(tmp, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def chunk_name(chunk: int) -> str:
@@ -899,11 +901,13 @@ def chunk_name(chunk: int) -> str:
 
 def write_chunk(out: Path, result: ChunkResult) -> None:
     """Commit one chunk: trajectories first, the runs file last (its presence marks the
-    chunk done); each through a temporary file and ``os.replace``."""
+    chunk done); each through :func:`_atomic_write`."""
+    import pyarrow.parquet as pq
+
     if result.trajectories is not None:
         (out / TRAJ_DIR).mkdir(exist_ok=True)
-        _atomic_write_table(out / TRAJ_DIR / chunk_name(result.chunk), result.trajectories)
-    _atomic_write_table(out / RUNS_DIR / chunk_name(result.chunk), result.table)
+        _atomic_write(out / TRAJ_DIR / chunk_name(result.chunk), lambda tmp: pq.write_table(result.trajectories, tmp))
+    _atomic_write(out / RUNS_DIR / chunk_name(result.chunk), lambda tmp: pq.write_table(result.table, tmp))
 
 
 def read_manifest(out: str | Path) -> dict[str, Any]:
@@ -918,12 +922,42 @@ def read_manifest(out: str | Path) -> dict[str, Any]:
 
 
 def _write_manifest(out: Path, manifest: dict[str, Any]) -> None:
-    _atomic_write_bytes(out / MANIFEST, json.dumps(manifest, indent=2, allow_nan=True).encode())
+    _atomic_write(out / MANIFEST, lambda tmp: write_json(tmp, manifest))
 
 
 def stored_spec(out: str | Path) -> CampaignSpec:
-    """The spec a store was written with (from its manifest)."""
-    return spec_from_dict(read_manifest(out)["spec"])
+    """The spec a store was written with (its normalised ``spec.toml``)."""
+    out = Path(out)
+    manifest = read_manifest(out)
+    path = out / SPEC_COPY
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"`{path}`: cannot read the stored spec ({exc.__class__.__name__})") from None
+    spec = spec_from_toml(text, base_dir=out, source=str(path))
+    return dataclasses.replace(spec, base_source=manifest.get("base_source", spec.base_source), source_text=text)
+
+
+def spec_document(spec: CampaignSpec) -> dict[str, Any]:
+    """The normalised spec as a spec document (base scenario inlined, ``runs`` the value
+    run): loading it gives a spec with the same hash."""
+    camp = {"name": spec.name, "base": _drop_none(copy.deepcopy(dict(spec.base))),
+            "controllers": [c.to_dict() for c in spec.controllers], "runs": spec.runs, "seed": spec.seed,
+            "chunk_size": spec.chunk_size, "engine": spec.engine, "trajectory_dt": spec.trajectory_dt}
+    return {"campaign": camp, "overrides": _drop_none(copy.deepcopy(dict(spec.overrides))),
+            "sample": {k: d.to_dict() for k, d in spec.samples}}
+
+
+def spec_toml(spec: CampaignSpec) -> str:
+    """:func:`spec_document` as TOML, with a header saying what it is (``DIR/spec.toml``)."""
+    import tomli_w
+
+    from .results import package_version
+
+    header = (f"# The normalised spec of campaign {spec.name!r} (written by wmr-ftc {package_version()}):\n"
+              f"# the base scenario ({spec.base_source}) inlined and runs = {spec.runs}.\n"
+              "# Running it again with this directory as the output resumes the campaign.\n\n")
+    return header + tomli_w.dumps(spec_document(spec))
 
 
 def done_chunks(out: str | Path, spec: CampaignSpec) -> set[int]:
@@ -963,50 +997,123 @@ def _spec_differences(old: Mapping[str, Any], new: Mapping[str, Any], prefix: st
     return diffs
 
 
-def prepare_store(out: str | Path, spec: CampaignSpec, spec_text: str | None = None) -> dict[str, Any]:
-    """Create ``out`` for ``spec`` or check that it already holds ``spec``; returns the manifest."""
+# ---- versions, the lock, stale temporary files
+def versions() -> dict[str, str]:
+    """Versions of the packages a run's numbers depend on (recorded per session)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    from .results import package_version
+
+    out = {"wmr_ftc": package_version()}
+    for name in VERSIONED_PACKAGES:
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = "absent"
+    return out
+
+
+class VersionMismatch(ConfigError):
+    """Resuming a store whose runs were computed with other package versions."""
+
+
+def _check_versions(out: Path, manifest: Mapping[str, Any], current: Mapping[str, str]) -> None:
+    """Raise :class:`VersionMismatch` if an earlier session of ``out`` recorded other versions."""
+    sessions = manifest.get("sessions", [])
+    for i, session in enumerate(sessions):
+        recorded = session.get("versions") or {"wmr_ftc": manifest.get("package_version")}
+        diff = [f"{k} {recorded[k]} (now {current.get(k, 'absent')})" for k in sorted(recorded)
+                if recorded[k] != current.get(k, "absent")]
+        if diff:
+            raise VersionMismatch(
+                f"`{out}`: session {i + 1} of {len(sessions)} of this store ran {', '.join(diff)}; "
+                "resuming would mix results of different package versions in one store. Use a new directory, "
+                "reinstall those versions, or resume anyway with `force_resume=True`")
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _remove_stale_tmp(out: Path) -> None:
+    """Delete temporary files left by a dead writer (or by this process: the lock is ours)."""
+    for folder in (out, out / RUNS_DIR, out / TRAJ_DIR):
+        if not folder.is_dir():
+            continue
+        for path in folder.glob(f".*{_TMP_MARK}*"):
+            pid = path.name.rsplit(_TMP_MARK, 1)[1]
+            if not pid.isdigit() or int(pid) == os.getpid() or not _pid_alive(int(pid)):
+                path.unlink(missing_ok=True)
+
+
+@contextlib.contextmanager
+def store_lock(out: str | Path) -> Iterator[None]:
+    """Hold ``out/.lock`` exclusively (``fcntl.flock``, non-blocking) while writing the store;
+    a second writer gets a ConfigError naming the holder's pid. Creates ``out``."""
+    import fcntl
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / LOCK_FILE, "a+", encoding="utf-8") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            fh.seek(0)
+            holder = fh.read().strip() or "?"
+            raise ConfigError(f"`{out}`: is being written by another campaign run (pid {holder}); wait for it "
+                              "to end or use another directory") from None
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f"{os.getpid()}\n")
+        fh.flush()
+        yield   # closing the file releases the lock
+
+
+def _check_out(out: Path) -> None:
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"`{out}`: exists and is not a directory; choose a new or empty directory")
+    if out.is_dir() and not (out / MANIFEST).exists() and any(p.name != LOCK_FILE for p in out.iterdir()):
+        raise ConfigError(f"`{out}`: exists, is not empty and holds no campaign ({MANIFEST}); "
+                          "choose a new or empty directory")
+
+
+def prepare_store(out: str | Path, spec: CampaignSpec) -> dict[str, Any]:
+    """Create ``out`` for ``spec`` or check that it already holds ``spec``; returns the
+    manifest. Call it holding :func:`store_lock`."""
     from .results import package_version
 
     out = Path(out)
+    _check_out(out)
     if (out / MANIFEST).exists():
         manifest = read_manifest(out)
         if manifest.get("spec_hash") != spec.hash:
-            diffs = _spec_differences(_drop_none(manifest.get("spec", {})), _drop_none(spec.to_dict()))
+            try:
+                diffs = _spec_differences(_drop_none(stored_spec(out).to_dict()), _drop_none(spec.to_dict()))
+            except ConfigError as exc:
+                diffs = [str(exc)]
             detail = "; ".join(diffs[:5]) + (f"; and {len(diffs) - 5} more" if len(diffs) > 5 else "")
-            raise ConfigError(f"`--out {out}`: holds a different campaign (spec hash {manifest.get('spec_hash', '?')[:12]}"
+            raise ConfigError(f"`{out}`: holds a different campaign (spec hash {manifest.get('spec_hash', '?')[:12]}"
                               f", given {spec.hash[:12]}): {detail or 'the specs differ'}. Use a new directory, "
                               "or the same spec to resume")
-        for stale in (out / RUNS_DIR).glob(".*.tmp-*"):
-            stale.unlink(missing_ok=True)
-        for stale in (out / TRAJ_DIR).glob(".*.tmp-*") if (out / TRAJ_DIR).is_dir() else ():
-            stale.unlink(missing_ok=True)
+        _remove_stale_tmp(out)
         return manifest
-    if out.exists() and any(out.iterdir()):
-        raise ConfigError(f"`--out {out}`: exists, is not empty and holds no campaign ({MANIFEST}); "
-                          "choose a new or empty directory")
     (out / RUNS_DIR).mkdir(parents=True, exist_ok=True)
-    if spec_text is None:
-        spec_text = spec.source_text
-    if spec_text is None:
-        import tomli_w
-
-        spec_text = tomli_w.dumps(_spec_document(spec))
-    _atomic_write_bytes(out / SPEC_COPY, spec_text.encode())
+    text = spec_toml(spec)
+    _atomic_write(out / SPEC_COPY, lambda tmp: tmp.write_text(text, encoding="utf-8"))
     manifest = {
         "campaign": spec.name, "package_version": package_version(), "spec_hash": spec.hash,
-        "seed": spec.seed, "runs": spec.runs, "controllers": list(spec.controller_names),
-        "chunk_size": spec.chunk_size, "n_chunks": spec.n_chunks, "engine": spec.engine,
-        "start_time": _now(), "end_time": None, "complete": False, "sessions": [], "spec": spec.to_dict(),
+        "base_source": spec.base_source, "seed": spec.seed, "runs": spec.runs,
+        "controllers": list(spec.controller_names), "chunk_size": spec.chunk_size, "n_chunks": spec.n_chunks,
+        "engine": spec.engine, "start_time": _now(), "end_time": None, "complete": False, "sessions": [],
     }
     _write_manifest(out, manifest)
     return manifest
-
-
-def _spec_document(spec: CampaignSpec) -> dict[str, Any]:
-    camp = {"name": spec.name, "base": spec.base_source if spec.base_source != "<inline>" else "paper",
-            "controllers": [c.to_dict() for c in spec.controllers], "runs": spec.runs, "seed": spec.seed,
-            "chunk_size": spec.chunk_size, "engine": spec.engine, "trajectory_dt": spec.trajectory_dt}
-    return {"campaign": camp, "overrides": dict(spec.overrides), "sample": {k: d.to_dict() for k, d in spec.samples}}
 
 
 def read_store(out: str | Path, *, columns: Sequence[str] | None = None) -> Any:
@@ -1043,6 +1150,7 @@ class CampaignSummary:
     wall_s: float
     status_counts: dict[str, dict[str, int]]
     new_runs: int = 0
+    failures: dict[int, str] = field(default_factory=dict)   # chunk -> repr of its exception
 
     @property
     def runs_per_s(self) -> float:
@@ -1058,6 +1166,8 @@ class CampaignSummary:
                  + (f", {len(self.chunks_failed)} FAILED ({self.chunks_failed[:10]})" if self.chunks_failed else "")]
         lines.append(f"  {self.wall_s:.1f} s" + (f", {self.new_runs / self.wall_s:.1f} runs/s"
                                                   if self.wall_s > 0 and self.new_runs else ""))
+        for chunk, error in list(self.failures.items())[:10]:
+            lines.append(f"  chunk {chunk} failed: {error}")
         for ctrl, counts in self.status_counts.items():
             total = sum(counts.values())
             text = ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
@@ -1066,7 +1176,10 @@ class CampaignSummary:
 
 
 def _status_counts(out: Path) -> dict[str, dict[str, int]]:
-    table = read_store(out, columns=["run", "controller", "status"])
+    try:
+        table = read_store(out, columns=["run", "controller", "status"])
+    except ConfigError:  # nothing stored yet (every chunk failed)
+        return {}
     counts: dict[str, dict[str, int]] = {}
     for ctrl, status in zip(table["controller"].to_pylist(), table["status"].to_pylist()):
         counts.setdefault(ctrl, {})
@@ -1120,8 +1233,9 @@ class _Progress:
 
 
 def run_campaign(spec: CampaignSpec, out: str | Path, *, workers: int | None = None, scheduler: str | None = None,
-                 client: Any = None, processes: bool = True, progress: bool = True, spec_text: str | None = None,
-                 on_chunk: Callable[[int], None] | None = None, retries: int = TASK_RETRIES) -> CampaignSummary:
+                 client: Any = None, processes: bool = True, progress: bool = True,
+                 on_chunk: Callable[[int], None] | None = None, retries: int = TASK_RETRIES,
+                 force_resume: bool = False) -> CampaignSummary:
     """Run (or resume) ``spec`` into the store ``out`` on Dask.
 
     Parameters
@@ -1132,22 +1246,48 @@ def run_campaign(spec: CampaignSpec, out: str | Path, *, workers: int | None = N
     processes : LocalCluster workers as processes (default) or threads.
     on_chunk : called with each chunk index after it is committed to the store.
     retries : Dask retries of a chunk whose worker died or that raised.
+    force_resume : resume even though earlier sessions ran other package versions
+        (:func:`versions`); otherwise that is refused with :class:`VersionMismatch`.
     """
     out = Path(out)
     if workers is not None and scheduler is not None:
-        raise ConfigError("`--workers` and `--scheduler`: give one of them (--workers starts a local cluster)")
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
-        raise ConfigError(f"`--workers`: expected an integer >= 1, got {workers!r}")
-    manifest = prepare_store(out, spec, spec_text)
+        raise ConfigError("`workers` and `scheduler`: give one of them (workers start a local cluster)")
+    if workers is not None:
+        integer("workers", workers, 1)
+    _check_out(out)  # before the lock file is created in it
+    with store_lock(out):
+        return _run_locked(spec, out, workers=workers, scheduler=scheduler, client=client, processes=processes,
+                           progress=progress, on_chunk=on_chunk, retries=retries, force_resume=force_resume)
+
+
+def _kill_after_chunks() -> int | None:
+    """Test-only: WMR_FTC_CAMPAIGN_KILL_AFTER_CHUNKS=N makes the process SIGKILL itself right
+    after its N-th chunk is committed (a deterministic `kill -9` for the resume test).
+    Never set it otherwise."""
+    text = os.environ.get(KILL_AFTER_CHUNKS_ENV)
+    return int(text) if text else None
+
+
+def _run_locked(spec: CampaignSpec, out: Path, *, workers: int | None, scheduler: str | None, client: Any,
+                processes: bool, progress: bool, on_chunk: Callable[[int], None] | None, retries: int,
+                force_resume: bool) -> CampaignSummary:
+    manifest = prepare_store(out, spec)
     done = done_chunks(out, spec)
     pending = [c for c in range(spec.n_chunks) if c not in done]
+    current = versions()
+    if done and pending and not force_resume:
+        _check_versions(out, manifest, current)
     runs_done = sum(len(spec.chunk_runs(c)) for c in done)
     started = time.perf_counter()
-    session = {"start_time": _now(), "end_time": None, "chunks_skipped": len(done), "chunks_run": 0,
-               "workers": workers, "scheduler": scheduler}
+    session: dict[str, Any] = {"start_time": _now(), "end_time": None, "versions": current,
+                               "chunks_skipped": len(done), "chunks_run": 0, "workers": workers,
+                               "scheduler": scheduler, "failures": {}}
+    if force_resume:
+        session["force_resume"] = True
     manifest.setdefault("sessions", []).append(session)
     _write_manifest(out, manifest)
-    failed: list[int] = []
+    kill_after = _kill_after_chunks()
+    failed: dict[int, str] = session["failures"]
     new_runs = 0
     if pending:
         own_cluster = None
@@ -1177,13 +1317,15 @@ def run_campaign(spec: CampaignSpec, out: str | Path, *, workers: int | None = N
             for future in as_completed(futures):
                 chunk = index[future.key]
                 if future.status != "finished":
-                    failed.append(chunk)
+                    exc = future.exception() if future.status == "error" else None
+                    failed[chunk] = repr(exc) if exc is not None else f"task {future.status}"
                     continue
-                result = future.result()
-                write_chunk(out, result)
+                write_chunk(out, future.result())
                 future.release()
                 new_runs += len(spec.chunk_runs(chunk))
                 session["chunks_run"] += 1
+                if kill_after is not None and session["chunks_run"] >= kill_after:
+                    os.kill(os.getpid(), signal.SIGKILL)
                 if bar:
                     bar.advance(len(spec.chunk_runs(chunk)))
                 if on_chunk is not None:
@@ -1203,10 +1345,10 @@ def run_campaign(spec: CampaignSpec, out: str | Path, *, workers: int | None = N
     if complete:
         manifest["end_time"] = session["end_time"]
     _write_manifest(out, manifest)
-    summary = CampaignSummary(out=out, runs=spec.runs, rows=spec.runs * len(spec.controllers),
-                              chunks_run=session["chunks_run"], chunks_skipped=len(done), chunks_failed=sorted(failed),
-                              wall_s=wall, status_counts=_status_counts(out), new_runs=new_runs)
-    return summary
+    return CampaignSummary(out=out, runs=spec.runs, rows=spec.runs * len(spec.controllers),
+                           chunks_run=session["chunks_run"], chunks_skipped=len(done),
+                           chunks_failed=sorted(failed), wall_s=wall, status_counts=_status_counts(out),
+                           new_runs=new_runs, failures=dict(sorted(failed.items())))
 
 
 # ----------------------------------------------------------------------------- replay
@@ -1238,39 +1380,38 @@ def replay(out: str | Path, run: int, controller: str, *, engine: str = "referen
     import pyarrow.compute as pc
     import pyarrow.parquet as pq
 
-    from .scenarios import scenario_from_dict
     from .simulate import simulate
 
+    out = Path(out)
     spec = stored_spec(out)
     if controller not in spec.controller_names:
-        raise ConfigError(f"`--controller`: expected one of {', '.join(spec.controller_names)}, got {controller!r}")
+        raise ConfigError(f"`controller`: expected one of {', '.join(spec.controller_names)}, got {controller!r}")
     if isinstance(run, bool) or not isinstance(run, int) or not 0 <= run < spec.runs:
-        raise ConfigError(f"`--run`: expected a run index in [0, {spec.runs - 1}], got {run!r}")
+        raise ConfigError(f"`run`: no run {run!r} for controller {controller} in {out} (runs 0..{spec.runs - 1})")
     chunk = run // spec.chunk_size
-    path = Path(out) / RUNS_DIR / chunk_name(chunk)
+    path = out / RUNS_DIR / chunk_name(chunk)
     if not path.exists():
-        raise ConfigError(f"`--run {run}`: its chunk ({path.name}) is not in the store yet; resume the campaign")
+        raise ConfigError(f"`run`: run {run} is not in {out} yet (its chunk {path.name} is missing); "
+                          "resume the campaign")
     table = pq.read_table(path)
     table = table.filter(pc.and_(pc.equal(table["run"], run), pc.equal(table["controller"], controller)))
+    if table.num_rows != 1:
+        raise ConfigError(f"`run`: no run {run} for controller {controller} in {out} ({path.name} holds "
+                          f"{table.num_rows} such rows)")
     stored = {k: v[0] for k, v in table.to_pydict().items()}
     values = sample_run(spec, run)
     replayed: dict[str, Any] = {"run": run, "controller": controller, "law": stored["law"], "chunk": chunk,
                                 "grid_point": stored["grid_point"]}
     replayed.update({f"sample.{k}": v for k, v in values.items()})
-    data = run_scenario_data(spec, values, controller)
-    data["name"] = f"{spec.name}-run{run}-{controller}"
-    scenario = result = None
-    try:
-        scenario = scenario_from_dict(data)
-    except InfeasibleInitialState as exc:
-        replayed.update(status=STATUS_INFEASIBLE, message=str(exc))
-    except ConfigError as exc:
-        replayed.update(status=STATUS_INVALID, message=str(exc))
+    scenario = _scenario_or_row(_run_data(spec, run, values, controller), replayed)
+    result = None
     if scenario is not None:
-        result = simulate(scenario, engine=engine)
-        replayed.update(result_row(result))
-    else:
-        _envelope_fields(replayed)
+        try:
+            result = simulate(scenario, engine=engine)
+        except Exception as exc:  # noqa: BLE001 - recorded as the campaign records it
+            _not_simulated(replayed, STATUS_ERROR, _error_message(exc))
+        else:
+            replayed.update(result_row(result))
     mismatches = []
     compared = 0
     for key, old in stored.items():

@@ -11,43 +11,17 @@ from .errors import ConfigError
 EXIT_OK, EXIT_FAILURE = 0, 1
 
 
-def _positive_int(name: str):
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise ConfigError(f"`{name}`: expected an integer >= 1, got {text!r}") from None
-        if value < 1:
-            raise ConfigError(f"`{name}`: expected an integer >= 1, got {text!r}")
-        return value
-    return parse
-
-
-def _non_negative_int(name: str):
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise ConfigError(f"`{name}`: expected an integer >= 0, got {text!r}") from None
-        if value < 0:
-            raise ConfigError(f"`{name}`: expected an integer >= 0, got {text!r}")
-        return value
-    return parse
-
-
 def _cmd_run(args: argparse.Namespace) -> int:
-    from .campaign import load_spec, run_campaign
+    from .campaign import VersionMismatch, load_spec, run_campaign
 
-    if args.workers is not None and args.scheduler is not None:
-        raise ConfigError("`--workers` and `--scheduler`: give one of them (--workers starts a local cluster)")
-    path = Path(args.spec)
-    spec = load_spec(path)
-    text = path.read_text(encoding="utf-8")
+    spec = load_spec(Path(args.spec))
     if args.runs is not None:
         spec = spec.with_runs(args.runs)
-        text = f"# run with --runs {args.runs}\n" + text
-    summary = run_campaign(spec, Path(args.out), workers=args.workers, scheduler=args.scheduler,
-                           progress=not args.quiet, spec_text=text)
+    try:
+        summary = run_campaign(spec, Path(args.out), workers=args.workers, scheduler=args.scheduler,
+                               progress=not args.quiet, force_resume=args.force_resume)
+    except VersionMismatch as exc:
+        raise ConfigError(f"{exc} (on the command line: --force-resume)") from None
     print(summary.text())
     if summary.chunks_failed:
         print(f"wmr-ftc: {len(summary.chunks_failed)} chunks failed; run the same command again to retry them",
@@ -66,7 +40,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
-    from .campaign import replay
+    from .campaign import REPLAY_RTOL, replay
     from .scenarios import scenario_to_toml
 
     rep = replay(Path(args.dir), args.run, args.controller, engine=args.engine)
@@ -77,7 +51,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         Path(args.scenario_out).write_text(scenario_to_toml(rep.scenario), encoding="utf-8")
         print(f"wrote {args.scenario_out} (simulate it with `wmr-ftc simulate {args.scenario_out} --out DIR`)")
     if rep.matches:
-        print(f"replay matches the stored metrics ({rep.compared} values, rtol {args_rtol()})")
+        print(f"replay matches the stored metrics ({rep.compared} values, rtol {REPLAY_RTOL:g})")
         return EXIT_OK
     print(f"replay differs from the stored metrics in {len(rep.mismatches)} of {rep.compared} values:")
     for key, old, new in rep.mismatches[:20]:
@@ -85,14 +59,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return EXIT_FAILURE
 
 
-def args_rtol() -> str:
-    from .campaign import REPLAY_RTOL
-
-    return f"{REPLAY_RTOL:g}"
-
-
 def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
-    from .cli import subgroup
+    from .cli import int_at_least, subgroup
 
     grp = subgroup(sub, groups, "campaign", "Monte Carlo and sweep campaigns")
 
@@ -100,21 +68,23 @@ def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
     run.add_argument("spec", help="campaign spec TOML (see examples/campaigns/)")
     run.add_argument("--out", required=True, help="output directory (the store; rerun the command to resume)")
     where = run.add_mutually_exclusive_group()
-    where.add_argument("--workers", type=_positive_int("--workers"), default=None,
+    where.add_argument("--workers", type=int_at_least(1), default=None,
                        help="worker processes of a local Dask cluster (default: one per CPU)")
     where.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler (tcp://host:8786)")
-    run.add_argument("--runs", type=_positive_int("--runs"), default=None, help="override the spec's number of runs")
+    run.add_argument("--runs", type=int_at_least(1), default=None, help="override the spec's number of runs")
+    run.add_argument("--force-resume", action="store_true",
+                     help="resume even though the store's earlier sessions ran other package versions")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.set_defaults(func=_cmd_run)
 
     rep = grp.add_parser("report", help="analyse a campaign store: DIR/report.md and figures")
     rep.add_argument("dir", help="campaign directory")
-    rep.add_argument("--worst", type=_positive_int("--worst"), default=5, help="worst runs listed per controller")
+    rep.add_argument("--worst", type=int_at_least(1), default=5, help="worst runs listed per controller")
     rep.set_defaults(func=_cmd_report)
 
     rpl = grp.add_parser("replay", help="re-simulate one stored run and compare with its stored metrics")
     rpl.add_argument("dir", help="campaign directory")
-    rpl.add_argument("--run", type=_non_negative_int("--run"), required=True, help="run index")
+    rpl.add_argument("--run", type=int_at_least(0), required=True, help="run index")
     rpl.add_argument("--controller", required=True, help="controller name as in the spec")
     rpl.add_argument("--engine", default="reference", choices=("reference", "compiled"))
     rpl.add_argument("--scenario-out", default=None, help="also write the run's scenario as a TOML file")

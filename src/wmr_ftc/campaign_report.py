@@ -8,10 +8,12 @@ and its figures beside it.
   whole-run peak |u|, peak |tau| (max over the wheels), RMS of u (over both wheels) and
   total variation of u per second (sum of the wheels): the median difference with a
   seeded percentile-bootstrap interval, and the Wilcoxon signed-rank test;
-* the worst runs (violations first, then the smallest envelope margin 1 - max ratio),
+* the worst runs (violations first, then the smallest envelope margin,
+  :func:`wmr_ftc.metrics.envelope_margin`),
   each with the command that replays it;
 * histograms of those metrics per controller and, for a grid sweep, heat maps of the
-  envelope margin and of the peak torque over the first two grid keys.
+  envelope margin and of the peak torque over the first two grid keys (cells at index
+  positions labelled with the grid values: uneven grids and categories alike).
 
 Figures are drawn on :class:`matplotlib.figure.Figure` objects (Agg), never through pyplot.
 """
@@ -141,7 +143,7 @@ def _columns(table: Any) -> dict[str, np.ndarray]:
         else:
             out[name] = np.array(values, dtype=object)
     n = table.num_rows
-    for name in [m for m, _, _ in HIST_METRICS] + ["max_ratio", "violation_time"]:
+    for name in [m for m, _, _ in HIST_METRICS] + ["violation_time"]:
         out.setdefault(name, np.full(n, np.nan))   # absent when no run produced samples
     out.setdefault("violated_constraint", np.full(n, None, dtype=object))
     return out
@@ -150,8 +152,10 @@ def _columns(table: Any) -> dict[str, np.ndarray]:
 def analyse(out: str | Path, *, worst: int = 5) -> CampaignReport:
     """Compute the report's numbers (no files written)."""
     out = Path(out)
-    spec = stored_spec(out)
-    cols = _columns(read_store(out))
+    return _analyse(out, stored_spec(out), _columns(read_store(out)), worst)
+
+
+def _analyse(out: Path, spec: Any, cols: dict[str, np.ndarray], worst: int) -> CampaignReport:
     controllers = list(spec.controller_names)
     status = cols["status"]
     ctrl = cols["controller"]
@@ -267,41 +271,62 @@ def histogram_figure(cols: dict[str, np.ndarray], controllers: Sequence[str]) ->
     return fig
 
 
+def grid_values(spec: Any) -> list[tuple[Any, ...]]:
+    """The values of each grid key, in grid order (numbers, strings or booleans)."""
+    return [tuple(d.params["values"]) for _, d in spec.samples if d.dist == "grid"]
+
+
+def heatmap_grid(cols: dict[str, np.ndarray], spec: Any, controller: str, column: str,
+                 worst: str) -> tuple[np.ndarray, np.ndarray]:
+    """Cell [i, j] of the first two grid keys (value i of the first key, j of the second):
+    the runs there aggregated by ``worst`` (``min`` or ``max``, over the further grid keys
+    and the repeats too), and whether one of them left an envelope. NaN: no value."""
+    shape = spec.grid_shape
+    points = cols["grid_point"].astype(int)
+    agg = np.nanmin if worst == "min" else np.nanmax
+    grid = np.full(shape[:2], np.nan)
+    violated = np.zeros(shape[:2], dtype=bool)
+    rows = np.flatnonzero((cols["controller"] == controller) & (points >= 0))
+    ii, jj = np.unravel_index(points[rows], shape)[:2]
+    for i, j in set(zip(ii.tolist(), jj.tolist())):
+        sel = rows[(ii == i) & (jj == j)]
+        v = cols[column][sel]
+        v = v[np.isfinite(v)]
+        if len(v):
+            grid[i, j] = agg(v)
+        violated[i, j] = bool(np.any(cols["status"][sel] == "envelope_violation"))
+    return grid, violated
+
+
+def _index_ticks(ax: Any, axis: str, values: Sequence[Any]) -> None:
+    """Cells sit at index positions 0..n-1; the grid values are their tick labels (uneven
+    spacing and categories alike)."""
+    setter = ax.set_xticks if axis == "x" else ax.set_yticks
+    setter(range(len(values)), labels=[_g(v) for v in values])
+
+
 def heatmap_figure(cols: dict[str, np.ndarray], controllers: Sequence[str], spec: Any, column: str,
                    label: str, worst: str) -> Any:
-    """A heat map over the first two grid keys per controller; cells aggregate the runs at
-    that grid point by ``worst`` (``min`` or ``max``); x marks a point with a violation."""
+    """A heat map over the first two grid keys per controller (:func:`heatmap_grid`); x
+    marks a point with a violation."""
     from matplotlib.figure import Figure
 
     keys = spec.grid_keys[:2]
-    shape = spec.grid_shape
-    values = [np.asarray(d.params["values"], dtype=float) for k, d in spec.samples if d.dist == "grid"][:2]
+    xv, yv = grid_values(spec)[:2]
     fig = Figure(figsize=(4.4 * len(controllers), 3.8), layout="constrained")
     axes = fig.subplots(1, len(controllers), squeeze=False)[0]
-    points = cols["grid_point"].astype(int)
-    agg = np.nanmin if worst == "min" else np.nanmax
-    grids = []
-    for name in controllers:
-        grid = np.full(shape[:2], np.nan)
-        violated = np.zeros(shape[:2], dtype=bool)
-        mine = (cols["controller"] == name) & (points >= 0)
-        for p in set(points[mine].tolist()):
-            pos = np.unravel_index(p, shape)[:2]
-            sel = mine & (points == p)
-            v = cols[column][sel]
-            v = v[np.isfinite(v)]
-            if len(v):
-                grid[pos] = agg(v)
-            violated[pos] = bool(np.any(cols["status"][sel] == "envelope_violation"))
-        grids.append((grid, violated))
+    grids = [heatmap_grid(cols, spec, name, column, worst) for name in controllers]
     finite = np.concatenate([g[np.isfinite(g)] for g, _ in grids]) if grids else np.empty(0)
     vmin, vmax = (float(finite.min()), float(finite.max())) if len(finite) else (0.0, 1.0)
     image = None
     for ax, name, (grid, violated) in zip(axes, controllers, grids):
         image = ax.imshow(grid.T, origin="lower", aspect="auto", cmap="viridis", vmin=vmin, vmax=vmax,
-                          extent=_extent(values[0], values[1]))
+                          extent=(-0.5, len(xv) - 0.5, -0.5, len(yv) - 0.5))
         for i, j in zip(*np.nonzero(violated)):
-            ax.plot(values[0][i], values[1][j], "x", color="red", markersize=6)
+            ax.plot(i, j, "x", color="red", markersize=6)
+        _index_ticks(ax, "x", xv)
+        _index_ticks(ax, "y", yv)
+        ax.tick_params(axis="x", labelrotation=45)
         ax.set_title(name)
         ax.set_xlabel(keys[0])
         ax.set_ylabel(keys[1])
@@ -310,31 +335,26 @@ def heatmap_figure(cols: dict[str, np.ndarray], controllers: Sequence[str], spec
     return fig
 
 
-def _extent(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float, float]:
-    def edges(v: np.ndarray) -> tuple[float, float]:
-        if len(v) == 1:
-            return (v[0] - 0.5, v[0] + 0.5)
-        step = (v[-1] - v[0]) / (len(v) - 1)
-        return (v[0] - step / 2, v[-1] + step / 2)
-    return (*edges(x), *edges(y))
-
-
 def sweep_line_figure(cols: dict[str, np.ndarray], controllers: Sequence[str], spec: Any) -> Any:
-    """For a one-key grid: envelope margin and peak torque against the grid value."""
+    """For a one-key grid: envelope margin and peak torque at each grid value (index
+    positions, the values as tick labels)."""
     from matplotlib.figure import Figure
 
     key = spec.grid_keys[0]
+    values = grid_values(spec)[0]
     fig = Figure(figsize=(9, 3.4), layout="constrained")
     axes = fig.subplots(1, 2)
-    x = cols[f"sample.{key}"].astype(float)
+    points = cols["grid_point"].astype(int)
     for ax, (column, label, agg) in zip(axes, (("envelope_margin", "min envelope margin", np.nanmin),
                                                ("tau_peak", "max peak |τ| (N·m)", np.nanmax))):
         for name in controllers:
             mine = cols["controller"] == name
-            xs = np.unique(x[mine])
-            ys = [agg(cols[column][mine & (x == v)]) if np.any(np.isfinite(cols[column][mine & (x == v)]))
-                  else np.nan for v in xs]
-            ax.plot(xs, ys, marker="o", label=name)
+            ys = []
+            for i in range(len(values)):
+                v = cols[column][mine & (points == i)]
+                ys.append(agg(v) if np.any(np.isfinite(v)) else np.nan)
+            ax.plot(range(len(values)), ys, marker="o", label=name)
+        _index_ticks(ax, "x", values)
         ax.set_xlabel(key)
         ax.set_ylabel(label)
     axes[0].legend(fontsize="small")
@@ -347,10 +367,10 @@ def write_report(out: str | Path, *, worst: int = 5) -> CampaignReport:
     import warnings
 
     out = Path(out)
-    report = analyse(out, worst=worst)
     spec = stored_spec(out)
     manifest = read_manifest(out)
     cols = _columns(read_store(out))
+    report = _analyse(out, spec, cols, worst)
     controllers = list(spec.controller_names)
     figures: list[Path] = []
     with warnings.catch_warnings():
