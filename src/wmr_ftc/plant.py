@@ -12,6 +12,7 @@ import numpy as np
 
 from . import laws
 from ._validate import non_negative, positive
+from .errors import field_error
 
 
 @dataclass(frozen=True)
@@ -43,6 +44,15 @@ class RobotParams:
             positive(f"robot.{name}", getattr(self, name))
         for name in ("d", "m_w", "I_c", "I_m", "friction_right", "friction_left"):
             non_negative(f"robot.{name}", getattr(self, name))
+        try:  # finite inputs can still overflow (e.g. r = 1e308): reject, never crash
+            matrix = self.mass_matrix()
+            ok = bool(np.isfinite(matrix).all() and np.isfinite(np.linalg.inv(matrix)).all())
+        except (OverflowError, ZeroDivisionError, np.linalg.LinAlgError):
+            ok = False
+        if not ok:
+            raise field_error("robot", "parameters whose mass matrix M and its inverse are finite",
+                              {k: getattr(self, k) for k in ("b", "r", "m_c", "I_c")},
+                              hint="a value is out of any physical range")
 
     @property
     def mass(self) -> float:
