@@ -394,6 +394,54 @@ def test_replay_matches_stored_metrics(baseline, capsys):
     assert main(["campaign", "replay", str(out), "--run", "1", "--controller", "pid"]) == 2
 
 
+def test_replay_errors_name_the_parameter(baseline, monkeypatch):
+    out, _ = baseline
+    with pytest.raises(ConfigError, match=r"^`run`: no run 17 for controller mixed_gain in .* \(runs 0\.\.5\)$"):
+        replay(out, 17, "mixed_gain")
+    with pytest.raises(ConfigError, match=r"^`controller`: expected one of mixed_gain, variable_gain, got 'pid'"):
+        replay(out, 1, "pid")
+    # an exception of the engine is a recorded outcome, as in the campaign
+    def broken(scenario, **kwargs):
+        raise FloatingPointError("engine bug")
+
+    monkeypatch.setattr(sys.modules["wmr_ftc.simulate"], "simulate", broken)
+    rep = replay(out, 1, "mixed_gain")
+    assert rep.replayed["status"] == STATUS_ERROR and rep.replayed["message"] == "FloatingPointError: engine bug"
+    assert ("status", "success", STATUS_ERROR) in rep.mismatches
+
+
+def test_a_raising_batch_is_rerun_run_by_run(tmp_path, monkeypatch):
+    import wmr_ftc.batch
+
+    real = sys.modules["wmr_ftc.simulate"].simulate
+
+    def batch_raises(scenarios, **kwargs):
+        raise RuntimeError("batch bug")
+
+    def one_raises(scenario, **kwargs):
+        if scenario.name.endswith("run1-variable_gain"):
+            raise ZeroDivisionError("run bug")
+        return real(scenario, **kwargs)
+
+    monkeypatch.setattr(wmr_ftc.batch, "simulate_batch", batch_raises)
+    monkeypatch.setattr(sys.modules["wmr_ftc.simulate"], "simulate", one_raises)
+    table = run_chunk(load_spec(write_spec(tmp_path, runs=2)), 0).table.to_pylist()
+    outcome = {(r["run"], r["controller"]): (r["status"], r["message"], r["held"]) for r in table}
+    assert outcome.pop((1, "variable_gain")) == (STATUS_ERROR, "ZeroDivisionError: run bug", False)
+    assert {status for status, _, _ in outcome.values()} <= {"success", "envelope_violation"}
+
+
+def test_envelope_margin_is_the_metrics_one(baseline):
+    from wmr_ftc.metrics import envelope_margin
+
+    out, spec_path = baseline
+    row = read_store(out).to_pylist()[3]
+    result = sys.modules["wmr_ftc.simulate"].simulate(campaign.run_scenario(load_spec(spec_path), row["run"],
+                                                                            row["controller"]), engine="compiled")
+    assert row["envelope_margin"] == pytest.approx(envelope_margin(result), rel=1e-9)
+    assert "max_ratio" not in read_store(out).column_names
+
+
 def test_statistics():
     lo, hi = wilson_interval(10, 10)
     assert hi == 1.0 and lo == pytest.approx(0.7225, abs=1e-4)
@@ -411,12 +459,28 @@ def test_report_writes_markdown_and_figures(baseline):
     for heading in ("## Envelopes held", "## Paired differences", "## Worst runs", "## Figures"):
         assert heading in text
     assert "wmr-ftc campaign replay" in text and r"peak \|u\|" in text
-    assert all(f.stat().st_size > 5000 for f in report.figures)
-    assert {h.controller for h in report.held} == {"mixed_gain", "variable_gain"}
-    assert len(report.paired) == 4 and all(p.n == report.held[0].held for p in report.paired if p.n)
+    assert [f.name for f in report.figures] == ["histograms.png"]
+    # the numbers are the store's
+    table = read_store(out).to_pylist()
+    by = {(r["run"], r["controller"]): r for r in table}
+    for h in report.held:
+        mine = [r for r in table if r["controller"] == h.controller]
+        assert h.held == sum(r["status"] == "success" for r in mine) and h.started == len(mine) == 6
+        assert f"| {h.controller} | {h.held} / {h.started} |" in text
+        margins = [r["envelope_margin"] for r in mine]
+        assert h.min_margin == pytest.approx(min(margins)) and h.median_margin == pytest.approx(np.median(margins))
+    assert len(report.paired) == 4
+    for p in report.paired:
+        both = [r for r in range(6) if by[(r, p.a)]["status"] == by[(r, p.b)]["status"] == "success"]
+        d = [by[(r, p.a)][p.metric] - by[(r, p.b)][p.metric] for r in both]
+        assert p.n == len(both) and (p.n == 0 or p.median_diff == pytest.approx(np.median(d)))
+    for name, worst in report.worst.items():
+        margins = sorted((by[(r, name)]["status"] == "success", by[(r, name)]["envelope_margin"]) for r in range(6))
+        assert [(w["status"] == "success", w["margin"]) for w in worst] == margins[:5]
 
 
 def test_sweep_report_has_heat_maps(tmp_path):
+    """An uneven numeric grid x a boolean grid, end to end through the command line."""
     spec_path = tmp_path / "sweep.toml"
     spec_path.write_text("""
 [campaign]
@@ -430,19 +494,103 @@ horizon = 4.0
 [sample."faults.right.level"]
 dist = "grid"
 values = [0.1, 0.5, 1.0]
-[sample."faults.right.onset"]
+[sample."faults.allow_beyond_assumptions"]
 dist = "grid"
-start = 1.0
-stop = 2.0
-num = 2
+values = [false, true]
 """)
-    assert main(["campaign", "run", str(spec_path), "--out", str(tmp_path / "s"), "--workers", "1", "--quiet"]) == 0
-    assert main(["campaign", "report", str(tmp_path / "s")]) == 0
-    names = {p.name for p in (tmp_path / "s").iterdir()}
+    out = tmp_path / "s"
+    assert main(["campaign", "run", str(spec_path), "--out", str(out), "--workers", "1", "--quiet"]) == 0
+    assert main(["campaign", "report", str(out)]) == 0
+    names = {p.name for p in out.iterdir()}
     assert {"report.md", "histograms.png", "heatmap_margin.png", "heatmap_tau_peak.png", "trajectories"} <= names
     import pyarrow.parquet as pq
 
-    traj = pq.read_table(tmp_path / "s" / "trajectories" / "chunk-000000.parquet")
+    traj = pq.read_table(out / "trajectories" / "chunk-000000.parquet")
     assert set(traj["controller"].to_pylist()) == {"mixed_gain", "fixed_gain"}
     assert np.allclose(np.unique(traj["t"].to_numpy()), np.arange(0.0, 4.01, 0.5))
-    assert analyse(tmp_path / "s").held[0].started == 6
+    assert analyse(out).held[0].started == 6
+    # each cell holds the run at its grid values
+    spec = campaign.stored_spec(out)
+    cols = _columns(read_store(out))
+    grid, _ = heatmap_grid(cols, spec, "fixed_gain", "tau_peak", "max")
+    for level_i, level in enumerate((0.1, 0.5, 1.0)):
+        for allow_j, allow in enumerate((False, True)):
+            at = ((cols["controller"] == "fixed_gain") & (cols["sample.faults.right.level"] == level)
+                  & (cols["sample.faults.allow_beyond_assumptions"] == allow))
+            assert at.sum() == 1 and grid[level_i, allow_j] == cols["tau_peak"][at][0]
+
+
+GRID_SPEC = """
+[campaign]
+base = "paper"
+controllers = ["mixed_gain", "variable_gain"]
+repeats = 2
+[sample."faults.right.offset"]
+dist = "grid"
+values = [0.15, 0.2, 0.8]
+[sample."solver.method"]
+dist = "grid"
+values = ["auto", "RK45", "LSODA", "BDF"]
+"""
+
+
+def synthetic_columns(spec, value_of) -> dict:
+    """Store columns of ``spec`` (every run and controller) with made-up metrics:
+    ``value_of(controller, samples)`` is the envelope margin, its negative the peak torque."""
+    rows = []
+    for run in range(spec.runs):
+        samples = sample_run(spec, run)
+        for ctrl in spec.controller_names:
+            v = value_of(ctrl, samples) + 0.01 * (run // spec.grid_points)   # the repeats differ
+            rows.append({"run": run, "controller": ctrl, "grid_point": run % spec.grid_points,
+                         "status": "envelope_violation" if v < 0 else "success", "envelope_margin": v,
+                         "tau_peak": -v, **{f"sample.{k}": x for k, x in samples.items()}})
+    import pyarrow as pa
+
+    return _columns(pa.Table.from_pylist(rows))
+
+
+def test_heat_map_cells_sit_at_their_grid_values_uneven_and_strings():
+    spec = spec_from_toml(GRID_SPEC)
+    offsets, methods = [0.15, 0.2, 0.8], ["auto", "RK45", "LSODA", "BDF"]
+
+    def value_of(ctrl, samples):
+        return 10 * samples["faults.right.offset"] + methods.index(samples["solver.method"]) \
+            - (9.0 if ctrl == "variable_gain" and samples["solver.method"] == "BDF" else 0.0)
+
+    cols = synthetic_columns(spec, value_of)
+    for ctrl in spec.controller_names:
+        grid, violated = heatmap_grid(cols, spec, ctrl, "envelope_margin", "min")
+        expected = np.array([[value_of(ctrl, {"faults.right.offset": o, "solver.method": m}) for m in methods]
+                             for o in offsets])
+        assert np.allclose(grid, expected)             # min over the repeats: the first
+        assert (violated == (expected < 0)).all()
+        worst_tau, _ = heatmap_grid(cols, spec, ctrl, "tau_peak", "max")
+        assert np.allclose(worst_tau, -expected)
+    fig = heatmap_figure(cols, spec.controller_names, spec, "envelope_margin", "margin", "min")
+    for ax, ctrl in zip(fig.axes, spec.controller_names):
+        image = ax.images[0]
+        # cell (i, j) is drawn centred on index position (i, j), labelled with the grid values
+        assert image.get_extent() == [-0.5, 2.5, -0.5, 3.5]
+        assert np.allclose(np.asarray(image.get_array()), heatmap_grid(cols, spec, ctrl, "envelope_margin",
+                                                                       "min")[0].T)
+        assert list(ax.get_xticks()) == [0, 1, 2] and [t.get_text() for t in ax.get_xticklabels()] == \
+            ["0.15", "0.2", "0.8"]
+        assert list(ax.get_yticks()) == [0, 1, 2, 3] and [t.get_text() for t in ax.get_yticklabels()] == methods
+        marks = sorted((float(line.get_xdata()[0]), float(line.get_ydata()[0])) for line in ax.lines)
+        assert marks == ([(0.0, 3.0), (1.0, 3.0)] if ctrl == "variable_gain" else [])   # offsets 0.15, 0.2 x BDF
+
+
+def test_sweep_line_of_a_string_grid():
+    spec = spec_from_toml(GRID_SPEC.replace('[sample."faults.right.offset"]\ndist = "grid"\n'
+                                            'values = [0.15, 0.2, 0.8]\n', ""))
+    methods = ["auto", "RK45", "LSODA", "BDF"]
+    cols = synthetic_columns(spec, lambda ctrl, s: methods.index(s["solver.method"]) + (ctrl == "mixed_gain"))
+    fig = sweep_line_figure(cols, spec.controller_names, spec)
+    margin_ax, tau_ax = fig.axes
+    for ax, sign in ((margin_ax, 1), (tau_ax, -1)):
+        assert [t.get_text() for t in ax.get_xticklabels()] == methods
+        for line, ctrl in zip(ax.lines, spec.controller_names):
+            assert list(line.get_xdata()) == [0, 1, 2, 3]
+            # min margin and max peak torque over the repeats: the first repeat's
+            assert np.allclose(line.get_ydata(), [sign * (i + (ctrl == "mixed_gain")) for i in range(4)])
