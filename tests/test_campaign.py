@@ -152,6 +152,18 @@ def test_spec_validation_errors(change, message):
         spec_from_toml(change)
 
 
+@pytest.mark.parametrize("argv, message", [
+    (["run", "SPEC", "--out", "OUT", "--workers", "0"], "argument --workers: expected an integer >= 1, got '0'"),
+    (["run", "SPEC", "--out", "OUT", "--runs", "x"], "argument --runs: expected an integer >= 1, got 'x'"),
+    (["replay", "OUT", "--run", "-1", "--controller", "mixed_gain"],
+     "argument --run: expected an integer >= 0, got '-1'"),
+])
+def test_cli_number_arguments(tmp_path, capsys, argv, message):
+    argv = [str(write_spec(tmp_path)) if a == "SPEC" else str(tmp_path / "out") if a == "OUT" else a for a in argv]
+    assert main(["campaign", *argv]) == 2
+    assert message in capsys.readouterr().err and not (tmp_path / "out").exists()
+
+
 def test_grid_spec_sets_runs_and_examples_validate():
     spec = load_spec(REPO / "examples/campaigns/severity_onset_sweep.toml")
     assert spec.grid_keys == ("faults.right.level", "faults.right.onset")
