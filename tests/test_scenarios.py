@@ -66,6 +66,7 @@ BAD = [
     (PAPER.replace("rtol = 1e-08", "rtol = 0.0"), r"`solver.rtol`: expected a number > 0"),
     (PAPER.replace("max_steps = 2000000", "max_steps = 2.5"), r"`solver.max_steps`: input should be a valid integer"),
     ("x = [", r"not valid TOML"),
+    (PAPER.replace("output_dt = 0.001", "output_dt = 1e-9"), r"`solver.output_dt`: expected at most 5e\+07 output samples"),
 ]
 
 

@@ -119,8 +119,6 @@ def test_start_on_the_reference_is_infeasible():
         dataclasses.replace(scn, initial=wmr_ftc.InitialState(x=xd, y=yd))
 
 
-@pytest.mark.xfail(strict=True, reason="bug: Scenario checks (7) on the E_FLOOR-guarded e, so e(0) = 0 "
-                   "passes 0 < e(0) when the wheel speeds make (19) hold")
 def test_start_on_the_reference_is_rejected_by_condition_7():
     scn = paper_scenario()
     params = scn.encode()

@@ -33,6 +33,8 @@ DEFAULT_ATOL = 1e-10
 DEFAULT_OUTPUT_DT = 1e-3
 DEFAULT_MAX_STEPS = 2_000_000
 DEFAULT_SAMPLED_MAX_STEP = 1e-3
+# output grid cap: 5e7 samples of 33 float64 signals is already 13 GB
+MAX_OUTPUT_SAMPLES = 50_000_000
 
 
 @dataclass(frozen=True)
@@ -196,9 +198,13 @@ class Scenario:
         if not isinstance(self.name, str) or not self.name:
             raise field_error("name", "a non-empty string", self.name)
         positive("horizon", self.horizon)
+        samples = self.horizon / self.solver.output_dt
+        if samples > MAX_OUTPUT_SAMPLES:
+            raise field_error("solver.output_dt", f"at most {MAX_OUTPUT_SAMPLES:.0e} output samples over the horizon",
+                              self.solver.output_dt, hint=f"horizon / output_dt = {samples:.3g}; raise output_dt")
         params = self._encode(direction=1.0)
         s = laws.control_law(params, 0.0, *self.initial.as_array())
-        e, k, z2, s2, k2 = s[4], s[5], s[7], s[8], s[9]
+        e, k, z2, s2, k2 = math.hypot(s[2], s[3]), s[5], s[7], s[8], s[9]  # e before the E_FLOOR guard
         if not 0.0 < e < k:
             raise InfeasibleInitialState(
                 f"`initial`: position error e(0) = {e:.6g} must satisfy 0 < e(0) < k(0) = {k:.6g} "

@@ -3,7 +3,9 @@
 Method: DOP853 by default. Measured on the paper scenario (60 s, rtol 1e-8, atol 1e-10,
 mixed_gain) it needs far fewer RHS evaluations than RK45 and is the fastest of RK45,
 DOP853 and LSODA (see ``benchmarks/`` and the issue notes); the closed loop is not stiff
-at the paper's gains, so the implicit methods only add Jacobian work.
+at the paper's gains, so the implicit methods only add Jacobian work. LSODA, Radau and BDF
+remain selectable (``solver.method``) but, unlike the explicit Runge–Kutta methods, may
+accept a step to a state outside an envelope; such a run ends at the last finite state.
 
 The horizon is split at the fault breakpoints (onsets, ramp ends), which are integration
 end points rather than discontinuities for the step control to discover. The four
@@ -80,22 +82,23 @@ def run(scenario: Scenario, *, rtol: float, atol: float, method: str | None = No
                        f"in [{a:g}, {b:g}] s; raise `solver.max_steps` or loosen the tolerances")
             break
         t_end = float(sol.t[-1])
-        if sol.status == 1:  # a terminal event: an envelope reached
+        finite = np.isfinite(sol.y).all(axis=0)
+        if not finite.all():
+            # LSODA, Radau and BDF may accept a step outside an envelope (a NaN RHS does not
+            # fail their error test as it does for the explicit Runge-Kutta methods)
+            last = max(int(np.argmin(finite)) - 1, 0)
+            t_end = float(sol.t[last])
+            status, message, violation_time, violated = _stopped(
+                params, t_end, sol.y[:, last], method,
+                f"{method} accepted a step to a non-finite state; DOP853 or RK45 reject such steps")
+        elif sol.status == 1:  # a terminal event: an envelope reached
             hit = [i for i in range(4) if len(sol.t_events[i])]
             i = min(hit, key=lambda j: sol.t_events[j][0])
             violation_time = t_end = float(sol.t_events[i][0])
             violated = laws.CONSTRAINT_NAMES[i]
             status, message = ENVELOPE_VIOLATION, violation_message(violated, violation_time)
         elif sol.status != 0:
-            margins = laws.constraint_margins(params, t_end, sol.y[:, -1])
-            i = int(np.nanargmin(margins))
-            if margins[i] < COLLAPSE_MARGIN:  # the step collapsed against an envelope: a violation
-                violation_time, violated = t_end, laws.CONSTRAINT_NAMES[i]
-                status = ENVELOPE_VIOLATION
-                message = (violation_message(violated, violation_time)
-                           + f" (the step size collapsed at margin {margins[i]:.2e}: {sol.message})")
-            else:
-                status, message = INTEGRATION_FAILURE, f"scipy {method} failed at t = {t_end:.6g} s: {sol.message}"
+            status, message, violation_time, violated = _stopped(params, t_end, sol.y[:, -1], method, sol.message)
         if status != SUCCESS:
             inside = grid < t_end  # the state on the envelope itself is not data
         elif not last:
@@ -117,3 +120,16 @@ def run(scenario: Scenario, *, rtol: float, atol: float, method: str | None = No
                   "wall_time_s": wall, "breakpoints": list(edges[1:-1])}
     return build_result(scenario, t, y, status=status, message=message, provenance=provenance,
                         violation_time=violation_time, violated_constraint=violated)
+
+
+def _stopped(params: np.ndarray, t_end: float, y_last: np.ndarray, method: str, detail: str
+             ) -> tuple[str, str, float | None, str | None]:
+    """Classify a run the integrator could not continue: next to (or past) an envelope it
+    is that envelope's violation, elsewhere an integration failure."""
+    margins = np.array(laws.constraint_margins(params, t_end, y_last))
+    i = int(np.nanargmin(margins)) if np.isfinite(margins).any() else 0
+    if not np.isfinite(margins[i]) or margins[i] < COLLAPSE_MARGIN:
+        violated = laws.CONSTRAINT_NAMES[i]
+        return (ENVELOPE_VIOLATION, violation_message(violated, t_end)
+                + f" (the integrator stopped at margin {margins[i]:.2e}: {detail})", t_end, violated)
+    return INTEGRATION_FAILURE, f"scipy {method} failed at t = {t_end:.6g} s: {detail}", None, None
