@@ -21,7 +21,7 @@ def test_beyond_assumption_fault_runs_and_ends_cleanly(name):
     # the same scenario round-trips through TOML (allow_beyond_assumptions = true where needed)
     text = scenario_to_toml(scn)
     assert scenario_from_toml(text) == scn
-    r = wmr_ftc.simulate(scn, engine=stress.default_engine())
+    r = wmr_ftc.simulate(scn, engine="compiled")
     assert r.status in ("success", "envelope_violation", "step_budget"), r.message
     assert np.isfinite(r.signals).all() and np.isfinite(r.states).all()
     if r.status == "envelope_violation":
@@ -32,7 +32,7 @@ def test_beyond_assumption_fault_runs_and_ends_cleanly(name):
 
 def test_total_loss_breaks_an_envelope_with_time_and_constraint():
     scn = dataclasses.replace(paper_scenario(horizon=40.0), faults=FAULTS["total_loss"])
-    r = wmr_ftc.simulate(scn, engine=stress.default_engine())
+    r = wmr_ftc.simulate(scn, engine="compiled")
     assert r.status == "envelope_violation" and r.violation_time > 20.0
 
 
@@ -46,10 +46,10 @@ def test_beyond_assumption_levels_need_the_flag():
 
 def test_saturation_and_reversed_polarity_reach_the_torque():
     scn = dataclasses.replace(paper_scenario(horizon=30.0), faults=FAULTS["saturation"])
-    r = wmr_ftc.simulate(scn, engine=stress.default_engine())
+    r = wmr_ftc.simulate(scn, engine="compiled")
     assert np.max(np.abs(r["tau1"])) <= 1.0 + 1e-12
     scn = dataclasses.replace(paper_scenario(horizon=30.0), faults=FAULTS["reversed"])
-    r = wmr_ftc.simulate(scn, engine=stress.default_engine())
+    r = wmr_ftc.simulate(scn, engine="compiled")
     after = r.t >= 20.0
     assert np.all(r["p1"][after] == -1.0)
 

@@ -14,7 +14,6 @@ import sys
 import tomllib
 from pathlib import Path
 
-import pytest
 import tomli_w
 
 from wmr_ftc.cli import main

@@ -37,6 +37,16 @@ DEFAULT_SAMPLED_MAX_STEP = 1e-3
 MAX_OUTPUT_SAMPLES = 50_000_000
 
 
+def encode_law_blocks(params: np.ndarray, reference: Reference, envelopes: Envelopes, controller: Controller,
+                      direction: float) -> None:
+    """Write the reference, envelope and controller blocks of the parameter vector: all that
+    :func:`wmr_ftc.laws.control_law` reads (used before a whole scenario exists)."""
+    params[laws.REF0: laws.ENV0] = reference.encode()
+    params[laws.ENV0: laws.CTRL0] = envelopes.encode()
+    params[laws.CTRL0: laws.N_PARAMS] = (controller.code, controller.lambda1, controller.lambda2,
+                                         controller.lambda3, direction)
+
+
 @dataclass(frozen=True)
 class Faults:
     """Per-wheel actuator effectiveness (eq 2) and actuator limits.
@@ -229,10 +239,7 @@ class Scenario:
         params[: laws.PLANT_SIZE] = self.robot.encode()
         params[laws.FAULT0: laws.DIST0] = self.faults.encode()
         params[laws.DIST0: laws.REF0] = self.disturbance.encode()
-        params[laws.REF0: laws.ENV0] = self.reference.encode()
-        params[laws.ENV0: laws.CTRL0] = self.envelopes.encode()
-        ctrl = self.controller
-        params[laws.CTRL0: laws.N_PARAMS] = (ctrl.code, ctrl.lambda1, ctrl.lambda2, ctrl.lambda3, direction)
+        encode_law_blocks(params, self.reference, self.envelopes, self.controller, direction)
         return params
 
     def encode(self) -> np.ndarray:

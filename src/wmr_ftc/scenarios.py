@@ -63,9 +63,17 @@ def figure_eight_scenario(controller: str | Controller = "mixed_gain", horizon: 
         initial=InitialState(x=0.3, y=-0.4, theta=2.0), controller=ctrl)
 
 
+def not_strongly_controllable_scenario(controller: str | Controller = "mixed_gain", horizon: float = 60.0) -> Scenario:
+    """:func:`wmr_ftc.stress.not_strongly_controllable` (BP + (BP)^T indefinite for part of the run)."""
+    from .stress import not_strongly_controllable
+
+    return not_strongly_controllable(controller, horizon=horizon)
+
+
 PRESETS: dict[str, Callable[..., Scenario]] = {
     "paper": paper_scenario,
     "figure-eight": figure_eight_scenario,
+    "not-strongly-controllable": not_strongly_controllable_scenario,
 }
 
 

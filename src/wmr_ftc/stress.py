@@ -44,7 +44,7 @@ from .faults import Bias, Constant, Dropout, Healthy, Ramp, Sinusoid, Step, Stuc
 from .plant import RobotParams
 from .references import Circle, FigureEight
 from .results import ENVELOPE_VIOLATION, STEP_BUDGET, SUCCESS, SimulationResult
-from .scenario import Faults, InitialState, Scenario, Solver
+from .scenario import Faults, InitialState, Scenario, Solver, encode_law_blocks
 
 # ------------------------------------------------------------------ the admissible space
 P_MIN = 0.1                 # Assumption 1: lower bound of every p_i(t)
@@ -229,16 +229,6 @@ def random_controller(src: Source, law: str = "mixed_gain", space: Space = WIDE)
                                   for name in ("lambda1", "lambda2", "lambda3")})
 
 
-def _law_params(reference, envelopes: Envelopes, controller: Controller, direction: float) -> np.ndarray:
-    """The blocks of the flat parameter vector that the initial-state construction reads."""
-    params = np.zeros(laws.N_PARAMS)
-    params[laws.REF0: laws.ENV0] = reference.encode()
-    params[laws.ENV0: laws.CTRL0] = envelopes.encode()
-    params[laws.CTRL0: laws.N_PARAMS] = (controller.code, controller.lambda1, controller.lambda2,
-                                         controller.lambda3, direction)
-    return params
-
-
 def admissible_initial_state(src: Source, reference, envelopes: Envelopes, controller: Controller,
                               space: Space = WIDE) -> InitialState:
     """An initial state satisfying (7), (12) and (19) by construction (see the module docstring)."""
@@ -251,7 +241,8 @@ def admissible_initial_state(src: Source, reference, envelopes: Envelopes, contr
     theta = beta + psi if forward else beta + math.pi - psi
     theta = math.atan2(math.sin(theta), math.cos(theta))
     x, y = xd - e0 * math.cos(beta), yd - e0 * math.sin(beta)
-    params = _law_params(reference, envelopes, controller, 1.0 if forward else -1.0)
+    params = np.zeros(laws.N_PARAMS)
+    encode_law_blocks(params, reference, envelopes, controller, 1.0 if forward else -1.0)
     s = laws.control_law(params, 0.0, x, y, theta, 0.0, 0.0)
     z3_at_rest, z4_at_rest = s[13], s[14]
     v1 = z3_at_rest - envelopes.k3.k0 * src.uniform(*space.z34_fraction)
@@ -275,10 +266,11 @@ def build_admissible(src: Source, *, space: Space | str = CI, horizon: float | N
         solver=PROPERTY_SOLVER if solver is None else solver)
 
 
-def sample_admissible(seed: int, n: int, **kwargs: Any) -> list[Scenario]:
-    """``n`` admissible scenarios from a seeded numpy generator (reproducible)."""
-    src = NumpySource(np.random.default_rng(seed))
-    return [build_admissible(src, name=f"admissible-{seed}-{i}", **kwargs) for i in range(n)]
+def sample_admissible(seed: int, n: int, *, start: int = 0, **kwargs: Any) -> list[Scenario]:
+    """Admissible cases ``start`` … ``start + n - 1`` of the seed: case i has its own stream
+    ``SeedSequence(seed, spawn_key=(i,))``, so it is the same however the cases are batched."""
+    return [build_admissible(NumpySource(np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(i,)))),
+                             name=f"admissible-{seed}-{i}", **kwargs) for i in range(start, start + n)]
 
 
 def admissible_scenarios(**kwargs: Any):
@@ -300,37 +292,16 @@ def admissible_batches(size: int, **kwargs: Any):
 
 
 # ------------------------------------------------------------------ running many scenarios
-def default_engine() -> str:
-    """``"compiled"`` when the compiled engine is importable, else ``"reference"``."""
-    try:
-        from .engines import compiled  # noqa: F401
-    except Exception:  # the compiled engine is optional (and may not be built yet)
-        return "reference"
-    return "compiled"
+DEFAULT_ENGINE = "compiled"
 
 
 def simulate_many(scenarios: Sequence[Scenario], *, engine: str | None = None, workers: int | None = None,
                   rtol: float | None = None, atol: float | None = None) -> list[SimulationResult]:
-    """Simulate a list of scenarios: :func:`wmr_ftc.simulate_batch` where available, else one by one.
+    """:func:`wmr_ftc.simulate_batch` on the compiled engine unless another is named."""
+    from .batch import simulate_batch
 
-    ``rtol``/``atol`` override the scenarios' solver tolerances (by replacing the solver).
-    """
-    from .simulate import simulate
-
-    engine = engine or default_engine()
-    if rtol is not None or atol is not None:
-        scenarios = [dataclasses.replace(s, solver=dataclasses.replace(
-            s.solver, rtol=s.solver.rtol if rtol is None else rtol, atol=s.solver.atol if atol is None else atol))
-            for s in scenarios]
-    batch = None
-    if engine == "compiled":
-        try:
-            from .batch import simulate_batch as batch
-        except ImportError:
-            batch = None
-    if batch is not None:
-        return list(batch(list(scenarios), engine=engine, workers=workers))
-    return [simulate(s, engine=engine) for s in scenarios]
+    return list(simulate_batch(list(scenarios), engine=engine or DEFAULT_ENGINE, workers=workers,
+                               rtol=rtol, atol=atol))
 
 
 @dataclass(frozen=True)
@@ -557,16 +528,14 @@ def breakdown_markdown(rows: Sequence[dict[str, Any]]) -> str:
 def breakdown_figure(rows: Sequence[dict[str, Any]]):
     """One panel per family: the most severe level survived by each controller (bars) and the
     mildest level failed (markers)."""
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     families = list(dict.fromkeys(r["family"] for r in rows))
     controllers = list(dict.fromkeys(r["controller"] for r in rows))
     ncols = min(4, len(families))
     nrows = int(math.ceil(len(families) / ncols))
-    fig, axes = plt.subplots(nrows, ncols, figsize=(3.2 * ncols, 2.8 * nrows), squeeze=False)
+    fig = Figure(figsize=(3.2 * ncols, 2.8 * nrows))
+    axes = fig.subplots(nrows, ncols, squeeze=False)
     for ax, fam in zip(axes.flat, families):
         f = FAMILIES[fam]
         for i, c in enumerate(controllers):
@@ -632,13 +601,3 @@ def compare_controllers(preset: Callable[..., Scenario], controllers: Iterable[s
         }
     return out
 
-
-# ------------------------------------------------------------------ presets
-def register_presets() -> None:
-    """Add this module's presets to :data:`wmr_ftc.scenarios.PRESETS` (idempotent)."""
-    from .scenarios import PRESETS
-
-    PRESETS.setdefault("not-strongly-controllable", not_strongly_controllable)
-
-
-register_presets()

@@ -4,48 +4,12 @@ from __future__ import annotations
 
 import argparse
 import collections
-import json
 import time
 from pathlib import Path
 
-from .cli import EXIT_FAILURE, EXIT_OK, subgroup
+from ._io import write_json
+from .cli import EXIT_FAILURE, EXIT_OK, int_at_least, positive_float, subgroup
 from .errors import ConfigError
-
-
-def _positive_float(name: str):
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
-        if not (value > 0 and value != float("inf")):
-            raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
-        return value
-    return parse
-
-
-def _positive_int(name: str):
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
-        if value < 1:
-            raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
-        return value
-    return parse
-
-
-def _non_negative_int(name: str):
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
-        if value < 0:
-            raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
-        return value
-    return parse
 
 
 def _cmd_theorem(args: argparse.Namespace) -> int:
@@ -59,7 +23,7 @@ def _cmd_theorem(args: argparse.Namespace) -> int:
     done = 0
     while done < args.cases:
         n = min(args.batch, args.cases - done)
-        scns = stress.sample_admissible(args.seed + done, n, space=args.space, horizon=args.horizon)
+        scns = stress.sample_admissible(args.seed, n, start=done, space=args.space, horizon=args.horizon)
         for o in stress.check_theorem(scns, engine=args.engine, workers=args.workers):
             if o.holds:
                 counts["held"] += 1
@@ -79,13 +43,12 @@ def _cmd_theorem(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
         for o in findings:
             (out / f"{o.scenario.name}.toml").write_text(scenario_to_toml(o.scenario), encoding="utf-8")
-        (out / "theorem.json").write_text(json.dumps({
+        write_json(out / "theorem.json", {
             "cases": args.cases, "seed": args.seed, "space": args.space, "horizon": args.horizon,
             "counts": dict(counts), "wall_time_s": time.perf_counter() - started,
             "findings": [{"name": o.scenario.name, "message": o.message, "constraint": o.violated_constraint,
                           "time": o.violation_time} for o in findings],
-            "artefacts": [{"name": o.scenario.name, "message": o.message} for o in artefacts]}, indent=2),
-            encoding="utf-8")
+            "artefacts": [{"name": o.scenario.name, "message": o.message} for o in artefacts]})
         print(f"wrote {out}/theorem.json" + (f" and {len(findings)} counterexample TOML files" if findings else ""))
     print(f"{args.cases} admissible cases in {time.perf_counter() - started:.1f} s")
     return EXIT_FAILURE if findings else EXIT_OK
@@ -111,7 +74,7 @@ def _cmd_breakdown(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "breakdown.md").write_text(table, encoding="utf-8")
-    (out / "breakdown.json").write_text(json.dumps(rows, indent=2), encoding="utf-8")
+    write_json(out / "breakdown.json", rows)
     fig = stress.breakdown_figure(rows)
     fig.savefig(out / "breakdown.png", dpi=120)
     print(table)
@@ -123,14 +86,14 @@ def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
     """Add ``stress theorem`` and ``stress breakdown`` to the ``stress`` group."""
     grp = subgroup(sub, groups, "stress", "stress tests")
     th = grp.add_parser("theorem", help="Theorem 1 on random admissible scenarios (mixed_gain)")
-    th.add_argument("--cases", type=_positive_int("--cases"), default=1000)
-    th.add_argument("--seed", type=_non_negative_int("--seed"), default=0)
-    th.add_argument("--horizon", type=_positive_float("--horizon"), default=None,
+    th.add_argument("--cases", type=int_at_least(1), default=1000)
+    th.add_argument("--seed", type=int_at_least(0), default=0)
+    th.add_argument("--horizon", type=positive_float, default=None,
                     help="seconds (default: random in the space's range)")
     th.add_argument("--space", choices=("wide", "ci"), default="wide")
-    th.add_argument("--batch", type=_positive_int("--batch"), default=200)
+    th.add_argument("--batch", type=int_at_least(1), default=200)
     th.add_argument("--engine", choices=("reference", "compiled"), default=None)
-    th.add_argument("--workers", type=_positive_int("--workers"), default=None)
+    th.add_argument("--workers", type=int_at_least(1), default=None)
     th.add_argument("--out", default=None, help="directory for theorem.json and counterexample TOML files")
     th.set_defaults(func=_cmd_theorem)
 
@@ -138,8 +101,8 @@ def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
     bd.add_argument("--out", default="breakdown", help="output directory (default ./breakdown)")
     bd.add_argument("--controllers", default="mixed_gain,variable_gain,fixed_gain")
     bd.add_argument("--families", default=None, help="comma-separated (default: all)")
-    bd.add_argument("--iterations", type=_non_negative_int("--iterations"), default=10)
-    bd.add_argument("--horizon", type=_positive_float("--horizon"), default=60.0)
+    bd.add_argument("--iterations", type=int_at_least(0), default=10)
+    bd.add_argument("--horizon", type=positive_float, default=60.0)
     bd.add_argument("--engine", choices=("reference", "compiled"), default=None)
-    bd.add_argument("--workers", type=_positive_int("--workers"), default=None)
+    bd.add_argument("--workers", type=int_at_least(1), default=None)
     bd.set_defaults(func=_cmd_breakdown)
