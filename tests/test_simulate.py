@@ -83,6 +83,7 @@ def test_step_budget_is_reported():
     scn = dataclasses.replace(scn, solver=dataclasses.replace(scn.solver, max_steps=20))
     r = wmr_ftc.simulate(scn)
     assert r.status == "step_budget" and "max_steps" in r.message
+    assert 0 < len(r.t) and r.t[-1] < 5.0 and np.isfinite(r.signals).all()  # what was accepted is kept
 
 
 def test_unknown_engine():
@@ -93,3 +94,13 @@ def test_unknown_engine():
 def test_result_lookup_error_names_the_signal(paper_results):
     with pytest.raises(KeyError, match="`nope`: no such signal"):
         paper_results["mixed_gain"]["nope"]
+
+
+def test_load_of_a_file_that_is_not_a_result(tmp_path):
+    bad = tmp_path / "other.npz"
+    np.savez(bad, x=np.zeros(3))
+    with pytest.raises(wmr_ftc.ConfigError, match=r"not a wmr-ftc result"):
+        SimulationResult.load(bad)
+    (tmp_path / "text.npz").write_text("hello")
+    with pytest.raises(wmr_ftc.ConfigError, match=r"cannot read a result file"):
+        SimulationResult.load(tmp_path / "text.npz")

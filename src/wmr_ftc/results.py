@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from . import laws
+from .errors import ConfigError
 from .scenario import Scenario
 
 STATE_NAMES = ("x", "y", "theta", "v1", "v2")
@@ -98,10 +99,17 @@ class SimulationResult:
         """Read a result written by :meth:`save`."""
         from .scenarios import scenario_from_toml
 
-        with np.load(Path(path), allow_pickle=False) as data:
+        try:
+            data = np.load(Path(path), allow_pickle=False)
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"`{path}`: cannot read a result file ({exc})") from None
+        with data:
+            if not {"t", "states", "signals", "meta", "scenario"} <= set(data.files):
+                raise ConfigError(f"`{path}`: not a wmr-ftc result (expected t, states, signals, meta, scenario; "
+                                  f"got {sorted(data.files)})")
             meta = json.loads(str(data["meta"]))
             if tuple(meta["signal_names"]) != laws.SIGNAL_NAMES:
-                raise ValueError(f"`{path}`: written by a version with other signals ({meta['signal_names']})")
+                raise ConfigError(f"`{path}`: written by a version with other signals ({meta['signal_names']})")
             return cls(t=data["t"], states=data["states"], signals=data["signals"], status=meta["status"],
                        message=meta["message"], scenario=scenario_from_toml(str(data["scenario"])),
                        provenance=meta["provenance"], violation_time=meta["violation_time"],

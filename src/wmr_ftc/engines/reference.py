@@ -33,8 +33,7 @@ COLLAPSE_MARGIN = 1e-2
 _EVALS_PER_STEP = {"DOP853": 12, "RK45": 6, "LSODA": 2, "Radau": 4, "BDF": 2}
 
 
-class _StepBudgetExceeded(Exception):
-    pass
+_EXHAUSTED = np.full(5, np.nan)
 
 
 def _events(params: np.ndarray) -> list:
@@ -59,8 +58,8 @@ def run(scenario: Scenario, *, rtol: float, atol: float, method: str | None = No
     def rhs(t: float, y: np.ndarray) -> np.ndarray:
         nonlocal nfev
         nfev += 1
-        if nfev > budget:
-            raise _StepBudgetExceeded
+        if nfev > budget:  # past the budget every step is rejected: scipy stops, keeping what it accepted
+            return _EXHAUSTED.copy()
         return laws.closed_loop_rhs(params, t, y)
 
     events = _events(params)
@@ -73,17 +72,14 @@ def run(scenario: Scenario, *, rtol: float, atol: float, method: str | None = No
     started = time.perf_counter()
     for k, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
         last = k == len(edges) - 2
-        try:
-            sol = solve_ivp(rhs, (a, b), y0, method=method, rtol=rtol, atol=atol, events=events,
-                            dense_output=True)
-        except _StepBudgetExceeded:
-            status = STEP_BUDGET
-            message = (f"step budget of {scenario.solver.max_steps} steps ({budget} RHS evaluations) exceeded "
-                       f"in [{a:g}, {b:g}] s; raise `solver.max_steps` or loosen the tolerances")
-            break
+        sol = solve_ivp(rhs, (a, b), y0, method=method, rtol=rtol, atol=atol, events=events, dense_output=True)
         t_end = float(sol.t[-1])
         finite = np.isfinite(sol.y).all(axis=0)
-        if not finite.all():
+        if nfev > budget:
+            status = STEP_BUDGET
+            message = (f"step budget of {scenario.solver.max_steps} steps ({budget} RHS evaluations) exceeded "
+                       f"in [{a:g}, {b:g}] s (at t = {t_end:.6g} s); raise `solver.max_steps` or loosen the tolerances")
+        elif not finite.all():
             # LSODA, Radau and BDF may accept a step outside an envelope (a NaN RHS does not
             # fail their error test as it does for the explicit Runge-Kutta methods)
             last = max(int(np.argmin(finite)) - 1, 0)
