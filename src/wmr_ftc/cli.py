@@ -99,7 +99,8 @@ def subgroup(sub: argparse._SubParsersAction, groups: dict, name: str, help: str
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="wmr-ftc", description=__doc__.splitlines()[0] if __doc__ else None)
+    parser = _Parser(prog="wmr-ftc", description="Simulate, compare and stress-test fault-tolerant "
+                     "prescribed-performance controllers of wheeled mobile robots.")
     from .results import package_version
 
     parser.add_argument("--version", action="version", version=f"wmr-ftc {package_version()}")
