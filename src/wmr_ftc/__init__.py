@@ -11,13 +11,13 @@ from .faults import Bias, Constant, Dropout, Healthy, Ramp, Sinusoid, Step, Stuc
 from .plant import RobotParams
 from .realtime import RealTimeController
 from .references import Circle, FigureEight, Line
-from .results import SimulationResult
+from .results import SimulationResult, package_version
 from .scenario import Faults, InitialState, SampledData, Scenario, Solver
 from .scenarios import load_scenario, paper_scenario, scenario_from_toml, scenario_to_toml
 from .simulate import simulate
 from .batch import simulate_batch
 
-__version__ = "0.1.0"
+__version__ = package_version()
 
 __all__ = [
     "COMPARED", "Controller", "get_controller",
