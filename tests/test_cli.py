@@ -72,3 +72,13 @@ def test_bad_scenario_file_via_subprocess(tmp_path):
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert "condition (12)" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_campaign_without_the_extra_says_how_to_install(monkeypatch, capsys):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "distributed" else real(name, *a))
+    assert main(["campaign", "report", "nowhere"]) == 2
+    err = capsys.readouterr().err
+    assert "pip install 'wmr-ftc[campaign]'" in err and "Traceback" not in err

@@ -11,7 +11,18 @@ from .errors import ConfigError
 EXIT_OK, EXIT_FAILURE = 0, 1
 
 
+def _require_extra() -> None:
+    """Campaigns need dask.distributed and pyarrow (the ``campaign`` extra): say so, no traceback."""
+    import importlib.util
+
+    missing = [name for name in ("distributed", "pyarrow") if importlib.util.find_spec(name) is None]
+    if missing:
+        raise ConfigError(f"`campaign`: needs {', '.join(missing)}, not installed; "
+                          "install the extra: pip install 'wmr-ftc[campaign]'")
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
+    _require_extra()
     from .campaign import VersionMismatch, load_spec, run_campaign
 
     spec = load_spec(Path(args.spec))
@@ -31,6 +42,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
+    _require_extra()
     from .campaign_report import write_report
 
     report = write_report(Path(args.dir), worst=args.worst)
@@ -40,6 +52,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
+    _require_extra()
     from .campaign import REPLAY_RTOL, replay
     from .scenarios import scenario_to_toml
 
