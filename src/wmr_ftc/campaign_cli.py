@@ -6,9 +6,9 @@ import argparse
 import sys
 from pathlib import Path
 
+from .cli import EXIT_FAILURE, EXIT_OK
 from .errors import ConfigError
 
-EXIT_OK, EXIT_FAILURE = 0, 1
 
 
 def _require_extra() -> None:
