@@ -42,3 +42,10 @@ def integer(field: str, value: int, minimum: int | None = None) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or (minimum is not None and value < minimum):
         raise field_error(field, "an integer" + ("" if minimum is None else f" >= {minimum}"), value)
     return value
+
+
+def limit(field: str, value: float, what: str = "limit") -> float:
+    """A bound that is a number > 0, or inf for none (saturations, rate limits)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value) or value <= 0:
+        raise field_error(field, f"a number > 0 (inf for no {what})", value)
+    return float(value)

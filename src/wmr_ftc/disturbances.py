@@ -13,7 +13,7 @@ from typing import Literal, Union
 import numpy as np
 
 from . import laws
-from ._validate import finite, non_negative, positive
+from ._validate import finite, integer, non_negative, positive
 from .errors import field_error
 
 
@@ -91,10 +91,9 @@ class BandLimitedNoise:
     def __post_init__(self) -> None:
         non_negative("disturbance.std", self.std)
         positive("disturbance.cutoff", self.cutoff)
-        if isinstance(self.terms, bool) or not isinstance(self.terms, int) or not 1 <= self.terms <= laws.N_DIST_TERMS:
+        if integer("disturbance.terms", self.terms, 1) > laws.N_DIST_TERMS:
             raise field_error("disturbance.terms", f"an integer in [1, {laws.N_DIST_TERMS}]", self.terms)
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise field_error("disturbance.seed", "an integer >= 0", self.seed)
+        integer("disturbance.seed", self.seed, 0)
 
     def encode(self) -> np.ndarray:
         rng = np.random.default_rng(self.seed)

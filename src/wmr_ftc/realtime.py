@@ -52,7 +52,7 @@ import numpy as np
 
 from . import laws
 from ._jit import jit
-from ._validate import finite, in_range
+from ._validate import finite, in_range, limit
 from .controllers import Controller
 from .errors import ConfigError, field_error
 from .scenario import Scenario
@@ -130,9 +130,7 @@ class SafetyPolicy:
             raise field_error("policy.on_envelope", f"one of {sorted(ON_ENVELOPE)}", self.on_envelope)
         if self.on_nonfinite not in ON_NONFINITE:
             raise field_error("policy.on_nonfinite", f"one of {sorted(ON_NONFINITE)}", self.on_nonfinite)
-        if isinstance(self.u_max, bool) or not isinstance(self.u_max, (int, float)) or math.isnan(self.u_max) \
-                or self.u_max <= 0:
-            raise field_error("policy.u_max", "a number > 0 (inf for no limit)", self.u_max)
+        limit("policy.u_max", self.u_max)
 
     def encode(self, t0: float = 0.0) -> np.ndarray:
         return np.array([self.epsilon, ON_ENVELOPE[self.on_envelope], ON_NONFINITE[self.on_nonfinite],

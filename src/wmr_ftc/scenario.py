@@ -15,7 +15,7 @@ import numpy as np
 from pydantic import Field
 
 from . import laws
-from ._validate import finite, non_negative, positive
+from ._validate import finite, integer, limit, non_negative, positive
 from .controllers import Controller
 from .disturbances import Disturbance, NoDisturbance
 from .envelopes import Envelopes
@@ -63,9 +63,7 @@ class Faults:
     def __post_init__(self) -> None:
         if not isinstance(self.allow_beyond_assumptions, bool):
             raise field_error("faults.allow_beyond_assumptions", "true or false", self.allow_beyond_assumptions)
-        if isinstance(self.tau_max, bool) or not isinstance(self.tau_max, (int, float)) or math.isnan(self.tau_max) \
-                or self.tau_max <= 0:
-            raise field_error("faults.tau_max", "a number > 0 (inf for no saturation)", self.tau_max)
+        limit("faults.tau_max", self.tau_max, "saturation")
         if not self.allow_beyond_assumptions:
             check_level("faults.right", self.right)
             check_level("faults.left", self.left)
@@ -115,8 +113,7 @@ class Solver:
         positive("solver.rtol", self.rtol)
         positive("solver.atol", self.atol)
         positive("solver.output_dt", self.output_dt)
-        if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, int) or self.max_steps < 1:
-            raise field_error("solver.max_steps", "an integer >= 1", self.max_steps)
+        integer("solver.max_steps", self.max_steps, 1)
         if self.method not in ("auto", "RK45", "DOP853", "LSODA", "Radau", "BDF"):
             raise field_error("solver.method", "one of auto, RK45, DOP853, LSODA, Radau, BDF", self.method)
 
@@ -157,13 +154,9 @@ class SampledData:
         for name in ("noise_x", "noise_y", "noise_theta", "noise_wheel"):
             non_negative(f"sampled.{name}", getattr(self, name))
         for name in ("seed", "encoder_cpr"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise field_error(f"sampled.{name}", "an integer >= 0", value)
+            integer(f"sampled.{name}", getattr(self, name), 0)
         for name in ("u_max", "u_rate_max"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value) or value <= 0:
-                raise field_error(f"sampled.{name}", "a number > 0 (inf for no limit)", value)
+            limit(f"sampled.{name}", getattr(self, name))
         if not (isinstance(self.epsilon, (int, float)) and not isinstance(self.epsilon, bool)
                 and 0.0 < self.epsilon < 1.0):
             raise field_error("sampled.epsilon", "a number in (0, 1)", self.epsilon)
