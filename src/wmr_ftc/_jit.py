@@ -40,13 +40,17 @@ def cache_dir() -> str:
     return os.path.join(base, f"numba-{digest.hexdigest()[:16]}")
 
 
-def jit(fn: F, signature: str | None = None) -> F:
+def jit(fn: F, signature: str | None = None, *, inline: bool = False) -> F:
     """numba.njit(cache=True) with the cache in :func:`cache_dir` (see the module notes);
-    with ``signature`` it is compiled for that one signature only (eagerly)."""
+    with ``signature`` it is compiled for that one signature only (eagerly); ``inline``:
+    inlined into its callers by numba (``inline="always"``), so arrays it receives cost
+    no reference counting per call."""
     saved = numba.config.CACHE_DIR
     numba.config.CACHE_DIR = cache_dir()  # read once, when the dispatcher's cache is created
     try:
-        options = dict(cache=True, error_model="numpy", nogil=True)
+        options: dict[str, Any] = dict(cache=True, error_model="numpy", nogil=True)
+        if inline:
+            options["inline"] = "always"
         if signature is None:
             return numba.njit(**options)(fn)  # type: ignore[return-value]
         return numba.njit(signature, **options)(fn)  # type: ignore[return-value]

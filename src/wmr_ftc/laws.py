@@ -71,6 +71,73 @@ N_SIGNALS = len(SIGNAL_NAMES)
 CONSTRAINT_NAMES = ("0 < e < k (6)", "|z2| < k2 (11)", "|z3| < k3 (18)", "|z4| < k4 (18)")
 
 
+# ------------------------------------------------------------------ the model: blocks as tuples
+# Compiled loops pass the encoded scenario as tuples of floats (a "model"), never as the
+# array: tuples are values, so a call costs no reference counting (numba increments and
+# decrements an array's reference count at every non-inlined call that receives it, which
+# was about half the cost of an RHS evaluation). The array functions further below keep
+# their signatures (the reference engine, realtime.py, sampled.py and the parts call them)
+# and read the same blocks out of the array first: the equations are written once, here,
+# on the blocks.
+#
+# model = (plant, fault_right, fault_left, disturbance, reference, envelopes, controller)
+#   plant (PLANT_SIZE,), fault_* (FAULT_WIDTH,), reference (REF_SIZE,), envelopes (12,),
+#   controller (CTRL_SIZE,): the array's blocks in the array's order;
+#   disturbance = (const_right, const_left, active_right, active_left, first term index).
+# The disturbance's sinusoid terms (amplitude, omega, phase) are a separate container
+# ``terms`` indexed from the model's first-term index: the params array itself (index
+# DIST_TERMS0) in the array functions, the tuple of :func:`disturbance_terms` (index 0)
+# in compiled loops.
+M_PLANT, M_FAULT_R, M_FAULT_L, M_DIST, M_REF, M_ENV, M_CTRL = range(7)
+
+
+@jit
+def _b5(p: np.ndarray, j: int) -> tuple[float, float, float, float, float]:
+    return (p[j], p[j + 1], p[j + 2], p[j + 3], p[j + 4])
+
+
+@jit
+def _b7(p: np.ndarray, j: int):
+    return (p[j], p[j + 1], p[j + 2], p[j + 3], p[j + 4], p[j + 5], p[j + 6])
+
+
+@jit
+def _b9(p: np.ndarray, j: int):
+    return (p[j], p[j + 1], p[j + 2], p[j + 3], p[j + 4], p[j + 5], p[j + 6], p[j + 7], p[j + 8])
+
+
+@jit
+def _b11(p: np.ndarray, j: int):
+    return (p[j], p[j + 1], p[j + 2], p[j + 3], p[j + 4], p[j + 5], p[j + 6], p[j + 7], p[j + 8],
+            p[j + 9], p[j + 10])
+
+
+@jit
+def _b12(p: np.ndarray, j: int):
+    return (p[j], p[j + 1], p[j + 2], p[j + 3], p[j + 4], p[j + 5], p[j + 6], p[j + 7], p[j + 8],
+            p[j + 9], p[j + 10], p[j + 11])
+
+
+@jit
+def model_of(params: np.ndarray, first_term: float):
+    """The model tuple (see the notes above) of an encoded scenario; ``first_term`` is the
+    index of the first disturbance term in the ``terms`` container that goes with it."""
+    return (_b9(params, 0), _b11(params, FAULT0), _b11(params, FAULT0 + FAULT_WIDTH),
+            (params[DIST0], params[DIST0 + 1], params[DIST_ACTIVE0], params[DIST_ACTIVE0 + 1], first_term),
+            _b7(params, REF0), _b12(params, ENV0), _b5(params, CTRL0))
+
+
+def model(params: np.ndarray) -> tuple:
+    """(model, terms) for compiled loops: :func:`model_of` with the terms as a tuple."""
+    params = np.ascontiguousarray(params, dtype=np.float64)
+    return model_of(params, 0.0), disturbance_terms(params)
+
+
+def disturbance_terms(params: np.ndarray) -> tuple[float, ...]:
+    """The disturbance's sinusoid terms of both wheels as one tuple (right wheel first)."""
+    return tuple(float(v) for v in params[DIST_TERMS0:DIST0 + DIST_SIZE])
+
+
 # ------------------------------------------------------------------ envelopes (6), (11), (18)
 @jit
 def envelope(k0: float, k_inf: float, mu: float, t: float) -> tuple[float, float]:
@@ -90,52 +157,64 @@ def envelope_at(params: np.ndarray, which: int, t: float) -> tuple[float, float]
 
 
 @jit
-def _envelope_after(params: np.ndarray, which: int, t: float, mu: float, decay: float) -> tuple[float, float, float]:
-    """(k, mu, exp(-mu t)) of envelope ``which``, reusing ``decay`` when its rate is ``mu``."""
-    j = ENV0 + 3 * which
-    if params[j + 2] != mu:
-        mu = params[j + 2]
+def envelopes(env, t: float) -> tuple[float, float, float, float]:
+    """k(t), k2(t), k3(t), k4(t) of eqs (6), (11), (18) from the envelope block
+    ``(k0, k_inf, mu) x 4``, with one exp per distinct rate mu (the envelopes usually
+    share it, and exp is a good part of an RHS evaluation)."""
+    mu = env[2]
+    decay = math.exp(-mu * t)
+    k = (env[0] - env[1]) * decay + env[1]
+    if env[5] != mu:
+        mu = env[5]
         decay = math.exp(-mu * t)
-    return (params[j] - params[j + 1]) * decay + params[j + 1], mu, decay
+    k2 = (env[3] - env[4]) * decay + env[4]
+    if env[8] != mu:
+        mu = env[8]
+        decay = math.exp(-mu * t)
+    k3 = (env[6] - env[7]) * decay + env[7]
+    if env[11] != mu:
+        mu = env[11]
+        decay = math.exp(-mu * t)
+    k4 = (env[9] - env[10]) * decay + env[10]
+    return k, k2, k3, k4
 
 
 @jit
 def envelope_values(params: np.ndarray, t: float) -> tuple[float, float, float, float]:
-    """k(t), k2(t), k3(t), k4(t) of eqs (6), (11), (18), with one exp per distinct rate mu
-    (the envelopes usually share it, and exp is a good part of an RHS evaluation)."""
-    mu = params[ENV0 + 2]
-    decay = math.exp(-mu * t)
-    k, mu, decay = _envelope_after(params, ENV_K, t, mu, decay)
-    k2, mu, decay = _envelope_after(params, ENV_K2, t, mu, decay)
-    k3, mu, decay = _envelope_after(params, ENV_K3, t, mu, decay)
-    k4, mu, decay = _envelope_after(params, ENV_K4, t, mu, decay)
-    return k, k2, k3, k4
+    """:func:`envelopes` of an encoded scenario."""
+    return envelopes(_b12(params, ENV0), t)
 
 
 # ---------------------------------------------------------------------- actuators (2)
 @jit
-def effectiveness(params: np.ndarray, wheel: int, t: float) -> float:
-    """Actuator effectiveness p_i(t) of eq (2) for wheel 0 (right) or 1 (left).
+def fault_effectiveness(fault, t: float) -> float:
+    """Actuator effectiveness p_i(t) of eq (2) from one wheel's fault block.
 
     Before ``onset`` p = ``pre``; after it p moves to ``level + amp sin(omega t + phase)``,
     linearly over ``ramp`` seconds (``ramp = 0``: an abrupt step). With a dropout period
     the actuator delivers nothing (p = 0) during the last ``fraction`` of each period.
     """
-    j = FAULT0 + FAULT_WIDTH * wheel
-    onset = params[j + F_ONSET]
-    pre = params[j + F_PRE]
+    onset = fault[F_ONSET]
+    pre = fault[F_PRE]
     if t < onset:
         return pre
-    after = params[j + F_LEVEL] + params[j + F_AMP] * math.sin(params[j + F_OMEGA] * t + params[j + F_PHASE])
-    ramp = params[j + F_RAMP]
+    after = fault[F_LEVEL] + fault[F_AMP] * math.sin(fault[F_OMEGA] * t + fault[F_PHASE])
+    ramp = fault[F_RAMP]
     if ramp > 0.0 and t < onset + ramp:
         after = pre + (after - pre) * (t - onset) / ramp
-    period = params[j + F_DROP_PERIOD]
+    period = fault[F_DROP_PERIOD]
     if period > 0.0:
         phase = (t - onset) / period
-        if phase - math.floor(phase) >= 1.0 - params[j + F_DROP_FRACTION]:
+        if phase - math.floor(phase) >= 1.0 - fault[F_DROP_FRACTION]:
             return 0.0
     return after
+
+
+@jit
+def effectiveness(params: np.ndarray, wheel: int, t: float) -> float:
+    """Actuator effectiveness p_i(t) of eq (2) for wheel 0 (right) or 1 (left)
+    (:func:`fault_effectiveness` of that wheel's block)."""
+    return fault_effectiveness(_b11(params, FAULT0 + FAULT_WIDTH * wheel), t)
 
 
 @jit
@@ -157,19 +236,19 @@ def effectiveness_rate(params: np.ndarray, wheel: int, t: float) -> float:
 
 
 @jit
-def actuator_torque(params: np.ndarray, wheel: int, t: float, u: float) -> tuple[float, float]:
-    """Delivered torque tau_i = sat(p_i(t) u_i + bias_i) of eq (2), and p_i(t).
+def fault_torque(fault, t: float, u: float) -> tuple[float, float]:
+    """Delivered torque tau_i = sat(p_i(t) u_i + bias_i) of eq (2), and p_i(t), from one
+    wheel's fault block.
 
     ``bias`` (an additive torque after the onset, N·m) and ``tau_max`` (saturation,
     inf by default) model faults beyond the paper's assumptions; with bias = 0 and
     tau_max = inf this is exactly tau = P(t) u.
     """
-    j = FAULT0 + FAULT_WIDTH * wheel
-    p = effectiveness(params, wheel, t)
+    p = fault_effectiveness(fault, t)
     tau = p * u
-    if t >= params[j + F_ONSET]:
-        tau += params[j + F_BIAS]
-    tau_max = params[j + F_TAU_MAX]
+    if t >= fault[F_ONSET]:
+        tau += fault[F_BIAS]
+    tau_max = fault[F_TAU_MAX]
     if tau > tau_max:
         tau = tau_max
     elif tau < -tau_max:
@@ -177,40 +256,53 @@ def actuator_torque(params: np.ndarray, wheel: int, t: float, u: float) -> tuple
     return tau, p
 
 
+@jit
+def actuator_torque(params: np.ndarray, wheel: int, t: float, u: float) -> tuple[float, float]:
+    """:func:`fault_torque` (eq 2) of wheel 0 (right) or 1 (left) of an encoded scenario."""
+    return fault_torque(_b11(params, FAULT0 + FAULT_WIDTH * wheel), t, u)
+
+
 # ---------------------------------------------------------------------- disturbance D(t)
 @jit
-def disturbance_torque(params: np.ndarray, wheel: int, t: float) -> float:
-    """External torque disturbance tau_d,i(t) = c_i + sum_k a_k sin(w_k t + phi_k), N·m.
-
-    The plant's D(t) of eq (1) is M^-1 tau_d.
-    """
-    d = params[DIST0 + wheel]
-    j = DIST_TERMS0 + wheel * N_DIST_TERMS * 3
-    for n in range(int(params[DIST_ACTIVE0 + wheel])):  # only the active terms: cheap when none
-        d += params[j + 3 * n] * math.sin(params[j + 3 * n + 1] * t + params[j + 3 * n + 2])
+def disturbance_sum(dist, terms, wheel: int, t: float) -> float:
+    """External torque disturbance tau_d,i(t) = c_i + sum_k a_k sin(w_k t + phi_k), N·m,
+    from the model's disturbance block and its ``terms`` (array or tuple, see the notes
+    on the model). The plant's D(t) of eq (1) is M^-1 tau_d."""
+    d = dist[wheel]
+    j = int(dist[4]) + wheel * N_DIST_TERMS * 3
+    for n in range(int(dist[2 + wheel])):  # only the active terms: cheap when none
+        d += terms[j + 3 * n] * math.sin(terms[j + 3 * n + 1] * t + terms[j + 3 * n + 2])
     return d
+
+
+@jit
+def disturbance_torque(params: np.ndarray, wheel: int, t: float) -> float:
+    """:func:`disturbance_sum` of wheel 0 (right) or 1 (left) of an encoded scenario."""
+    dist = (params[DIST0], params[DIST0 + 1], params[DIST_ACTIVE0], params[DIST_ACTIVE0 + 1], float(DIST_TERMS0))
+    return disturbance_sum(dist, params, wheel, t)
 
 
 # ---------------------------------------------------------------------- reference
 @jit
-def reference(params: np.ndarray, t: float) -> tuple[float, float, float, float]:
-    """Target trajectory (x_d, y_d) and its analytic derivative (Assumption 2).
+def reference_of(ref, t: float) -> tuple[float, float, float, float]:
+    """Target trajectory (x_d, y_d) and its analytic derivative (Assumption 2), from the
+    reference block (kind, a0 .. a5).
 
     circle: c + R (cos(w t + ph), sin(w t + ph)) — the paper's has c = 0, R = 5, w = 0.1,
     ph = pi/4; figure-eight (lemniscate of Gerono): c + (a sin s, a sin s cos s),
     s = w t + ph; line: p0 + v t.
     """
-    j = REF0
-    kind = int(params[j])
-    a0 = params[j + 1]
-    a1 = params[j + 2]
-    a2 = params[j + 3]
-    a3 = params[j + 4]
-    a4 = params[j + 5]
+    kind = int(ref[0])
+    a0 = ref[1]
+    a1 = ref[2]
+    a2 = ref[3]
+    a3 = ref[4]
+    a4 = ref[5]
     if kind == REF_CIRCLE:
         s = a3 * t + a4
-        return (a0 + a2 * math.cos(s), a1 + a2 * math.sin(s),
-                -a2 * a3 * math.sin(s), a2 * a3 * math.cos(s))
+        sn = math.sin(s)
+        cs = math.cos(s)
+        return a0 + a2 * cs, a1 + a2 * sn, -a2 * a3 * sn, a2 * a3 * cs
     if kind == REF_FIGURE_EIGHT:
         s = a3 * t + a4
         sn = math.sin(s)
@@ -220,32 +312,50 @@ def reference(params: np.ndarray, t: float) -> tuple[float, float, float, float]
     return a0 + a2 * t, a1 + a3 * t, a2, a3
 
 
+@jit
+def reference(params: np.ndarray, t: float) -> tuple[float, float, float, float]:
+    """:func:`reference_of` of an encoded scenario."""
+    return reference_of(_b7(params, REF0), t)
+
+
 # ---------------------------------------------------------------------- plant (1)
 @jit
-def wheel_dynamics(params: np.ndarray, theta: float, v1: float, v2: float,
-                   tau1: float, tau2: float, taud1: float, taud2: float) -> tuple[float, float]:
-    """v_dot = A(theta, v) + B tau + D of eq (1) in wheel-velocity coordinates.
+def wheel_dynamics_of(plant, v1: float, v2: float, tau1: float, tau2: float,
+                      taud1: float, taud2: float) -> tuple[float, float]:
+    """v_dot = A(theta, v) + B tau + D of eq (1) in wheel-velocity coordinates, from the
+    plant block.
 
     M v_dot + C(theta_dot) v + F v = tau + tau_d with C = [[0, c w], [-c w, 0]],
     c = r^2 m_c d / (2 b), w = theta_dot, F = diag(friction); hence
     A = -M^-1 (C v + F v), B = M^-1 (constant, symmetric positive definite), D = M^-1 tau_d.
     """
-    r = params[P_R]
-    b = params[P_B]
-    w = r * (v1 - v2) / (2.0 * b)
-    cw = params[P_CORIOLIS] * w
-    f1 = tau1 + taud1 - cw * v2 - params[P_FRICTION1] * v1
-    f2 = tau2 + taud2 + cw * v1 - params[P_FRICTION2] * v2
-    return (params[P_MI00] * f1 + params[P_MI01] * f2,
-            params[P_MI10] * f1 + params[P_MI11] * f2)
+    w = plant[P_R] * (v1 - v2) / (2.0 * plant[P_B])
+    cw = plant[P_CORIOLIS] * w
+    f1 = tau1 + taud1 - cw * v2 - plant[P_FRICTION1] * v1
+    f2 = tau2 + taud2 + cw * v1 - plant[P_FRICTION2] * v2
+    return (plant[P_MI00] * f1 + plant[P_MI01] * f2,
+            plant[P_MI10] * f1 + plant[P_MI11] * f2)
+
+
+@jit
+def wheel_dynamics(params: np.ndarray, theta: float, v1: float, v2: float,
+                   tau1: float, tau2: float, taud1: float, taud2: float) -> tuple[float, float]:
+    """:func:`wheel_dynamics_of` (eq 1) of an encoded scenario (A does not depend on theta)."""
+    return wheel_dynamics_of(_b9(params, 0), v1, v2, tau1, tau2, taud1, taud2)
+
+
+@jit
+def kinematics_of(plant, cos_theta: float, sin_theta: float, v1: float, v2: float) -> tuple[float, float, float]:
+    """(x_dot, y_dot, theta_dot) of eq (1), given cos and sin of the heading."""
+    r = plant[P_R]
+    speed = 0.5 * r * (v1 + v2)
+    return speed * cos_theta, speed * sin_theta, r * (v1 - v2) / (2.0 * plant[P_B])
 
 
 @jit
 def kinematics(params: np.ndarray, theta: float, v1: float, v2: float) -> tuple[float, float, float]:
     """(x_dot, y_dot, theta_dot) of eq (1)."""
-    r = params[P_R]
-    speed = 0.5 * r * (v1 + v2)
-    return speed * math.cos(theta), speed * math.sin(theta), r * (v1 - v2) / (2.0 * params[P_B])
+    return kinematics_of(_b9(params, 0), math.cos(theta), math.sin(theta), v1, v2)
 
 
 @jit
@@ -274,23 +384,24 @@ def coupling_gain(z: float, k: float) -> float:
 
 
 @jit
-def control_law(params: np.ndarray, t: float, x: float, y: float, theta: float,
-                v1: float, v2: float):
-    """Every signal of the controller (8)–(24) at one instant.
+def controller_of(ref, env, ctrl, t: float, x: float, y: float, cos_theta: float, sin_theta: float,
+                  v1: float, v2: float):
+    """Every signal of the controller (8)–(24) at one instant, from the reference, envelope
+    and controller blocks and cos / sin of the heading (computed once by the caller).
 
     Returns a tuple ``(x_d, y_d, e_x, e_y, e, k, phi1, z2, s2, k2, phi2, alpha1, alpha2,
     z3, z4, k3, k4, phi3, phi4, rho3, rho4, u1, u2)``. Outside an envelope the
     logarithms are undefined and NaN results; the engines never accept such a state.
     """
-    xd, yd, _, _ = reference(params, t)
+    xd, yd, _, _ = reference_of(ref, t)
     ex = xd - x                                              # (4)
     ey = yd - y
     e = math.sqrt(ex * ex + ey * ey)                         # (5)
-    k, k2, k3, k4 = envelope_values(params, t)               # (6), (11), (18)
-    direction = params[CTRL0 + C_DIRECTION]
+    k, k2, k3, k4 = envelopes(env, t)                        # (6), (11), (18)
+    direction = ctrl[C_DIRECTION]
     if e >= E_FLOOR:
-        z2 = (ex * math.sin(theta) - ey * math.cos(theta)) / e   # (9)
-        s2 = (ex * math.cos(theta) + ey * math.sin(theta)) / e   # (10)
+        z2 = (ex * sin_theta - ey * cos_theta) / e           # (9)
+        s2 = (ex * cos_theta + ey * sin_theta) / e           # (10)
     else:
         z2 = 0.0
         s2 = direction
@@ -298,9 +409,9 @@ def control_law(params: np.ndarray, t: float, x: float, y: float, theta: float,
     phi1 = math.log(e / (k - e))                             # (8)
     phi2 = barrier(z2, k2)                                   # (13)
     # sign(s2) is constant while |z2| < k2 < 1 (eq 27); the encoded direction is its value.
-    lam1 = params[CTRL0 + C_LAMBDA1]
-    lam2 = params[CTRL0 + C_LAMBDA2]
-    lam3 = params[CTRL0 + C_LAMBDA3]
+    lam1 = ctrl[C_LAMBDA1]
+    lam2 = ctrl[C_LAMBDA2]
+    lam3 = ctrl[C_LAMBDA3]
     alpha1 = lam1 * direction * phi1                         # (14)
     alpha2 = -lam2 * direction * phi2                        # (15)
     z3 = 0.5 * alpha1 + 0.5 * alpha2 - v1                    # (16)
@@ -309,7 +420,7 @@ def control_law(params: np.ndarray, t: float, x: float, y: float, theta: float,
     phi4 = barrier(z4, k4)
     rho3 = coupling_gain(z3, k3)                             # (21)
     rho4 = coupling_gain(z4, k4)
-    law = int(params[CTRL0 + C_LAW])
+    law = int(ctrl[C_LAW])
     if law == LAW_MIXED_GAIN:                                # (23): gain ||phi||
         gain = lam3 * math.sqrt(phi3 * phi3 + phi4 * phi4)
     elif law == LAW_FIXED_GAIN:                              # conventional PPC, constant gain
@@ -325,6 +436,68 @@ def control_law(params: np.ndarray, t: float, x: float, y: float, theta: float,
 
 
 @jit
+def control_law(params: np.ndarray, t: float, x: float, y: float, theta: float,
+                v1: float, v2: float):
+    """:func:`controller_of` (eqs 8–24) of an encoded scenario at the state (x, y, theta, v1, v2)."""
+    return controller_of(_b7(params, REF0), _b12(params, ENV0), _b5(params, CTRL0), t, x, y,
+                         math.cos(theta), math.sin(theta), v1, v2)
+
+
+@jit
+def inside_envelopes(s) -> bool:
+    """Whether the controller signals ``s`` (of :func:`controller_of`) lie strictly inside
+    every envelope: e < k (6), |z2| < k2 (11), |z3| < k3, |z4| < k4 (18). False for NaN."""
+    return (s[4] < s[5]) and (abs(s[7]) < s[9]) and (abs(s[13]) < s[15]) and (abs(s[14]) < s[16])
+
+
+@jit
+def closed_loop(m, terms, t: float, x: float, y: float, theta: float, v1: float, v2: float):
+    """The closed loop at one state, from a model (see the notes on the model): plant (1)
+    with faults (2), disturbance D(t) and the control law (8)–(24); sin and cos of the
+    heading are computed once, for the law and the kinematics.
+
+    Returns
+    -------
+    (xdot, ydot, thetadot, v1dot, v2dot, inside, s, tau1, p1, tau2, p2)
+        the derivative of the state, whether the state lies inside every envelope
+        (:func:`inside_envelopes`), the 23 controller signals ``s`` of
+        :func:`controller_of`, and the delivered torques and effectiveness of eq (2).
+        Outside an envelope the derivative may be NaN.
+    """
+    ct = math.cos(theta)
+    st = math.sin(theta)
+    s = controller_of(m[M_REF], m[M_ENV], m[M_CTRL], t, x, y, ct, st, v1, v2)
+    plant = m[M_PLANT]
+    tau1, p1 = fault_torque(m[M_FAULT_R], t, s[21])
+    tau2, p2 = fault_torque(m[M_FAULT_L], t, s[22])
+    dist = m[M_DIST]
+    xdot, ydot, thetadot = kinematics_of(plant, ct, st, v1, v2)
+    v1dot, v2dot = wheel_dynamics_of(plant, v1, v2, tau1, tau2, disturbance_sum(dist, terms, 0, t),
+                                     disturbance_sum(dist, terms, 1, t))
+    return xdot, ydot, thetadot, v1dot, v2dot, inside_envelopes(s), s, tau1, p1, tau2, p2
+
+
+@jit
+def closed_loop_derivative(m, terms, t: float, x: float, y: float, theta: float, v1: float,
+                           v2: float) -> tuple[float, float, float, float, float]:
+    """The closed-loop derivative of :func:`closed_loop`, NaN in its first entry for a state
+    outside any envelope (which every engine treats as a rejected step)."""
+    xdot, ydot, thetadot, v1dot, v2dot, inside, _, _, _, _, _ = closed_loop(m, terms, t, x, y, theta, v1, v2)
+    if not inside:
+        xdot = math.nan
+    return xdot, ydot, thetadot, v1dot, v2dot
+
+
+@jit
+def signals_of(m, terms, t: float, x: float, y: float, theta: float, v1: float, v2: float):
+    """Every signal of :data:`SIGNAL_NAMES` at one state, as a tuple, from a model."""
+    _, _, _, _, _, _, s, tau1, p1, tau2, p2 = closed_loop(m, terms, t, x, y, theta, v1, v2)
+    plant = m[M_PLANT]
+    margin = strong_controllability_margin(plant[P_MI00], plant[P_MI01], plant[P_MI10], plant[P_MI11], p1, p2)
+    return s, p1, p2, tau1, tau2, margin
+
+
+@jit
 def constraint_margins(params: np.ndarray, t: float, state: np.ndarray) -> tuple[float, float, float, float]:
     """Normalised distances to the four envelopes, ``1 - |z_i| / k_i`` (> 0 inside).
 
@@ -337,16 +510,16 @@ def constraint_margins(params: np.ndarray, t: float, state: np.ndarray) -> tuple
 
 @jit
 def closed_loop_rhs_into(params: np.ndarray, t: float, state: np.ndarray, out: np.ndarray) -> None:
-    """Closed-loop derivative of ``state`` written into ``out`` (no allocation).
+    """Closed-loop derivative of ``state`` written into ``out`` (no allocation):
+    :func:`closed_loop_derivative` of an encoded scenario.
 
     Plant (1) with faults (2), disturbance D(t) and the control law (8)–(24). A state
     outside any envelope yields NaN, which every engine treats as a rejected step.
     """
-    s = control_law(params, t, state[0], state[1], state[2], state[3], state[4])
-    plant_rhs_into(params, t, state, s[21], s[22], out)
-    inside = (s[4] < s[5]) and (abs(s[7]) < s[9]) and (abs(s[13]) < s[15]) and (abs(s[14]) < s[16])
-    if not inside:
-        out[0] = math.nan
+    d = closed_loop_derivative(model_of(params, float(DIST_TERMS0)), params, t, state[0], state[1], state[2],
+                               state[3], state[4])
+    for i in range(5):
+        out[i] = d[i]
 
 
 @jit
@@ -362,19 +535,17 @@ def closed_loop_signals(params: np.ndarray, times: np.ndarray, states: np.ndarra
     """Every signal of :data:`SIGNAL_NAMES` at each time, shape (len(times), N_SIGNALS)."""
     n = times.shape[0]
     out = np.empty((n, N_SIGNALS))
+    m = model_of(params, float(DIST_TERMS0))
     for i in range(n):
-        t = times[i]
-        s = control_law(params, t, states[i, 0], states[i, 1], states[i, 2], states[i, 3], states[i, 4])
-        tau1, p1 = actuator_torque(params, 0, t, s[21])
-        tau2, p2 = actuator_torque(params, 1, t, s[22])
+        s, p1, p2, tau1, tau2, margin = signals_of(m, params, times[i], states[i, 0], states[i, 1], states[i, 2],
+                                                  states[i, 3], states[i, 4])
         for j in range(23):
             out[i, j] = s[j]
         out[i, 23] = p1
         out[i, 24] = p2
         out[i, 25] = tau1
         out[i, 26] = tau2
-        out[i, 27] = strong_controllability_margin(params[P_MI00], params[P_MI01], params[P_MI10],
-                                                   params[P_MI11], p1, p2)
+        out[i, 27] = margin
     return out
 
 

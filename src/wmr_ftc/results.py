@@ -118,17 +118,24 @@ class SimulationResult:
 
 def build_result(scenario: Scenario, t: np.ndarray, states: np.ndarray, *, status: str, message: str,
                  provenance: dict[str, Any], violation_time: float | None = None,
-                 violated_constraint: str | None = None) -> SimulationResult:
+                 violated_constraint: str | None = None, signals: np.ndarray | None = None,
+                 finite_rows: int | None = None) -> SimulationResult:
     """Assemble a result from an engine's output grid: computes every signal with
     :func:`laws.closed_loop_signals` and keeps only the prefix where all are finite,
     so no NaN or inf is ever returned as data (a non-finite sample can only be a state
-    on or past an envelope, which then is reported as the violation)."""
+    on or past an envelope, which then is reported as the violation).
+
+    An engine that computed the signals itself passes them as ``signals`` with
+    ``finite_rows``, the number of leading samples whose states and signals are all finite."""
     t = np.ascontiguousarray(t, dtype=float)
     states = np.ascontiguousarray(states, dtype=float)
-    signals = laws.closed_loop_signals(scenario.encode(), t, states) if len(t) else np.empty((0, laws.N_SIGNALS))
-    finite = np.isfinite(signals).all(axis=1) & np.isfinite(states).all(axis=1)
-    if not finite.all():
-        first_bad = int(np.argmin(finite))
+    if signals is None:
+        signals = laws.closed_loop_signals(scenario.encode(), t, states) if len(t) else np.empty((0, laws.N_SIGNALS))
+        finite = np.isfinite(signals).all(axis=1) & np.isfinite(states).all(axis=1)
+        first_bad = len(t) if finite.all() else int(np.argmin(finite))
+    else:
+        first_bad = len(t) if finite_rows is None else int(finite_rows)
+    if first_bad < len(t):
         if status == SUCCESS:
             margins = laws.constraint_margins(scenario.encode(), t[first_bad], states[first_bad])
             status = ENVELOPE_VIOLATION

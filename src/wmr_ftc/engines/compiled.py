@@ -40,6 +40,8 @@ that strays outside an envelope between two accepted steps is caught by
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import math
 import time
 import types
@@ -70,11 +72,28 @@ MIN_STEP_ULPS = 10.0
 # fixed steps: a remainder below this fraction of the step is merged into the last step
 FIXED_SNAP = 1e-9
 
-# kernel status codes (mapped to results.STATUSES by run())
-_OK, _COLLAPSE, _BUDGET, _BAD_START, _FIXED_NONFINITE = 0, 1, 2, 3, 4
+# kernel status codes (mapped to results.STATUSES by _outcome())
+_OK, _COLLAPSE, _BUDGET, _BAD_START, _FIXED_NONFINITE, _SAMPLE_NONFINITE, _OUT_FULL = range(7)
 # layout of the kernel's info vector
 (I_STATUS, I_NOUT, I_T_END, I_NFEV, I_NACC, I_NREJ, I_SEG_A, I_SEG_B, I_H) = range(9)
 N_INFO = 9
+
+# what the kernel records (its ``mode``): the states on the output grid (or at every
+# accepted step when the grid is empty), or only the accumulated metrics (summary)
+MODE_STATES, MODE_SUMMARY = 0, 1
+
+# Summary accumulators (the kernel's ``acc`` vector): whole-run maxima of |z_i| / k_i,
+# integrals of |e| and e^2, minimum and time below zero of the controllability margin,
+# sign changes of s2, the last e, the first and last sample time, the number of samples.
+(A_RATIO_E, A_RATIO_Z2, A_RATIO_Z3, A_RATIO_Z4, A_IAE, A_ISE, A_MIN_MARGIN, A_NOT_SC, A_S2_CHANGES,
+ A_FINAL_E, A_T_FIRST, A_T_LAST, A_SAMPLES) = range(13)
+N_ACC = 13
+# per-window accumulators (rows of ``wacc``): samples in the half-open window, peaks of
+# |u_i| and |tau_i|, integrals of u_i^2, total variation of u_i, first and last time of the
+# closed window, its number of trapezoid pieces
+(W_SAMPLES, W_UPEAK1, W_UPEAK2, W_TPEAK1, W_TPEAK2, W_ENERGY1, W_ENERGY2, W_TV1, W_TV2, W_T0, W_T1,
+ W_PIECES) = range(12)
+N_WACC = 12
 
 
 class _Tableau:
@@ -122,32 +141,44 @@ TABLEAUX = {name: _Tableau(name) for name in METHODS}
 
 
 @jit
-def _kernel(params, y0, edges, grid, rtol, atol, fixed_h, max_steps,
-            dop, error_order, A, B, C, E, E3, E5, D, P, t_out, y_out, info):  # pragma: no cover - compiled
+def _kernel(m, terms, y0, edges, grid, rtol, atol, fixed_h, max_steps,
+            dop, error_order, A, B, C, E, E3, E5, D, P, mode, sample_dt, wedges,
+            t_out, y_out, acc, wacc, info):  # pragma: no cover - compiled
     """Integrate the closed loop over ``edges[0] .. edges[-1]``, segment by segment.
 
     Parameters
     ----------
-    params : ndarray, shape (laws.N_PARAMS,) — the encoded scenario.
+    m, terms : the model tuple and disturbance terms of :func:`wmr_ftc.laws.model` (values,
+        not arrays: the RHS calls in the loop cost no reference counting).
     y0 : ndarray, shape (5,) — the initial state.
     edges : ndarray — 0, the breakpoints, the horizon (s).
-    grid : ndarray — output times (s), sorted, in [edges[0], edges[-1]].
+    grid : ndarray — output times (s), sorted, in [edges[0], edges[-1]]; empty: output at
+        every accepted step (MODE_STATES).
     rtol, atol : tolerances; fixed_h : > 0 for fixed steps of that size (no error control).
     max_steps : budget of attempted steps (accepted + rejected).
     dop, error_order, A, B, C, E, E3, E5, D, P : the tableau (see :class:`_Tableau`).
-    t_out, y_out : output buffers, shapes (len(grid) + 1,), (len(grid) + 1, 5).
+    mode : MODE_STATES (states into t_out, y_out) or MODE_SUMMARY (metrics into acc, wacc).
+    sample_dt : MODE_SUMMARY: the largest spacing of the metric samples (dense output inside
+        each accepted step, the step's ends included), s.
+    wedges : MODE_SUMMARY: the analysis windows' edges (a subset of ``edges``), s.
+    t_out, y_out : output buffers, shapes (cap,), (cap + 1, 5) (cap >= len(grid) + 1).
+    acc, wacc : MODE_SUMMARY accumulators, shapes (N_ACC,), (len(wedges) - 1, N_WACC).
     info : ndarray, shape (N_INFO,) — status, outputs written, end time, counters.
     """
     n = y0.shape[0]
     n_stages = B.shape[0]
+    n_all = A.shape[0]
     err_exp = -1.0 / (error_order + 1.0)
-    K = np.empty((A.shape[0], n))
+    K = np.empty((n_all, n))
     y = y0.copy()
     y_new = np.empty(n)
     ytmp = np.empty(n)
     f = np.empty(n)
     F = np.empty((7, n))
     Q = np.empty((n, 4))
+    summary = mode == MODE_SUMMARY
+    at_steps = (not summary) and grid.shape[0] == 0
+    cap = t_out.shape[0]
     n_grid = grid.shape[0]
     gi = 0
     n_out = 0
@@ -156,10 +187,28 @@ def _kernel(params, y0, edges, grid, rtol, atol, fixed_h, max_steps,
     n_rej = 0
     status = _OK
     t = edges[0]
+    t_bad = t
     h_abs = 0.0
     n_seg = edges.shape[0] - 1
     seg_a = edges[0]
     seg_b = edges[-1]
+    # summary: previous sample and current window
+    n_win = wedges.shape[0] - 1
+    w = 0
+    have_prev = False
+    tp = 0.0
+    ep = 0.0
+    u1p = 0.0
+    u2p = 0.0
+    s2p = 0.0
+    badp = 0.0
+    if summary:
+        for i in range(N_ACC):
+            acc[i] = 0.0
+        acc[A_MIN_MARGIN] = math.inf
+        for j in range(n_win):
+            for i in range(N_WACC):
+                wacc[j, i] = 0.0
     for seg in range(n_seg):
         a = edges[seg]
         b = edges[seg + 1]
@@ -175,7 +224,14 @@ def _kernel(params, y0, edges, grid, rtol, atol, fixed_h, max_steps,
                 y_out[n_out, i] = y[i]
             n_out += 1
             gi += 1
-        laws.closed_loop_rhs_into(params, t, y, f)
+        if at_steps and seg == 0:
+            t_out[n_out] = a
+            for i in range(n):
+                y_out[n_out, i] = y[i]
+            n_out += 1
+        d = laws.closed_loop_derivative(m, terms, t, y[0], y[1], y[2], y[3], y[4])
+        for i in range(n):
+            f[i] = d[i]
         nfev += 1
         ok = True
         for i in range(n):
@@ -203,12 +259,12 @@ def _kernel(params, y0, edges, grid, rtol, atol, fixed_h, max_steps,
             h0 = min(h0, b - a)
             for i in range(n):
                 ytmp[i] = y[i] + h0 * f[i]
-            laws.closed_loop_rhs_into(params, t + h0, ytmp, K[1])
+            d = laws.closed_loop_derivative(m, terms, t + h0, ytmp[0], ytmp[1], ytmp[2], ytmp[3], ytmp[4])
             nfev += 1
             d2 = 0.0
             for i in range(n):
                 sc = atol + abs(y[i]) * rtol
-                d2 += ((K[1, i] - f[i]) / sc) ** 2
+                d2 += ((d[i] - f[i]) / sc) ** 2
             d2 = math.sqrt(d2 / n) / h0
             if not math.isfinite(d2):
                 h_abs = h0
@@ -243,17 +299,22 @@ def _kernel(params, y0, edges, grid, rtol, atol, fixed_h, max_steps,
                     K[0, i] = f[i]
                 for s in range(1, n_stages):
                     for i in range(n):
-                        acc = 0.0
+                        sa = 0.0
                         for j in range(s):
-                            acc += A[s, j] * K[j, i]
-                        ytmp[i] = y[i] + h * acc
-                    laws.closed_loop_rhs_into(params, t + C[s] * h, ytmp, K[s])
+                            sa += A[s, j] * K[j, i]
+                        ytmp[i] = y[i] + h * sa
+                    d = laws.closed_loop_derivative(m, terms, t + C[s] * h, ytmp[0], ytmp[1], ytmp[2], ytmp[3],
+                                                    ytmp[4])
+                    for i in range(n):
+                        K[s, i] = d[i]
                 for i in range(n):
-                    acc = 0.0
+                    sa = 0.0
                     for j in range(n_stages):
-                        acc += B[j] * K[j, i]
-                    y_new[i] = y[i] + h * acc
-                laws.closed_loop_rhs_into(params, t_new, y_new, K[n_stages])
+                        sa += B[j] * K[j, i]
+                    y_new[i] = y[i] + h * sa
+                d = laws.closed_loop_derivative(m, terms, t_new, y_new[0], y_new[1], y_new[2], y_new[3], y_new[4])
+                for i in range(n):
+                    K[n_stages, i] = d[i]
                 nfev += n_stages
                 ok = True
                 for s in range(1, n_stages + 1):
@@ -313,56 +374,137 @@ def _kernel(params, y0, edges, grid, rtol, atol, fixed_h, max_steps,
             if status != _OK:
                 break
             n_acc += 1
-            # ---- dense output on the grid points in (t, t_new] of this segment
-            if gi < n_grid and grid[gi] <= t_new and (last or grid[gi] < b):
+            # ---- dense output: the grid points in (t, t_new] of this segment, or the summary samples
+            n_sub = 0
+            if summary:
+                n_sub = 1
+                if sample_dt > 0.0:
+                    n_sub = max(1, int(math.ceil(h / sample_dt - 1e-9)))
+            dense = n_sub > 1 or (gi < n_grid and grid[gi] <= t_new and (last or grid[gi] < b))
+            if dense:
                 if dop:
-                    for s in range(n_stages + 1, A.shape[0]):
+                    for s in range(n_stages + 1, n_all):
                         for i in range(n):
-                            acc = 0.0
+                            sa = 0.0
                             for j in range(s):
-                                acc += A[s, j] * K[j, i]
-                            ytmp[i] = y[i] + h * acc
-                        laws.closed_loop_rhs_into(params, t + C[s] * h, ytmp, K[s])
-                    nfev += A.shape[0] - n_stages - 1
+                                sa += A[s, j] * K[j, i]
+                            ytmp[i] = y[i] + h * sa
+                        d = laws.closed_loop_derivative(m, terms, t + C[s] * h, ytmp[0], ytmp[1], ytmp[2],
+                                                        ytmp[3], ytmp[4])
+                        for i in range(n):
+                            K[s, i] = d[i]
+                    nfev += n_all - n_stages - 1
                     for i in range(n):
                         dy = y_new[i] - y[i]
                         F[0, i] = dy
                         F[1, i] = h * K[0, i] - dy
                         F[2, i] = 2.0 * dy - h * (K[n_stages, i] + K[0, i])
                         for r in range(4):
-                            acc = 0.0
-                            for j in range(A.shape[0]):
-                                acc += D[r, j] * K[j, i]
-                            F[3 + r, i] = h * acc
+                            sa = 0.0
+                            for j in range(n_all):
+                                sa += D[r, j] * K[j, i]
+                            F[3 + r, i] = h * sa
                 else:
                     for i in range(n):
                         for r in range(4):
-                            acc = 0.0
+                            sa = 0.0
                             for j in range(n_stages + 1):
-                                acc += K[j, i] * P[j, r]
-                            Q[i, r] = acc
+                                sa += K[j, i] * P[j, r]
+                            Q[i, r] = sa
+            if summary:
+                j_first = 1 if have_prev else 0
+                for js in range(j_first, n_sub + 1):
+                    # the sample: step start, dense output inside, step end
+                    if js == 0:
+                        ts = t
+                        for i in range(n):
+                            ytmp[i] = y[i]
+                    elif js == n_sub:
+                        ts = t_new
+                        for i in range(n):
+                            ytmp[i] = y_new[i]
+                    else:
+                        x = js / n_sub
+                        ts = t + x * h
+                        _dense_into(dop, x, h, y, F, Q, ytmp)
+                    s, p1, p2, tau1, tau2, margin = laws.signals_of(m, terms, ts, ytmp[0], ytmp[1], ytmp[2],
+                                                                    ytmp[3], ytmp[4])
+                    ok = math.isfinite(p1) and math.isfinite(p2) and math.isfinite(tau1) and math.isfinite(tau2) \
+                        and math.isfinite(margin)
+                    for v in s:
+                        if not math.isfinite(v):
+                            ok = False
+                    for i in range(n):
+                        if not math.isfinite(ytmp[i]):
+                            ok = False
+                    if not ok:
+                        status = _SAMPLE_NONFINITE
+                        t_bad = ts
+                        break
+                    # -- whole-run metrics
+                    e = s[4]
+                    bad = 1.0 if margin <= 0.0 else 0.0
+                    acc[A_RATIO_E] = max(acc[A_RATIO_E], abs(e) / s[5])
+                    acc[A_RATIO_Z2] = max(acc[A_RATIO_Z2], abs(s[7]) / s[9])
+                    acc[A_RATIO_Z3] = max(acc[A_RATIO_Z3], abs(s[13]) / s[15])
+                    acc[A_RATIO_Z4] = max(acc[A_RATIO_Z4], abs(s[14]) / s[16])
+                    acc[A_MIN_MARGIN] = min(acc[A_MIN_MARGIN], margin)
+                    sg = 1.0 if s[8] > 0.0 else (-1.0 if s[8] < 0.0 else 0.0)
+                    u1 = s[21]
+                    u2 = s[22]
+                    if have_prev:
+                        dt = ts - tp
+                        acc[A_IAE] += 0.5 * dt * (abs(e) + abs(ep))
+                        acc[A_ISE] += 0.5 * dt * (e * e + ep * ep)
+                        acc[A_NOT_SC] += 0.5 * dt * (bad + badp)
+                        if sg != s2p:
+                            acc[A_S2_CHANGES] += 1.0
+                        # -- the piece [tp, ts] lies in the closed window of the previous sample
+                        wacc[w, W_ENERGY1] += 0.5 * dt * (u1 * u1 + u1p * u1p)
+                        wacc[w, W_ENERGY2] += 0.5 * dt * (u2 * u2 + u2p * u2p)
+                        wacc[w, W_TV1] += abs(u1 - u1p)
+                        wacc[w, W_TV2] += abs(u2 - u2p)
+                        if wacc[w, W_PIECES] == 0.0:
+                            wacc[w, W_T0] = tp
+                        wacc[w, W_T1] = ts
+                        wacc[w, W_PIECES] += 1.0
+                    else:
+                        acc[A_T_FIRST] = ts
+                    # -- the sample's half-open window [wedges[w], wedges[w + 1]) (the last one closed)
+                    while w < n_win - 1 and ts >= wedges[w + 1]:
+                        w += 1
+                    wacc[w, W_SAMPLES] += 1.0
+                    wacc[w, W_UPEAK1] = max(wacc[w, W_UPEAK1], abs(u1))
+                    wacc[w, W_UPEAK2] = max(wacc[w, W_UPEAK2], abs(u2))
+                    wacc[w, W_TPEAK1] = max(wacc[w, W_TPEAK1], abs(tau1))
+                    wacc[w, W_TPEAK2] = max(wacc[w, W_TPEAK2], abs(tau2))
+                    acc[A_FINAL_E] = e
+                    acc[A_T_LAST] = ts
+                    acc[A_SAMPLES] += 1.0
+                    have_prev = True
+                    tp = ts
+                    ep = e
+                    u1p = u1
+                    u2p = u2
+                    s2p = sg
+                    badp = bad
+                if status != _OK:
+                    break
+            elif at_steps:
+                if n_out >= cap:
+                    status = _OUT_FULL
+                    break
+                t_out[n_out] = t_new
+                for i in range(n):
+                    y_out[n_out, i] = y_new[i]
+                n_out += 1
+            else:
                 while gi < n_grid and grid[gi] <= t_new and (last or grid[gi] < b):
                     tg = grid[gi]
-                    x = (tg - t) / h
                     t_out[n_out] = tg
-                    if dop:
-                        for i in range(n):
-                            v = 0.0
-                            for r in range(7):
-                                v += F[6 - r, i]
-                                if r % 2 == 0:
-                                    v *= x
-                                else:
-                                    v *= 1.0 - x
-                            y_out[n_out, i] = y[i] + v
-                    else:
-                        for i in range(n):
-                            xp = x
-                            v = 0.0
-                            for r in range(4):
-                                v += Q[i, r] * xp
-                                xp *= x
-                            y_out[n_out, i] = y[i] + h * v
+                    _dense_into(dop, (tg - t) / h, h, y, F, Q, ytmp)
+                    for i in range(n):
+                        y_out[n_out, i] = ytmp[i]
                     n_out += 1
                     gi += 1
             for i in range(n):
@@ -371,11 +513,15 @@ def _kernel(params, y0, edges, grid, rtol, atol, fixed_h, max_steps,
             t = t_new
         if status != _OK:
             break
-    if status == _OK and n_out > 0 and t_out[n_out - 1] < edges[-1]:
+    if status == _OK and n_out > 0 and t_out[n_out - 1] < edges[-1] and not at_steps:
         t_out[n_out] = edges[-1]
         for i in range(n):
             y_out[n_out, i] = y[i]
         n_out += 1
+    last_state = y
+    if status == _SAMPLE_NONFINITE:
+        t = t_bad
+        last_state = ytmp
     info[I_STATUS] = status
     info[I_NOUT] = n_out
     info[I_T_END] = t
@@ -386,7 +532,32 @@ def _kernel(params, y0, edges, grid, rtol, atol, fixed_h, max_steps,
     info[I_SEG_B] = seg_b
     info[I_H] = h_abs
     for i in range(n):
-        y_out[y_out.shape[0] - 1, i] = y[i]  # the last accepted state, always
+        y_out[y_out.shape[0] - 1, i] = last_state[i]  # the last accepted (or first bad) state, always
+
+
+@functools.partial(jit, inline=True)
+def _dense_into(dop, x, h, y, F, Q, out):  # pragma: no cover - compiled (inlined into the kernel)
+    """The dense output at the fraction ``x`` of the last step (DOP853: 7th order from F;
+    RK45: 4th order from Q), written into ``out``."""
+    n = y.shape[0]
+    if dop:
+        for i in range(n):
+            v = 0.0
+            for r in range(7):
+                v += F[6 - r, i]
+                if r % 2 == 0:
+                    v *= x
+                else:
+                    v *= 1.0 - x
+            out[i] = y[i] + v
+    else:
+        for i in range(n):
+            xp = x
+            v = 0.0
+            for r in range(4):
+                v += Q[i, r] * xp
+                xp *= x
+            out[i] = y[i] + h * v
 
 
 def encode_for_engine(scenario: Scenario) -> np.ndarray:
@@ -426,48 +597,91 @@ def _resolve_method(method: str | None) -> _Tableau:
     return TABLEAUX[name]
 
 
-def integrate(params: np.ndarray, y0: np.ndarray, edges: np.ndarray, grid: np.ndarray, *, rtol: float,
+def _run_kernel(kernel: Callable, m: Any, terms: Any, y0: np.ndarray, edges: np.ndarray, grid: np.ndarray,
+                tab: "_Tableau", *, rtol: float, atol: float, max_steps: int, fixed_step: float = 0.0,
+                mode: int = MODE_STATES, sample_dt: float = 0.0, wedges: np.ndarray | None = None,
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One call of a kernel with its buffers; with an empty grid (output at every accepted
+    step) the buffers grow until the run fits (the run is deterministic, so a rerun is the
+    same run). Returns t_out, y_out (whole buffers), info, acc, wacc."""
+    grid = np.ascontiguousarray(grid, dtype=np.float64)
+    y0 = np.ascontiguousarray(y0, dtype=np.float64)
+    edges = np.ascontiguousarray(edges, dtype=np.float64)
+    wedges = np.ascontiguousarray(edges if wedges is None else wedges, dtype=np.float64)
+    cap = grid.shape[0] + 1 if grid.shape[0] or mode == MODE_SUMMARY else STEPS_CAPACITY
+    acc = np.zeros(N_ACC)
+    wacc = np.zeros((max(wedges.shape[0] - 1, 1), N_WACC))
+    while True:
+        t_out = np.empty(cap)
+        y_out = np.empty((cap + 1, y0.shape[0]))
+        info = np.zeros(N_INFO)
+        kernel(m, terms, y0, edges, grid, float(rtol), float(atol), float(fixed_step), int(max_steps), *tab.args(),
+               mode, float(sample_dt), wedges, t_out, y_out, acc, wacc, info)
+        if int(info[I_STATUS]) != _OUT_FULL:
+            return t_out, y_out, info, acc, wacc
+        cap *= 4
+
+
+# initial output capacity when the output is every accepted step (grows 4x as needed)
+STEPS_CAPACITY = 16384
+
+
+def integrate(params: Any, y0: np.ndarray, edges: np.ndarray, grid: np.ndarray, *, rtol: float,
               atol: float, method: str | None = None, max_steps: int = 2_000_000, fixed_step: float = 0.0,
               kernel: Callable | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The raw integrator: integrate and sample on ``grid``, no result assembly.
 
     Parameters
     ----------
-    params : ndarray, shape (N,) — passed to the RHS unchanged.
+    params : ndarray, shape (N,) — the encoded scenario (turned into the model of
+        :func:`wmr_ftc.laws.model`); with ``kernel``, passed to its RHS unchanged.
     y0 : ndarray, shape (5,); edges : ndarray — segment end points (start, breakpoints, end), s.
-    grid : ndarray — sorted output times in [edges[0], edges[-1]], s.
+    grid : ndarray — sorted output times in [edges[0], edges[-1]], s; empty: every accepted step.
     rtol, atol : tolerances (ignored with ``fixed_step``); method : ``"RK45"``, ``"DOP853"``, ``"auto"``.
     max_steps : budget of attempted steps; fixed_step : > 0 for fixed steps (convergence tests).
     kernel : a kernel from :func:`integrator_for` (another RHS); default the closed loop.
 
     Returns
     -------
-    t : ndarray, shape (m,); y : ndarray, shape (m, 5); info : ndarray, shape (N_INFO,).
+    t : ndarray, shape (m,); y : ndarray, shape (m, 5); info : ndarray, shape (N_INFO + 5,)
+        (the counters, then the last accepted state).
     """
     tab = _resolve_method(method)
-    grid = np.ascontiguousarray(grid, dtype=np.float64)
-    t_out = np.empty(grid.shape[0] + 1)
-    y_out = np.empty((grid.shape[0] + 2, y0.shape[0]))
-    info = np.zeros(N_INFO)
-    (kernel or _kernel)(params, np.ascontiguousarray(y0, dtype=np.float64), np.ascontiguousarray(edges, dtype=np.float64),
-                        grid, float(rtol), float(atol), float(fixed_step), int(max_steps), *tab.args(),
-                        t_out, y_out, info)
-    m = int(info[I_NOUT])
-    last = y_out[-1].copy()
-    return t_out[:m].copy(), y_out[:m].copy(), np.append(info, last)
+    if kernel is None:
+        m, terms = laws.model(params)
+    else:
+        m, terms = params, (0.0,)
+    t_out, y_out, info, _, _ = _run_kernel(kernel or _kernel, m, terms, y0, edges, grid, tab, rtol=rtol, atol=atol,
+                                           max_steps=max_steps, fixed_step=fixed_step)
+    n = int(info[I_NOUT])
+    return t_out[:n].copy(), y_out[:n].copy(), np.append(info, y_out[-1])
 
 
 def integrator_for(rhs: Callable) -> Callable:
     """The same integrator kernel (same bytecode) over another RHS, for tests.
 
-    ``rhs(params, t, y, out)`` must be a numba function; it replaces
-    ``laws.closed_loop_rhs_into``. The returned kernel is compiled on first use (not
-    cached on disk; kept per process).
+    ``rhs(params, t, y, out)`` must be a numba function; it replaces the closed loop
+    (``laws.closed_loop_derivative``; the summary's signals are zeros). The returned kernel
+    is compiled on first use (not cached on disk; kept per process).
     """
     if rhs in _CUSTOM_KERNELS:
         return _CUSTOM_KERNELS[rhs]
+
+    @numba.njit(error_model="numpy")
+    def derivative(params, terms, t, x0, x1, x2, x3, x4):  # pragma: no cover - compiled
+        y = np.array([x0, x1, x2, x3, x4])
+        out = np.empty(5)
+        rhs(params, t, y, out)
+        return out[0], out[1], out[2], out[3], out[4]
+
+    @numba.njit(error_model="numpy")
+    def signals(params, terms, t, x0, x1, x2, x3, x4):  # pragma: no cover - compiled
+        return (0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0,
+                0.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, 0.0, 0.0
+
     fake = types.ModuleType("laws_substitute")
-    fake.closed_loop_rhs_into = rhs  # type: ignore[attr-defined]
+    fake.closed_loop_derivative = derivative  # type: ignore[attr-defined]
+    fake.signals_of = signals  # type: ignore[attr-defined]
     py = _kernel.py_func
     scope = dict(py.__globals__)
     scope["laws"] = fake
@@ -481,8 +695,39 @@ def integrator_for(rhs: Callable) -> Callable:
 _CUSTOM_KERNELS: dict[tuple, Callable] = {}
 
 
+@jit
+def _signals_pass(m, terms, t, y, out):  # pragma: no cover - compiled
+    """Every signal (laws.signals_of) at each output sample into ``out``, in one pass that
+    stops at the first sample whose state or signals are not all finite; returns the number
+    of finite samples (a non-finite sample can only be a state on or past an envelope)."""
+    for row in range(t.shape[0]):
+        s, p1, p2, tau1, tau2, margin = laws.signals_of(m, terms, t[row], y[row, 0], y[row, 1], y[row, 2],
+                                                        y[row, 3], y[row, 4])
+        ok = True
+        for i in range(y.shape[1]):
+            if not math.isfinite(y[row, i]):
+                ok = False
+        for j in range(23):
+            v = s[j]
+            out[row, j] = v
+            if not math.isfinite(v):
+                ok = False
+        out[row, 23] = p1
+        out[row, 24] = p2
+        out[row, 25] = tau1
+        out[row, 26] = tau2
+        out[row, 27] = margin
+        if not (ok and math.isfinite(p1) and math.isfinite(p2) and math.isfinite(tau1) and math.isfinite(tau2)
+                and math.isfinite(margin)):
+            return row
+    return t.shape[0]
+
+
 def _outcome(scenario: Scenario, params: np.ndarray, info: np.ndarray, y_last: np.ndarray,
              method: str) -> tuple[str, str, float | None, str | None]:
+    """The run's status, message, violation time and violated constraint from the kernel's
+    info and its last state: the one stop rule of this engine (the full and the summary
+    path both call it)."""
     code = int(info[I_STATUS])
     t_end = float(info[I_T_END])
     if code == _OK:
@@ -493,6 +738,9 @@ def _outcome(scenario: Scenario, params: np.ndarray, info: np.ndarray, y_last: n
                              f"(at t = {t_end:.6g} s); raise `solver.max_steps` or loosen the tolerances", None, None)
     margins = np.array(laws.constraint_margins(params, t_end, y_last))
     i = int(np.nanargmin(margins)) if np.isfinite(margins).any() else 0
+    if code == _SAMPLE_NONFINITE:  # a dense-output sample between two accepted steps left an envelope
+        violated = laws.CONSTRAINT_NAMES[i]
+        return ENVELOPE_VIOLATION, violation_message(violated, t_end), t_end, violated
     if code == _BAD_START or (code == _COLLAPSE and margins[i] < COLLAPSE_MARGIN):
         violated = laws.CONSTRAINT_NAMES[i]
         detail = (f"the step size collapsed at margin {margins[i]:.2e}" if code == _COLLAPSE
@@ -505,7 +753,15 @@ def _outcome(scenario: Scenario, params: np.ndarray, info: np.ndarray, y_last: n
                                  f"(smallest margin {margins[i]:.2e}, far from every envelope)", None, None)
 
 
-def run(scenario: Scenario, *, rtol: float, atol: float, method: str | None = None) -> SimulationResult:
+def _provenance(tab: "_Tableau", rtol: float, atol: float, info: np.ndarray, wall: float,
+                edges: np.ndarray) -> dict[str, Any]:
+    return {"engine": "compiled", "method": tab.name, "rtol": rtol, "atol": atol, "nfev": int(info[I_NFEV]),
+            "n_steps": int(info[I_NACC]), "n_rejected": int(info[I_NREJ]), "wall_time_s": wall,
+            "breakpoints": [float(b) for b in edges[1:-1]]}
+
+
+def run(scenario: Scenario, *, rtol: float, atol: float, method: str | None = None,
+        output_dt: float | None = None) -> SimulationResult:
     """Integrate ``scenario`` with the compiled integrator; same contract as the reference engine.
 
     Parameters
@@ -513,13 +769,15 @@ def run(scenario: Scenario, *, rtol: float, atol: float, method: str | None = No
     scenario : Scenario
     rtol, atol : tolerances of the step-size control (recorded in the provenance).
     method : ``"auto"`` (= :data:`DEFAULT_METHOD`), ``"DOP853"`` or ``"RK45"``.
+    output_dt : the output grid's spacing, s (default ``scenario.solver.output_dt``);
+        ``0``: the output is every accepted step (no dense output, no grid).
 
     Returns
     -------
     SimulationResult
         Never raises for a numerical failure; the outcome is in ``status``. Provenance:
         engine, method, rtol, atol, nfev, n_steps (accepted), n_rejected, wall_time_s
-        (integration only), breakpoints.
+        (integration and signals), breakpoints.
 
     Raises
     ------
@@ -529,19 +787,26 @@ def run(scenario: Scenario, *, rtol: float, atol: float, method: str | None = No
     params = encode_for_engine(scenario)
     tab = _resolve_method(method)
     edges = np.array([0.0, *scenario.breakpoints(), float(scenario.horizon)])
-    grid = scenario.output_times()
+    if output_dt is None or output_dt == scenario.solver.output_dt:
+        grid = scenario.output_times()
+    elif output_dt == 0:
+        grid = np.empty(0)
+    else:
+        grid = dataclasses.replace(scenario, solver=dataclasses.replace(scenario.solver, output_dt=output_dt)
+                                   ).output_times()
     started = time.perf_counter()
-    t, y, info = integrate(params, scenario.initial.as_array(), edges, grid, rtol=rtol, atol=atol,
-                           method=tab.name, max_steps=scenario.solver.max_steps)
-    wall = time.perf_counter() - started
-    y_last = info[N_INFO:]
-    status, message, violation_time, violated = _outcome(scenario, params, info, y_last, tab.name)
+    m, terms = laws.model(params)
+    t_out, y_out, info, _, _ = _run_kernel(_kernel, m, terms, scenario.initial.as_array(), edges, grid, tab,
+                                           rtol=rtol, atol=atol, max_steps=scenario.solver.max_steps)
+    n = int(info[I_NOUT])
+    t, y = t_out[:n], y_out[:n]
+    status, message, violation_time, violated = _outcome(scenario, params, info, y_out[-1], tab.name)
     if status != SUCCESS:
-        keep = t < float(info[I_T_END])  # the state on the envelope itself is not data
-        t, y = t[keep], y[keep]
-    provenance: dict[str, Any] = {"engine": "compiled", "method": tab.name, "rtol": rtol, "atol": atol,
-                                  "nfev": int(info[I_NFEV]), "n_steps": int(info[I_NACC]),
-                                  "n_rejected": int(info[I_NREJ]), "wall_time_s": wall,
-                                  "breakpoints": [float(b) for b in edges[1:-1]]}
-    return build_result(scenario, t, y, status=status, message=message, provenance=provenance,
-                        violation_time=violation_time, violated_constraint=violated)
+        n = int(np.searchsorted(t, float(info[I_T_END])))  # the state on the envelope itself is not data
+        t, y = t[:n], y[:n]
+    signals = np.empty((n, laws.N_SIGNALS))
+    finite_rows = _signals_pass(m, terms, t, y, signals)
+    wall = time.perf_counter() - started
+    return build_result(scenario, t, y, status=status, message=message,
+                        provenance=_provenance(tab, rtol, atol, info, wall, edges), violation_time=violation_time,
+                        violated_constraint=violated, signals=signals, finite_rows=finite_rows)
