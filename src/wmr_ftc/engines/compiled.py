@@ -142,7 +142,7 @@ TABLEAUX = {name: _Tableau(name) for name in METHODS}
 
 @jit
 def _kernel(m, terms, y0, edges, grid, rtol, atol, fixed_h, max_steps,
-            dop, error_order, A, B, C, E, E3, E5, D, P, mode, sample_dt, wedges,
+            dop, error_order, A, B, C, E, E3, E5, D, P, mode, wedges,
             t_out, y_out, acc, wacc, info):  # pragma: no cover - compiled
     """Integrate the closed loop over ``edges[0] .. edges[-1]``, segment by segment.
 
@@ -152,14 +152,13 @@ def _kernel(m, terms, y0, edges, grid, rtol, atol, fixed_h, max_steps,
         not arrays: the RHS calls in the loop cost no reference counting).
     y0 : ndarray, shape (5,) — the initial state.
     edges : ndarray — 0, the breakpoints, the horizon (s).
-    grid : ndarray — output times (s), sorted, in [edges[0], edges[-1]]; empty: output at
-        every accepted step (MODE_STATES).
+    grid : ndarray — output times (s), sorted, in [edges[0], edges[-1]], including the end;
+        empty: output at every accepted step (MODE_STATES only). MODE_SUMMARY samples the
+        metrics at these times.
     rtol, atol : tolerances; fixed_h : > 0 for fixed steps of that size (no error control).
     max_steps : budget of attempted steps (accepted + rejected).
     dop, error_order, A, B, C, E, E3, E5, D, P : the tableau (see :class:`_Tableau`).
     mode : MODE_STATES (states into t_out, y_out) or MODE_SUMMARY (metrics into acc, wacc).
-    sample_dt : MODE_SUMMARY: the largest spacing of the metric samples (dense output inside
-        each accepted step, the step's ends included), s.
     wedges : MODE_SUMMARY: the analysis windows' edges (a subset of ``edges``), s.
     t_out, y_out : output buffers, shapes (cap,), (cap + 1, 5) (cap >= len(grid) + 1).
     acc, wacc : MODE_SUMMARY accumulators, shapes (N_ACC,), (len(wedges) - 1, N_WACC).
@@ -192,21 +191,13 @@ def _kernel(m, terms, y0, edges, grid, rtol, atol, fixed_h, max_steps,
     n_seg = edges.shape[0] - 1
     seg_a = edges[0]
     seg_b = edges[-1]
-    # summary: previous sample and current window
-    n_win = wedges.shape[0] - 1
-    w = 0
-    have_prev = False
-    tp = 0.0
-    ep = 0.0
-    u1p = 0.0
-    u2p = 0.0
-    s2p = 0.0
-    badp = 0.0
+    # summary: the previous sample and the current window (see _accumulate)
+    prev = np.zeros(N_PREV)
     if summary:
         for i in range(N_ACC):
             acc[i] = 0.0
         acc[A_MIN_MARGIN] = math.inf
-        for j in range(n_win):
+        for j in range(wacc.shape[0]):
             for i in range(N_WACC):
                 wacc[j, i] = 0.0
     for seg in range(n_seg):
@@ -218,12 +209,16 @@ def _kernel(m, terms, y0, edges, grid, rtol, atol, fixed_h, max_steps,
         t = a
         while gi < n_grid and grid[gi] < a:  # never in a sorted grid starting at 0
             gi += 1
-        while gi < n_grid and grid[gi] == a:
-            t_out[n_out] = a
-            for i in range(n):
-                y_out[n_out, i] = y[i]
-            n_out += 1
-            gi += 1
+        starts = 0  # grid points at the segment's start
+        while gi + starts < n_grid and grid[gi + starts] == a:
+            starts += 1
+        if not summary:
+            for _ in range(starts):
+                t_out[n_out] = a
+                for i in range(n):
+                    y_out[n_out, i] = y[i]
+                n_out += 1
+            gi += starts
         if at_steps and seg == 0:
             t_out[n_out] = a
             for i in range(n):
@@ -240,6 +235,17 @@ def _kernel(m, terms, y0, edges, grid, rtol, atol, fixed_h, max_steps,
         if not ok:
             status = _BAD_START
             break
+        if summary:  # after the start is known to be valid (the full path drops it otherwise)
+            for _ in range(starts):
+                if not _accumulate(m, terms, a, y, wedges, acc, wacc, prev):
+                    status = _SAMPLE_NONFINITE
+                    t_bad = a
+                    for i in range(n):
+                        ytmp[i] = y[i]
+                    break
+                gi += 1
+            if status != _OK:
+                break
         # ---- initial step (scipy's select_initial_step)
         if fixed_h > 0.0:
             h_abs = fixed_h
@@ -374,14 +380,16 @@ def _kernel(m, terms, y0, edges, grid, rtol, atol, fixed_h, max_steps,
             if status != _OK:
                 break
             n_acc += 1
-            # ---- dense output: the grid points in (t, t_new] of this segment, or the summary samples
-            n_sub = 0
-            if summary:
-                n_sub = 1
-                if sample_dt > 0.0:
-                    n_sub = max(1, int(math.ceil(h / sample_dt - 1e-9)))
-            dense = n_sub > 1 or (gi < n_grid and grid[gi] <= t_new and (last or grid[gi] < b))
-            if dense:
+            # ---- dense output on the grid points in (t, t_new] of this segment
+            if at_steps:
+                if n_out >= cap:
+                    status = _OUT_FULL
+                    break
+                t_out[n_out] = t_new
+                for i in range(n):
+                    y_out[n_out, i] = y_new[i]
+                n_out += 1
+            elif gi < n_grid and grid[gi] <= t_new and (last or grid[gi] < b):
                 if dop:
                     for s in range(n_stages + 1, n_all):
                         for i in range(n):
@@ -411,109 +419,29 @@ def _kernel(m, terms, y0, edges, grid, rtol, atol, fixed_h, max_steps,
                             for j in range(n_stages + 1):
                                 sa += K[j, i] * P[j, r]
                             Q[i, r] = sa
-            if summary:
-                j_first = 1 if have_prev else 0
-                for js in range(j_first, n_sub + 1):
-                    # the sample: step start, dense output inside, step end
-                    if js == 0:
-                        ts = t
-                        for i in range(n):
-                            ytmp[i] = y[i]
-                    elif js == n_sub:
-                        ts = t_new
-                        for i in range(n):
-                            ytmp[i] = y_new[i]
-                    else:
-                        x = js / n_sub
-                        ts = t + x * h
-                        _dense_into(dop, x, h, y, F, Q, ytmp)
-                    s, p1, p2, tau1, tau2, margin = laws.signals_of(m, terms, ts, ytmp[0], ytmp[1], ytmp[2],
-                                                                    ytmp[3], ytmp[4])
-                    ok = math.isfinite(p1) and math.isfinite(p2) and math.isfinite(tau1) and math.isfinite(tau2) \
-                        and math.isfinite(margin)
-                    for v in s:
-                        if not math.isfinite(v):
-                            ok = False
-                    for i in range(n):
-                        if not math.isfinite(ytmp[i]):
-                            ok = False
-                    if not ok:
-                        status = _SAMPLE_NONFINITE
-                        t_bad = ts
-                        break
-                    # -- whole-run metrics
-                    e = s[4]
-                    bad = 1.0 if margin <= 0.0 else 0.0
-                    acc[A_RATIO_E] = max(acc[A_RATIO_E], abs(e) / s[5])
-                    acc[A_RATIO_Z2] = max(acc[A_RATIO_Z2], abs(s[7]) / s[9])
-                    acc[A_RATIO_Z3] = max(acc[A_RATIO_Z3], abs(s[13]) / s[15])
-                    acc[A_RATIO_Z4] = max(acc[A_RATIO_Z4], abs(s[14]) / s[16])
-                    acc[A_MIN_MARGIN] = min(acc[A_MIN_MARGIN], margin)
-                    sg = 1.0 if s[8] > 0.0 else (-1.0 if s[8] < 0.0 else 0.0)
-                    u1 = s[21]
-                    u2 = s[22]
-                    if have_prev:
-                        dt = ts - tp
-                        acc[A_IAE] += 0.5 * dt * (abs(e) + abs(ep))
-                        acc[A_ISE] += 0.5 * dt * (e * e + ep * ep)
-                        acc[A_NOT_SC] += 0.5 * dt * (bad + badp)
-                        if sg != s2p:
-                            acc[A_S2_CHANGES] += 1.0
-                        # -- the piece [tp, ts] lies in the closed window of the previous sample
-                        wacc[w, W_ENERGY1] += 0.5 * dt * (u1 * u1 + u1p * u1p)
-                        wacc[w, W_ENERGY2] += 0.5 * dt * (u2 * u2 + u2p * u2p)
-                        wacc[w, W_TV1] += abs(u1 - u1p)
-                        wacc[w, W_TV2] += abs(u2 - u2p)
-                        if wacc[w, W_PIECES] == 0.0:
-                            wacc[w, W_T0] = tp
-                        wacc[w, W_T1] = ts
-                        wacc[w, W_PIECES] += 1.0
-                    else:
-                        acc[A_T_FIRST] = ts
-                    # -- the sample's half-open window [wedges[w], wedges[w + 1]) (the last one closed)
-                    while w < n_win - 1 and ts >= wedges[w + 1]:
-                        w += 1
-                    wacc[w, W_SAMPLES] += 1.0
-                    wacc[w, W_UPEAK1] = max(wacc[w, W_UPEAK1], abs(u1))
-                    wacc[w, W_UPEAK2] = max(wacc[w, W_UPEAK2], abs(u2))
-                    wacc[w, W_TPEAK1] = max(wacc[w, W_TPEAK1], abs(tau1))
-                    wacc[w, W_TPEAK2] = max(wacc[w, W_TPEAK2], abs(tau2))
-                    acc[A_FINAL_E] = e
-                    acc[A_T_LAST] = ts
-                    acc[A_SAMPLES] += 1.0
-                    have_prev = True
-                    tp = ts
-                    ep = e
-                    u1p = u1
-                    u2p = u2
-                    s2p = sg
-                    badp = bad
-                if status != _OK:
-                    break
-            elif at_steps:
-                if n_out >= cap:
-                    status = _OUT_FULL
-                    break
-                t_out[n_out] = t_new
-                for i in range(n):
-                    y_out[n_out, i] = y_new[i]
-                n_out += 1
-            else:
                 while gi < n_grid and grid[gi] <= t_new and (last or grid[gi] < b):
                     tg = grid[gi]
-                    t_out[n_out] = tg
                     _dense_into(dop, (tg - t) / h, h, y, F, Q, ytmp)
-                    for i in range(n):
-                        y_out[n_out, i] = ytmp[i]
-                    n_out += 1
+                    if summary:
+                        if not _accumulate(m, terms, tg, ytmp, wedges, acc, wacc, prev):
+                            status = _SAMPLE_NONFINITE
+                            t_bad = tg
+                            break
+                    else:
+                        t_out[n_out] = tg
+                        for i in range(n):
+                            y_out[n_out, i] = ytmp[i]
+                        n_out += 1
                     gi += 1
+                if status != _OK:
+                    break
             for i in range(n):
                 y[i] = y_new[i]
                 f[i] = K[n_stages, i]
             t = t_new
         if status != _OK:
             break
-    if status == _OK and n_out > 0 and t_out[n_out - 1] < edges[-1] and not at_steps:
+    if status == _OK and n_out > 0 and t_out[n_out - 1] < edges[-1] and not at_steps and not summary:
         t_out[n_out] = edges[-1]
         for i in range(n):
             y_out[n_out, i] = y[i]
@@ -533,6 +461,82 @@ def _kernel(m, terms, y0, edges, grid, rtol, atol, fixed_h, max_steps,
     info[I_H] = h_abs
     for i in range(n):
         y_out[y_out.shape[0] - 1, i] = last_state[i]  # the last accepted (or first bad) state, always
+
+
+# the previous summary sample (the kernel's ``prev`` vector): whether there is one, its
+# time, e, u1, u2, sign of s2, "not strongly controllable" indicator, its window index
+(PV_HAVE, PV_T, PV_E, PV_U1, PV_U2, PV_S2, PV_BAD, PV_WINDOW) = range(8)
+N_PREV = 8
+
+
+@functools.partial(jit, inline=True)
+def _accumulate(m, terms, ts, yv, wedges, acc, wacc, prev):  # pragma: no cover - compiled (inlined)
+    """Add the sample (ts, yv) to the summary: every signal by laws.signals_of, then the
+    maxima, trapezoid pieces [previous sample, ts] and window peaks of run_summary().
+    Returns False (adding nothing) if the state or a signal is not finite."""
+    s, p1, p2, tau1, tau2, margin = laws.signals_of(m, terms, ts, yv[0], yv[1], yv[2], yv[3], yv[4])
+    ok = math.isfinite(p1) and math.isfinite(p2) and math.isfinite(tau1) and math.isfinite(tau2) \
+        and math.isfinite(margin)
+    for v in s:
+        if not math.isfinite(v):
+            ok = False
+    for i in range(yv.shape[0]):
+        if not math.isfinite(yv[i]):
+            ok = False
+    if not ok:
+        return False
+    e = s[4]
+    bad = 1.0 if margin <= 0.0 else 0.0
+    sg = 1.0 if s[8] > 0.0 else (-1.0 if s[8] < 0.0 else 0.0)
+    u1 = s[21]
+    u2 = s[22]
+    acc[A_RATIO_E] = max(acc[A_RATIO_E], abs(e) / s[5])
+    acc[A_RATIO_Z2] = max(acc[A_RATIO_Z2], abs(s[7]) / s[9])
+    acc[A_RATIO_Z3] = max(acc[A_RATIO_Z3], abs(s[13]) / s[15])
+    acc[A_RATIO_Z4] = max(acc[A_RATIO_Z4], abs(s[14]) / s[16])
+    acc[A_MIN_MARGIN] = min(acc[A_MIN_MARGIN], margin)
+    w = int(prev[PV_WINDOW])
+    if prev[PV_HAVE] > 0.0:
+        dt = ts - prev[PV_T]
+        ep = prev[PV_E]
+        u1p = prev[PV_U1]
+        u2p = prev[PV_U2]
+        acc[A_IAE] += 0.5 * dt * (abs(e) + abs(ep))
+        acc[A_ISE] += 0.5 * dt * (e * e + ep * ep)
+        acc[A_NOT_SC] += 0.5 * dt * (bad + prev[PV_BAD])
+        if sg != prev[PV_S2]:
+            acc[A_S2_CHANGES] += 1.0
+        # the piece [previous, ts] lies in the closed window of the previous sample
+        wacc[w, W_ENERGY1] += 0.5 * dt * (u1 * u1 + u1p * u1p)
+        wacc[w, W_ENERGY2] += 0.5 * dt * (u2 * u2 + u2p * u2p)
+        wacc[w, W_TV1] += abs(u1 - u1p)
+        wacc[w, W_TV2] += abs(u2 - u2p)
+        if wacc[w, W_PIECES] == 0.0:
+            wacc[w, W_T0] = prev[PV_T]
+        wacc[w, W_T1] = ts
+        wacc[w, W_PIECES] += 1.0
+    else:
+        acc[A_T_FIRST] = ts
+    # the sample's half-open window [wedges[w], wedges[w + 1]) (the last one closed)
+    while w < wedges.shape[0] - 2 and ts >= wedges[w + 1]:
+        w += 1
+    wacc[w, W_SAMPLES] += 1.0
+    wacc[w, W_UPEAK1] = max(wacc[w, W_UPEAK1], abs(u1))
+    wacc[w, W_UPEAK2] = max(wacc[w, W_UPEAK2], abs(u2))
+    wacc[w, W_TPEAK1] = max(wacc[w, W_TPEAK1], abs(tau1))
+    wacc[w, W_TPEAK2] = max(wacc[w, W_TPEAK2], abs(tau2))
+    acc[A_FINAL_E] = e
+    acc[A_T_LAST] = ts
+    acc[A_SAMPLES] += 1.0
+    prev[PV_HAVE] = 1.0
+    prev[PV_T] = ts
+    prev[PV_E] = e
+    prev[PV_U1] = u1
+    prev[PV_U2] = u2
+    prev[PV_S2] = sg
+    prev[PV_BAD] = bad
+    prev[PV_WINDOW] = w
+    return True
 
 
 @functools.partial(jit, inline=True)
@@ -599,7 +603,7 @@ def _resolve_method(method: str | None) -> _Tableau:
 
 def _run_kernel(kernel: Callable, m: Any, terms: Any, y0: np.ndarray, edges: np.ndarray, grid: np.ndarray,
                 tab: "_Tableau", *, rtol: float, atol: float, max_steps: int, fixed_step: float = 0.0,
-                mode: int = MODE_STATES, sample_dt: float = 0.0, wedges: np.ndarray | None = None,
+                mode: int = MODE_STATES, wedges: np.ndarray | None = None,
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """One call of a kernel with its buffers; with an empty grid (output at every accepted
     step) the buffers grow until the run fits (the run is deterministic, so a rerun is the
@@ -608,7 +612,7 @@ def _run_kernel(kernel: Callable, m: Any, terms: Any, y0: np.ndarray, edges: np.
     y0 = np.ascontiguousarray(y0, dtype=np.float64)
     edges = np.ascontiguousarray(edges, dtype=np.float64)
     wedges = np.ascontiguousarray(edges if wedges is None else wedges, dtype=np.float64)
-    cap = grid.shape[0] + 1 if grid.shape[0] or mode == MODE_SUMMARY else STEPS_CAPACITY
+    cap = 1 if mode == MODE_SUMMARY else (grid.shape[0] + 1 if grid.shape[0] else STEPS_CAPACITY)
     acc = np.zeros(N_ACC)
     wacc = np.zeros((max(wedges.shape[0] - 1, 1), N_WACC))
     while True:
@@ -616,7 +620,7 @@ def _run_kernel(kernel: Callable, m: Any, terms: Any, y0: np.ndarray, edges: np.
         y_out = np.empty((cap + 1, y0.shape[0]))
         info = np.zeros(N_INFO)
         kernel(m, terms, y0, edges, grid, float(rtol), float(atol), float(fixed_step), int(max_steps), *tab.args(),
-               mode, float(sample_dt), wedges, t_out, y_out, acc, wacc, info)
+               mode, wedges, t_out, y_out, acc, wacc, info)
         if int(info[I_STATUS]) != _OUT_FULL:
             return t_out, y_out, info, acc, wacc
         cap *= 4
@@ -810,3 +814,113 @@ def run(scenario: Scenario, *, rtol: float, atol: float, method: str | None = No
     return build_result(scenario, t, y, status=status, message=message,
                         provenance=_provenance(tab, rtol, atol, info, wall, edges), violation_time=violation_time,
                         violated_constraint=violated, signals=signals, finite_rows=finite_rows)
+
+
+def _window_entry(t_start: float, t_end: float, row: np.ndarray) -> dict[str, Any]:
+    """One analysis window of :func:`wmr_ftc.metrics.window_metrics` from its accumulators."""
+    out: dict[str, Any] = {"t_start": t_start, "t_end": t_end, "samples": int(row[W_SAMPLES])}
+    if row[W_PIECES] < 1 or row[W_SAMPLES] < 1:
+        for key in ("u_peak", "tau_peak", "u_rms", "u_tv_per_s", "u_energy"):
+            out[key] = [None, None]
+        return out
+    span = float(row[W_T1] - row[W_T0])
+    energy = [float(row[W_ENERGY1]), float(row[W_ENERGY2])]
+    out["u_peak"] = [float(row[W_UPEAK1]), float(row[W_UPEAK2])]
+    out["tau_peak"] = [float(row[W_TPEAK1]), float(row[W_TPEAK2])]
+    out["u_rms"] = [math.sqrt(e / span) for e in energy]
+    out["u_tv_per_s"] = [float(row[W_TV1]) / span, float(row[W_TV2]) / span]
+    out["u_energy"] = energy
+    return out
+
+
+def run_summary(scenario: Scenario, *, rtol: float, atol: float, method: str | None = None,
+                sample_dt: float | None = None, whole_run: bool = False) -> dict[str, Any]:
+    """The metrics of :func:`wmr_ftc.metrics.summarize` of one run, accumulated inside the
+    integrator: no signal array is ever allocated.
+
+    The kernel integrates exactly as :func:`run` does and, at each time of the output grid
+    (dense output inside the accepted steps, as :func:`run` samples its states), evaluates
+    every signal (:func:`wmr_ftc.laws.signals_of`: eqs (1), (2), (4)–(24) and Remark 1's
+    margin) and accumulates what :func:`~wmr_ftc.metrics.summarize` computes from the
+    stored grid: maxima of |z_i| / k_i, trapezoidal integrals of |e|, e^2 and u_i^2, total
+    variation of u_i, peaks of |u_i| and |tau_i| per analysis window (peaks over the
+    half-open window, integrals over the closed one, as there), the controllability
+    margin's minimum and the fraction of time it is <= 0, the sign changes of s2. Window
+    edges (fault onsets) are integration breakpoints, so every trapezoid piece lies in one
+    window. A sample whose signals are not finite ends the run as an envelope violation at
+    that time, as :func:`wmr_ftc.results.build_result` does.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    rtol, atol, method : as :func:`run`.
+    sample_dt : the grid's spacing, s (default ``scenario.solver.output_dt``, the grid that
+        summarize() of a full run reads).
+    whole_run : also return ``"whole_run"``: the window metrics over the whole run (closed),
+        as ``window_metrics(result, 0, t_end, closed=True)``.
+
+    Returns
+    -------
+    dict
+        Exactly the keys of :func:`~wmr_ftc.metrics.summarize` with their meanings; with
+        the default ``sample_dt`` the same samples, so the values equal those of
+        ``summarize(run(...))`` up to rounding (tested in ``tests/test_summary.py``).
+        ``nfev`` counts the same evaluations as :func:`run`'s.
+    """
+    from ..metrics import windows
+
+    params = encode_for_engine(scenario)
+    tab = _resolve_method(method)
+    wins = windows(scenario)
+    wedges = np.array([wins[0][0], *[b for _, b in wins]])
+    breakpoints = set(scenario.breakpoints()) | set(wedges[1:-1].tolist())  # window edges are breakpoints
+    edges = np.array([0.0, *sorted(breakpoints), float(scenario.horizon)])
+    if sample_dt is None or sample_dt == scenario.solver.output_dt:
+        grid = scenario.output_times()
+    else:
+        grid = dataclasses.replace(scenario, solver=dataclasses.replace(scenario.solver, output_dt=sample_dt)
+                                   ).output_times()
+    started = time.perf_counter()
+    m, terms = laws.model(params)
+    _, y_out, info, acc, wacc = _run_kernel(_kernel, m, terms, scenario.initial.as_array(), edges, grid, tab,
+                                            rtol=rtol, atol=atol, max_steps=scenario.solver.max_steps,
+                                            mode=MODE_SUMMARY, wedges=wedges)
+    wall = time.perf_counter() - started
+    status, message, violation_time, violated = _outcome(scenario, params, info, y_out[-1], tab.name)
+    n = int(acc[A_SAMPLES])
+    span = float(acc[A_T_LAST] - acc[A_T_FIRST])
+    ratios = [float(acc[i]) for i in (A_RATIO_E, A_RATIO_Z2, A_RATIO_Z3, A_RATIO_Z4)]
+    summary: dict[str, Any] = {
+        "status": status,
+        "message": message,
+        "violation_time": violation_time,
+        "violated_constraint": violated,
+        "t_end": float(acc[A_T_LAST]) if n else 0.0,
+        "direction": "forward" if scenario.direction > 0 else "reverse",
+        "envelope_margin": float(1.0 - max(ratios)) if status == SUCCESS and n else 0.0,
+        "max_e_over_k": ratios[0] if n else None,
+        "max_z2_over_k2": ratios[1] if n else None,
+        "max_z3_over_k3": ratios[2] if n else None,
+        "max_z4_over_k4": ratios[3] if n else None,
+        "final_e": float(acc[A_FINAL_E]) if n else None,
+        "iae_e": float(acc[A_IAE]),
+        "ise_e": float(acc[A_ISE]),
+        "min_controllability_margin": float(acc[A_MIN_MARGIN]) if n else None,
+        "fraction_not_strongly_controllable": float(acc[A_NOT_SC]) / span if n > 1 else None,
+        "s2_sign_changes": int(acc[A_S2_CHANGES]),
+        "nfev": int(info[I_NFEV]),
+        "wall_time_s": wall,
+        "engine": "compiled",
+        "windows": [_window_entry(a, b, wacc[j]) for j, (a, b) in enumerate(wins)],
+    }
+    if whole_run:
+        row = np.zeros(N_WACC)
+        row[W_SAMPLES] = n
+        row[W_PIECES] = wacc[:, W_PIECES].sum()
+        row[W_T0], row[W_T1] = acc[A_T_FIRST], acc[A_T_LAST]
+        for col in (W_UPEAK1, W_UPEAK2, W_TPEAK1, W_TPEAK2):
+            row[col] = wacc[:, col].max()
+        for col in (W_ENERGY1, W_ENERGY2, W_TV1, W_TV2):
+            row[col] = wacc[:, col].sum()
+        summary["whole_run"] = _window_entry(0.0, float(acc[A_T_LAST]) if n else 0.0, row)
+    return summary
