@@ -690,15 +690,17 @@ def run_scenario(spec: CampaignSpec, run: int, controller: str):
 
 
 # ----------------------------------------------------------------------------- execution (worker side)
-def _simulate_sub_batch(scenarios: Sequence[Any], engine: str) -> list[Any]:
-    """Results in input order through the batch API (in-process: the campaign's parallelism
-    is Dask's). Should the batch raise, its runs are re-run one by one and each exception
-    becomes that run's entry: a crashed run is data, never a crashed campaign."""
+def _simulate_sub_batch(scenarios: Sequence[Any], engine: str, summary: bool = False) -> list[Any]:
+    """Results (with ``summary``: summaries with the whole-run window, see
+    :func:`wmr_ftc.simulate_batch`) in input order through the batch API (in-process: the
+    campaign's parallelism is Dask's). Should the batch raise, its runs are re-run one by one
+    (in full) and each exception becomes that run's entry: a crashed run is data, never a
+    crashed campaign."""
     from .batch import simulate_batch
     from .simulate import simulate
 
     try:
-        return list(simulate_batch(scenarios, engine=engine, workers=1))
+        return list(simulate_batch(scenarios, engine=engine, workers=1, summary=summary, whole_run=summary))
     except Exception:  # noqa: BLE001 - find the run(s) that raised
         out: list[Any] = []
         for scn in scenarios:
@@ -736,7 +738,13 @@ def _combined(result: Any) -> dict[str, Any]:
 
     if len(result.t) < 2:
         return {}
-    w = window_metrics(result, 0.0, float(result.t[-1]), closed=True)
+    return _combined_window(window_metrics(result, 0.0, float(result.t[-1]), closed=True))
+
+
+def _combined_window(w: Mapping[str, Any]) -> dict[str, Any]:
+    """:func:`_combined` from the whole run's window metrics (``{}`` without two samples)."""
+    if w["u_peak"][0] is None:
+        return {}
     out = {}
     for key in ("u_peak", "tau_peak", "u_rms", "u_tv_per_s", "u_energy"):
         out[f"all_{key}_right"], out[f"all_{key}_left"] = w[key]
@@ -750,11 +758,18 @@ def _combined(result: Any) -> dict[str, Any]:
 
 def result_row(result: Any) -> dict[str, Any]:
     """Every metric of one result as flat columns (the store's metric columns), including
-    :func:`wmr_ftc.metrics.envelope_margin` (``envelope_margin``) and ``held``."""
-    from .metrics import summarize
+    :func:`wmr_ftc.metrics.envelope_margin` (``envelope_margin``) and ``held``; a summary
+    of :func:`wmr_ftc.simulate_batch` (``summary=True, whole_run=True``) gives the same row."""
+    if isinstance(result, Mapping):
+        summary = dict(result)
+        whole = summary.pop("whole_run")
+        row = flatten_summary(summary)
+        row.update(_combined_window(whole))
+    else:
+        from .metrics import summarize
 
-    row = flatten_summary(summarize(result))
-    row.update(_combined(result))
+        row = flatten_summary(summarize(result))
+        row.update(_combined(result))
     row["held"] = row["status"] == "success"
     return row
 
@@ -822,8 +837,10 @@ def run_chunk(spec: CampaignSpec, chunk: int) -> ChunkResult:
     traj_rows: list[dict[str, Any]] = []
     to_run = [row for row in cases if row["status"] is None]   # in the order of `scenarios`
     # sub-batches: a full result holds every signal at 1 ms; summarise and drop it soon
+    # without trajectories, the summary path: the metrics accumulated inside the integrator
+    summary = spec.trajectory_dt <= 0
     for start in range(0, len(scenarios), SUB_BATCH):
-        batch = _simulate_sub_batch(scenarios[start:start + SUB_BATCH], spec.engine)
+        batch = _simulate_sub_batch(scenarios[start:start + SUB_BATCH], spec.engine, summary)
         for scn_row, result in zip(to_run[start:start + SUB_BATCH], batch, strict=True):
             if isinstance(result, Exception):
                 _not_simulated(scn_row, STATUS_ERROR, _error_message(result))

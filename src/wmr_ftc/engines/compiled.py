@@ -689,6 +689,9 @@ def integrator_for(rhs: Callable) -> Callable:
     py = _kernel.py_func
     scope = dict(py.__globals__)
     scope["laws"] = fake
+    acc = _accumulate.py_func
+    scope["_accumulate"] = numba.njit(inline="always", error_model="numpy")(
+        types.FunctionType(acc.__code__, scope, "_accumulate_for_rhs", acc.__defaults__, acc.__closure__))
     fn = types.FunctionType(py.__code__, scope, "_kernel_for_" + getattr(rhs, "__name__", "rhs"),
                             py.__defaults__, py.__closure__)
     kernel = numba.njit(error_model="numpy", nogil=True)(fn)

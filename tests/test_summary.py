@@ -1,0 +1,179 @@
+"""The compiled summary path against summarize() of a full run; the full path's compiled
+signals; the RHS free of reference counting.
+
+Why the agreement tolerance is tight: ``compiled.run_summary`` runs the same kernel as
+``compiled.run`` (same steps, same dense output at the same grid times) and evaluates the
+same ``laws`` functions at each sample, so both paths see bit-identical samples on any
+CPU; they differ only in the order of the floating-point sums (the trapezoid and
+total-variation sums are accumulated sample by sample here, by numpy's pairwise
+summation in summarize()). Over n = 60,001 samples the running sum's rounding error is
+at most n * eps ~ 60,001 * 1.1e-16 ~ 7e-12 of the sum of |terms| (measured: 1.5e-14), so
+1e-10 relative holds on every CPU; maxima, minima, peaks and counts are exact.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+import wmr_ftc
+from wmr_ftc import laws
+from wmr_ftc.engines import compiled
+from wmr_ftc.metrics import summarize, window_metrics
+from wmr_ftc.scenarios import figure_eight_scenario, paper_scenario
+
+SUM_RTOL = 1e-10   # see the module docstring
+DEFAULT = {"rtol": 1e-8, "atol": 1e-10}
+
+
+def _flat(data, prefix=""):
+    out = {}
+    if isinstance(data, dict):
+        for key, value in data.items():
+            out.update(_flat(value, f"{prefix}.{key}"))
+    elif isinstance(data, list):
+        for i, value in enumerate(data):
+            out.update(_flat(value, f"{prefix}[{i}]"))
+    else:
+        out[prefix] = data
+    return out
+
+
+def _assert_same_summary(full: dict, fast: dict) -> None:
+    a, b = _flat(full), _flat(fast)
+    assert list(a) == list(b)  # exactly the keys, in the same order
+    for key, value in a.items():
+        if key == ".wall_time_s":
+            continue
+        other = b[key]
+        if isinstance(value, float) and value is not None:
+            assert other == pytest.approx(value, rel=SUM_RTOL, abs=1e-300), key
+        else:
+            assert other == value, key
+
+
+SCENARIOS = {
+    "paper-mixed_gain": lambda: paper_scenario("mixed_gain"),
+    "paper-variable_gain": lambda: paper_scenario("variable_gain"),
+    "paper-fixed_gain": lambda: paper_scenario("fixed_gain"),
+    "figure-eight-disturbance-ramp": figure_eight_scenario,
+    "violating-printed-sign": lambda: paper_scenario("variable_gain_printed"),
+}
+
+
+@pytest.mark.parametrize("name", list(SCENARIOS))
+def test_summary_path_equals_summarize_of_the_full_run(name):
+    scn = SCENARIOS[name]()
+    full = summarize(wmr_ftc.simulate(scn, engine="compiled"))
+    fast = compiled.run_summary(scn, **DEFAULT)
+    _assert_same_summary(full, fast)
+    if name.startswith("violating"):
+        assert fast["status"] == "envelope_violation" and fast["violated_constraint"] is not None
+        assert fast["windows"][1]["u_peak"] == [None, None] and fast["envelope_margin"] == 0.0
+    else:
+        assert fast["status"] == "success" and len(fast["windows"]) == 3
+
+
+def test_figure_eight_has_what_the_agreement_test_needs():
+    scn = figure_eight_scenario()
+    assert isinstance(scn.faults.right, wmr_ftc.faults.Ramp) and scn.disturbance.kind == "sinusoid"
+
+
+def test_batch_summary_and_whole_run_window():
+    scns = [paper_scenario("mixed_gain", horizon=6.0), paper_scenario("variable_gain_printed", horizon=2.0)]
+    sums = wmr_ftc.simulate_batch(scns, workers=2, summary=True, whole_run=True)
+    for scn, s in zip(scns, sums):
+        result = wmr_ftc.simulate(scn, engine="compiled")
+        whole = s.pop("whole_run")
+        _assert_same_summary(summarize(result), s)
+        _assert_same_summary(window_metrics(result, 0.0, float(result.t[-1]), closed=True), whole)
+    # the reference engine's summaries take the full path, with the same keys
+    ref = wmr_ftc.simulate_batch(scns[:1], engine="reference", workers=1, summary=True, whole_run=True)[0]
+    assert list(ref) == list(sums[0]) + ["whole_run"]
+
+
+def test_coarser_summary_grid_samples_what_a_coarser_output_grid_holds():
+    import dataclasses
+
+    scn = paper_scenario("mixed_gain", horizon=10.0)
+    coarse = dataclasses.replace(scn, solver=dataclasses.replace(scn.solver, output_dt=0.01))
+    _assert_same_summary(summarize(wmr_ftc.simulate(coarse, engine="compiled")),
+                         compiled.run_summary(scn, **DEFAULT, sample_dt=0.01))
+
+
+# ------------------------------------------------------------------ the full path
+def test_compiled_signals_are_the_laws_signals():
+    """The signals pass on the model tuples gives bit for bit what the array functions of
+    laws give (the same equations, only the parameters' container differs)."""
+    scn = figure_eight_scenario()
+    r = wmr_ftc.simulate(scn, engine="compiled")
+    np.testing.assert_array_equal(r.signals, laws.closed_loop_signals(scn.encode(), r.t, r.states))
+
+
+def test_output_at_accepted_steps():
+    scn = paper_scenario("mixed_gain", horizon=45.0)
+    grid = wmr_ftc.simulate(scn, engine="compiled")
+    steps = compiled.run(scn, **DEFAULT, output_dt=0)
+    assert steps.success and steps.provenance["nfev"] < grid.provenance["nfev"]  # no dense-output stages
+    assert len(steps.t) == steps.provenance["n_steps"] + 1 and np.all(np.diff(steps.t) > 0)
+    assert steps.t[0] == 0.0 and steps.t[-1] == 45.0
+    # the segment ends are accepted steps and grid points: the same states, bit for bit
+    for t in (20.0, 40.0, 45.0):
+        np.testing.assert_array_equal(steps.states[steps.t == t], grid.states[grid.t == t])
+    assert np.isfinite(steps.signals).all()
+
+
+def test_output_buffer_grows_when_the_steps_do_not_fit(monkeypatch):
+    scn = paper_scenario("mixed_gain", horizon=5.0)
+    big = compiled.run(scn, **DEFAULT, output_dt=0)
+    monkeypatch.setattr(compiled, "STEPS_CAPACITY", 7)
+    small = compiled.run(scn, **DEFAULT, output_dt=0)
+    np.testing.assert_array_equal(big.t, small.t)
+    np.testing.assert_array_equal(big.states, small.states)
+
+
+# ------------------------------------------------------------------ no reference counting
+_NRT_PROBE = textwrap.dedent("""
+    import re
+    import numba
+    import numpy as np
+    from wmr_ftc import laws
+    from wmr_ftc.scenarios import figure_eight_scenario
+
+    def nrt_calls(dispatcher):
+        (sig,) = dispatcher.signatures
+        return len(re.findall(r"call [^\\n]*@NRT_(?:incref|decref)", dispatcher.inspect_llvm(sig)))
+
+    m, terms = laws.model(figure_eight_scenario().encode())
+    laws.closed_loop_derivative(m, terms, 1.0, 0.1, 0.2, 0.3, 0.4, 0.5)
+    laws.signals_of(m, terms, 1.0, 0.1, 0.2, 0.3, 0.4, 0.5)
+
+    @numba.njit(no_cpython_wrapper=True)
+    def leaf(p, i):
+        return p[i] * 2.0
+
+    @numba.njit
+    def control(p):  # passes an array to a non-inlined function: reference counted
+        return leaf(p, 0) + leaf(p, 1)
+
+    control(np.ones(2))
+    print(nrt_calls(laws.closed_loop_derivative), nrt_calls(laws.signals_of), nrt_calls(control))
+""")
+
+
+def test_closed_loop_on_the_model_has_no_reference_counting(tmp_path):
+    """The RHS and the signals the compiled kernel calls in its loop compile without a
+    single NRT incref/decref (numba's reference counting of arrays), measured in numba's
+    LLVM IR; the probe itself sees them in a function that passes an array around.
+    A fresh process with an empty cache: cached code cannot be inspected."""
+    env = dict(os.environ, WMR_FTC_CACHE_DIR=str(tmp_path), NUMBA_DISABLE_JIT="0")
+    out = subprocess.run([sys.executable, "-c", _NRT_PROBE], capture_output=True, text=True, env=env, timeout=600)
+    assert out.returncode == 0, out.stderr
+    rhs, signals, control = (int(v) for v in out.stdout.split())
+    assert control > 0, "the probe no longer sees reference counting"
+    assert rhs == 0 and signals == 0, (rhs, signals)
