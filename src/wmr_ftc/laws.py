@@ -83,11 +83,10 @@ CONSTRAINT_NAMES = ("0 < e < k (6)", "|z2| < k2 (11)", "|z3| < k3 (18)", "|z4| <
 # model = (plant, fault_right, fault_left, disturbance, reference, envelopes, controller)
 #   plant (PLANT_SIZE,), fault_* (FAULT_WIDTH,), reference (REF_SIZE,), envelopes (12,),
 #   controller (CTRL_SIZE,): the array's blocks in the array's order;
-#   disturbance = (const_right, const_left, active_right, active_left, first term index).
-# The disturbance's sinusoid terms (amplitude, omega, phase) are a separate container
-# ``terms`` indexed from the model's first-term index: the params array itself (index
-# DIST_TERMS0) in the array functions, the tuple of :func:`disturbance_terms` (index 0)
-# in compiled loops.
+#   disturbance = (const_right, const_left, active_right, active_left).
+# The disturbance's sinusoid terms are a separate container ``terms``, indexed
+# [wheel][n] -> (amplitude, omega, phase): a (2, N_DIST_TERMS, 3) view of the params array
+# in the array functions, the nested tuple of :func:`disturbance_terms` in compiled loops.
 M_PLANT, M_FAULT_R, M_FAULT_L, M_DIST, M_REF, M_ENV, M_CTRL = range(7)
 
 
@@ -119,23 +118,29 @@ def _b12(p: np.ndarray, j: int):
 
 
 @jit
-def model_of(params: np.ndarray, first_term: float):
-    """The model tuple (see the notes above) of an encoded scenario; ``first_term`` is the
-    index of the first disturbance term in the ``terms`` container that goes with it."""
+def model_of(params: np.ndarray):
+    """The model tuple (see the notes above) of an encoded scenario."""
     return (_b9(params, 0), _b11(params, FAULT0), _b11(params, FAULT0 + FAULT_WIDTH),
-            (params[DIST0], params[DIST0 + 1], params[DIST_ACTIVE0], params[DIST_ACTIVE0 + 1], first_term),
+            (params[DIST0], params[DIST0 + 1], params[DIST_ACTIVE0], params[DIST_ACTIVE0 + 1]),
             _b7(params, REF0), _b12(params, ENV0), _b5(params, CTRL0))
 
 
+@jit
+def terms_view(params: np.ndarray) -> np.ndarray:
+    """The disturbance terms of an encoded scenario as a (2, N_DIST_TERMS, 3) view."""
+    return params[DIST_TERMS0:DIST_TERMS0 + 2 * N_DIST_TERMS * 3].reshape((2, N_DIST_TERMS, 3))
+
+
 def model(params: np.ndarray) -> tuple:
-    """(model, terms) for compiled loops: :func:`model_of` with the terms as a tuple."""
+    """(model, terms) of an encoded scenario for compiled loops, both tuples of floats."""
     params = np.ascontiguousarray(params, dtype=np.float64)
-    return model_of(params, 0.0), disturbance_terms(params)
+    return model_of(params), disturbance_terms(params)
 
 
-def disturbance_terms(params: np.ndarray) -> tuple[float, ...]:
-    """The disturbance's sinusoid terms of both wheels as one tuple (right wheel first)."""
-    return tuple(float(v) for v in params[DIST_TERMS0:DIST0 + DIST_SIZE])
+def disturbance_terms(params: np.ndarray) -> tuple:
+    """The disturbance's sinusoid terms as nested tuples [wheel][n] -> (amplitude, omega, phase)."""
+    block = np.asarray(params[DIST_TERMS0:DIST_TERMS0 + 2 * N_DIST_TERMS * 3], dtype=float).reshape(2, N_DIST_TERMS, 3)
+    return tuple(tuple((float(a), float(w), float(ph)) for a, w, ph in wheel) for wheel in block)
 
 
 # ------------------------------------------------------------------ envelopes (6), (11), (18)
@@ -269,17 +274,18 @@ def disturbance_sum(dist, terms, wheel: int, t: float) -> float:
     from the model's disturbance block and its ``terms`` (array or tuple, see the notes
     on the model). The plant's D(t) of eq (1) is M^-1 tau_d."""
     d = dist[wheel]
-    j = int(dist[4]) + wheel * N_DIST_TERMS * 3
+    wheel_terms = terms[wheel]
     for n in range(int(dist[2 + wheel])):  # only the active terms: cheap when none
-        d += terms[j + 3 * n] * math.sin(terms[j + 3 * n + 1] * t + terms[j + 3 * n + 2])
+        term = wheel_terms[n]
+        d += term[0] * math.sin(term[1] * t + term[2])
     return d
 
 
 @jit
 def disturbance_torque(params: np.ndarray, wheel: int, t: float) -> float:
     """:func:`disturbance_sum` of wheel 0 (right) or 1 (left) of an encoded scenario."""
-    dist = (params[DIST0], params[DIST0 + 1], params[DIST_ACTIVE0], params[DIST_ACTIVE0 + 1], float(DIST_TERMS0))
-    return disturbance_sum(dist, params, wheel, t)
+    dist = (params[DIST0], params[DIST0 + 1], params[DIST_ACTIVE0], params[DIST_ACTIVE0 + 1])
+    return disturbance_sum(dist, terms_view(params), wheel, t)
 
 
 # ---------------------------------------------------------------------- reference
@@ -516,7 +522,7 @@ def closed_loop_rhs_into(params: np.ndarray, t: float, state: np.ndarray, out: n
     Plant (1) with faults (2), disturbance D(t) and the control law (8)–(24). A state
     outside any envelope yields NaN, which every engine treats as a rejected step.
     """
-    d = closed_loop_derivative(model_of(params, float(DIST_TERMS0)), params, t, state[0], state[1], state[2],
+    d = closed_loop_derivative(model_of(params), terms_view(params), t, state[0], state[1], state[2],
                                state[3], state[4])
     for i in range(5):
         out[i] = d[i]
@@ -535,9 +541,10 @@ def closed_loop_signals(params: np.ndarray, times: np.ndarray, states: np.ndarra
     """Every signal of :data:`SIGNAL_NAMES` at each time, shape (len(times), N_SIGNALS)."""
     n = times.shape[0]
     out = np.empty((n, N_SIGNALS))
-    m = model_of(params, float(DIST_TERMS0))
+    m = model_of(params)
+    terms = terms_view(params)
     for i in range(n):
-        s, p1, p2, tau1, tau2, margin = signals_of(m, params, times[i], states[i, 0], states[i, 1], states[i, 2],
+        s, p1, p2, tau1, tau2, margin = signals_of(m, terms, times[i], states[i, 0], states[i, 1], states[i, 2],
                                                   states[i, 3], states[i, 4])
         for j in range(23):
             out[i, j] = s[j]
