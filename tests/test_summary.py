@@ -63,7 +63,19 @@ SCENARIOS = {
     "paper-fixed_gain": lambda: paper_scenario("fixed_gain"),
     "figure-eight-disturbance-ramp": figure_eight_scenario,
     "violating-printed-sign": lambda: paper_scenario("variable_gain_printed"),
+    "fault-onsets-between-grid-times": lambda: _off_grid_onsets(),
 }
+
+
+def _off_grid_onsets():
+    """The paper scenario with its fault onsets between two grid times (as a campaign samples
+    them): the trapezoid piece across each window edge belongs to no window."""
+    import dataclasses
+
+    scn = paper_scenario("variable_gain", horizon=30.0)
+    right = dataclasses.replace(scn.faults.right, onset=7.0123456)
+    left = dataclasses.replace(scn.faults.left, onset=19.9876543)
+    return dataclasses.replace(scn, faults=dataclasses.replace(scn.faults, right=right, left=left))
 
 
 @pytest.mark.parametrize("name", list(SCENARIOS))
@@ -85,7 +97,7 @@ def test_figure_eight_has_what_the_agreement_test_needs():
 
 
 def test_batch_summary_and_whole_run_window():
-    scns = [paper_scenario("mixed_gain", horizon=6.0), paper_scenario("variable_gain_printed", horizon=2.0)]
+    scns = [_off_grid_onsets(), paper_scenario("variable_gain_printed", horizon=2.0)]
     sums = wmr_ftc.simulate_batch(scns, workers=2, summary=True, whole_run=True)
     for scn, s in zip(scns, sums):
         result = wmr_ftc.simulate(scn, engine="compiled")

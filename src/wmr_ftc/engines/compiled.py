@@ -84,10 +84,11 @@ MODE_STATES, MODE_SUMMARY = 0, 1
 
 # Summary accumulators (the kernel's ``acc`` vector): whole-run maxima of |z_i| / k_i,
 # integrals of |e| and e^2, minimum and time below zero of the controllability margin,
-# sign changes of s2, the last e, the first and last sample time, the number of samples.
+# sign changes of s2, the last e, the first and last sample time, the number of samples,
+# the whole run's integrals of u_i^2 and total variation of u_i.
 (A_RATIO_E, A_RATIO_Z2, A_RATIO_Z3, A_RATIO_Z4, A_IAE, A_ISE, A_MIN_MARGIN, A_NOT_SC, A_S2_CHANGES,
- A_FINAL_E, A_T_FIRST, A_T_LAST, A_SAMPLES) = range(13)
-N_ACC = 13
+ A_FINAL_E, A_T_FIRST, A_T_LAST, A_SAMPLES, A_ENERGY1, A_ENERGY2, A_TV1, A_TV2) = range(17)
+N_ACC = 17
 # per-window accumulators (rows of ``wacc``): samples in the half-open window, peaks of
 # |u_i| and |tau_i|, integrals of u_i^2, total variation of u_i, first and last time of the
 # closed window, its number of trapezoid pieces
@@ -506,15 +507,26 @@ def _accumulate(m, terms, ts, yv, wedges, acc, wacc, prev):  # pragma: no cover 
         acc[A_NOT_SC] += 0.5 * dt * (bad + prev[PV_BAD])
         if sg != prev[PV_S2]:
             acc[A_S2_CHANGES] += 1.0
-        # the piece [previous, ts] lies in the closed window of the previous sample
-        wacc[w, W_ENERGY1] += 0.5 * dt * (u1 * u1 + u1p * u1p)
-        wacc[w, W_ENERGY2] += 0.5 * dt * (u2 * u2 + u2p * u2p)
-        wacc[w, W_TV1] += abs(u1 - u1p)
-        wacc[w, W_TV2] += abs(u2 - u2p)
-        if wacc[w, W_PIECES] == 0.0:
-            wacc[w, W_T0] = prev[PV_T]
-        wacc[w, W_T1] = ts
-        wacc[w, W_PIECES] += 1.0
+        energy1 = 0.5 * dt * (u1 * u1 + u1p * u1p)
+        energy2 = 0.5 * dt * (u2 * u2 + u2p * u2p)
+        tv1 = abs(u1 - u1p)
+        tv2 = abs(u2 - u2p)
+        acc[A_ENERGY1] += energy1
+        acc[A_ENERGY2] += energy2
+        acc[A_TV1] += tv1
+        acc[A_TV2] += tv2
+        # the piece [previous, ts] belongs to the closed window of the previous sample if it
+        # ends in it; a piece across a window edge between two samples belongs to none
+        # (as in metrics.window_metrics, whose closed windows hold the samples inside)
+        if w == wedges.shape[0] - 2 or ts <= wedges[w + 1]:
+            wacc[w, W_ENERGY1] += energy1
+            wacc[w, W_ENERGY2] += energy2
+            wacc[w, W_TV1] += tv1
+            wacc[w, W_TV2] += tv2
+            if wacc[w, W_PIECES] == 0.0:
+                wacc[w, W_T0] = prev[PV_T]
+            wacc[w, W_T1] = ts
+            wacc[w, W_PIECES] += 1.0
     else:
         acc[A_T_FIRST] = ts
     # the sample's half-open window [wedges[w], wedges[w + 1]) (the last one closed)
@@ -849,8 +861,8 @@ def run_summary(scenario: Scenario, *, rtol: float, atol: float, method: str | N
     variation of u_i, peaks of |u_i| and |tau_i| per analysis window (peaks over the
     half-open window, integrals over the closed one, as there), the controllability
     margin's minimum and the fraction of time it is <= 0, the sign changes of s2. Window
-    edges (fault onsets) are integration breakpoints, so every trapezoid piece lies in one
-    window. A sample whose signals are not finite ends the run as an envelope violation at
+    edges (fault onsets) are integration breakpoints; a trapezoid piece across a window
+    edge that is not a grid time belongs to neither window, as in summarize(). A sample whose signals are not finite ends the run as an envelope violation at
     that time, as :func:`wmr_ftc.results.build_result` does.
 
     Parameters
@@ -919,11 +931,11 @@ def run_summary(scenario: Scenario, *, rtol: float, atol: float, method: str | N
     if whole_run:
         row = np.zeros(N_WACC)
         row[W_SAMPLES] = n
-        row[W_PIECES] = wacc[:, W_PIECES].sum()
+        row[W_PIECES] = max(n - 1, 0)
         row[W_T0], row[W_T1] = acc[A_T_FIRST], acc[A_T_LAST]
         for col in (W_UPEAK1, W_UPEAK2, W_TPEAK1, W_TPEAK2):
             row[col] = wacc[:, col].max()
-        for col in (W_ENERGY1, W_ENERGY2, W_TV1, W_TV2):
-            row[col] = wacc[:, col].sum()
+        for col, total in ((W_ENERGY1, A_ENERGY1), (W_ENERGY2, A_ENERGY2), (W_TV1, A_TV1), (W_TV2, A_TV2)):
+            row[col] = acc[total]
         summary["whole_run"] = _window_entry(0.0, float(acc[A_T_LAST]) if n else 0.0, row)
     return summary
