@@ -12,6 +12,7 @@ wheel, since ``theta_dot = r (v1 - v2) / (2 b)``.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -268,7 +269,7 @@ def actuator_torque(params: np.ndarray, wheel: int, t: float, u: float) -> tuple
 
 
 # ---------------------------------------------------------------------- disturbance D(t)
-@jit
+@functools.partial(jit, inline=True)
 def disturbance_sum(dist, terms, wheel: int, t: float) -> float:
     """External torque disturbance tau_d,i(t) = c_i + sum_k a_k sin(w_k t + phi_k), N·m,
     from the model's disturbance block and its ``terms`` (array or tuple, see the notes
@@ -456,7 +457,7 @@ def inside_envelopes(s) -> bool:
     return (s[4] < s[5]) and (abs(s[7]) < s[9]) and (abs(s[13]) < s[15]) and (abs(s[14]) < s[16])
 
 
-@jit
+@functools.partial(jit, inline=True)
 def closed_loop(m, terms, t: float, x: float, y: float, theta: float, v1: float, v2: float):
     """The closed loop at one state, from a model (see the notes on the model): plant (1)
     with faults (2), disturbance D(t) and the control law (8)–(24); sin and cos of the
@@ -483,7 +484,7 @@ def closed_loop(m, terms, t: float, x: float, y: float, theta: float, v1: float,
     return xdot, ydot, thetadot, v1dot, v2dot, inside_envelopes(s), s, tau1, p1, tau2, p2
 
 
-@jit
+@functools.partial(jit, inline=True)
 def closed_loop_derivative(m, terms, t: float, x: float, y: float, theta: float, v1: float,
                            v2: float) -> tuple[float, float, float, float, float]:
     """The closed-loop derivative of :func:`closed_loop`, NaN in its first entry for a state
@@ -494,7 +495,7 @@ def closed_loop_derivative(m, terms, t: float, x: float, y: float, theta: float,
     return xdot, ydot, thetadot, v1dot, v2dot
 
 
-@jit
+@functools.partial(jit, inline=True)
 def signals_of(m, terms, t: float, x: float, y: float, theta: float, v1: float, v2: float):
     """Every signal of :data:`SIGNAL_NAMES` at one state, as a tuple, from a model."""
     _, _, _, _, _, _, s, tau1, p1, tau2, p2 = closed_loop(m, terms, t, x, y, theta, v1, v2)
