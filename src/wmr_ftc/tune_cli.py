@@ -1,0 +1,37 @@
+"""``wmr-ftc tune SPEC.toml --out DIR``: a thin command over :mod:`wmr_ftc.tune`."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def _cmd_tune(args: argparse.Namespace) -> int:
+    from .cli import EXIT_OK
+    from .tune import _require_optuna, load_tune_spec, tune
+
+    _require_optuna()
+    spec = load_tune_spec(Path(args.spec)).with_budgets(trials=args.trials, runs_per_trial=args.runs_per_trial,
+                                                         verify_runs=args.verify_runs)
+    say = None if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    report = tune(spec, Path(args.out), workers=args.workers, accuracy=not args.no_accuracy, progress=say)
+    print(report.headline)
+    print(f"wrote {args.out}/" + ", ".join(report.files))
+    return EXIT_OK
+
+
+def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
+    from .cli import int_at_least
+
+    p = sub.add_parser("tune", help="design envelopes and gains for a sampled-data deployment (optuna study, "
+                                    "held-out verification, report)")
+    p.add_argument("spec", help="tune spec TOML (see examples/tune/)")
+    p.add_argument("--out", required=True, help="output directory (study.db, report.md; rerun to resume)")
+    p.add_argument("--trials", type=int_at_least(1), default=None, help="override the spec's trials")
+    p.add_argument("--runs-per-trial", type=int_at_least(1), default=None, help="override the spec's runs_per_trial")
+    p.add_argument("--verify-runs", type=int_at_least(1), default=None, help="override the spec's verify_runs")
+    p.add_argument("--workers", type=int_at_least(1), default=None, help="threads of the batch API (default: CPUs)")
+    p.add_argument("--no-accuracy", action="store_true", help="skip the accuracy-vs-noise table")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(func=_cmd_tune)

@@ -1,0 +1,208 @@
+"""`wmr-ftc tune`: the spec's validation, the derivation of k0, a small seeded tuning
+(resume, reproducibility, failures as data) and the command line."""
+
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("optuna")
+
+from wmr_ftc.errors import ConfigError  # noqa: E402
+from wmr_ftc.tune import (  # noqa: E402
+    _initial_states, _pose_starts, complete_design, load_tune_spec, trial_records, tune, tune_spec_from_dict, wilson,
+)
+
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "tune" / "paper_200hz.toml"
+
+SMALL = {
+    "tune": {"name": "small", "base": "paper", "seed": 3, "trials": 3, "runs_per_trial": 3, "verify_runs": 5,
+             "batch_size": 2, "verify_designs": 2, "settle_tolerance": 100.0},
+    "sampled": {"rate_hz": 100.0, "delay": True, "noise_x": 1e-4, "noise_y": 1e-4, "noise_theta": 1e-4,
+                "encoder_cpr": 4096, "u_max": 20.0, "max_step": 0.01},
+    "overrides": {"horizon": 2.0, "faults.right": {"kind": "step", "onset": 1.0, "level": 0.5},
+                  "faults.left": {"kind": "healthy"}},
+    "sample": {"faults.right.onset": {"dist": "uniform", "low": 0.2, "high": 1.5},
+               "initial.theta": {"dist": "uniform", "low": 0.7, "high": 0.8}},
+    "search": {"controller.lambda3": {"low": 5.0, "high": 40.0, "log": True},
+               "envelopes.k.k_inf": {"low": 0.02, "high": 0.4, "log": True},
+               "k0.margin.k3": {"low": 0.3, "high": 0.8}},
+    "k0": {"mode": "derived", "margin": 0.4},
+    "accuracy": {"noise_pose": [0.0, 1e-3], "encoder_cpr": [0], "runs": 2, "candidates": 2},
+}
+
+
+def small(**changes):
+    data = copy.deepcopy(SMALL)
+    for dotted, value in changes.items():
+        node = data
+        parts = dotted.split(".", 1) if not dotted.startswith("sample.") else ["sample", dotted[len("sample."):]]
+        for part in parts[:-1]:
+            node = node[part]
+        if value is None:
+            node.pop(parts[-1], None)
+        else:
+            node[parts[-1]] = value
+    return data
+
+
+def test_example_spec_is_the_issue_target():
+    spec = load_tune_spec(EXAMPLE)
+    dep = spec.deployment
+    assert (dep["rate_hz"], dep["delay"], dep["noise_x"], dep["noise_theta"], dep["encoder_cpr"], dep["u_max"]) == \
+        (200.0, True, 0.001, 0.001, 4096, 20.0)
+    assert (spec.trials, spec.runs_per_trial, spec.verify_runs) == (200, 50, 1000)
+    keys = dict(spec.campaign.samples)
+    # the paper's random-fault distribution, and each run's own noise seed
+    assert {"faults.right.onset", "faults.left.onset", "sampled.seed"} <= set(keys)
+    assert spec.with_budgets(trials=7, runs_per_trial=4).campaign.runs == 4
+
+
+@pytest.mark.parametrize("changes, match", [
+    ({"tune.trails": 3}, r"`tune.trails`: unknown key"),
+    ({"extra": {}}, r"`extra`: unknown section"),
+    ({"search": {"controller.lambda4": {"low": 1.0, "high": 2.0}}}, r"`search.controller.lambda4`: not a searchable"),
+    ({"search": {"controller.lambda3": {"low": 5.0, "high": 5.0}}}, r"`search.controller.lambda3`: expected low < high"),
+    ({"search": {"controller.lambda3": {"low": 1.0, "high": 9.0, "step": 1}}}, r"`search.controller.lambda3.step`"),
+    ({"search": {"envelopes.k.k0": {"low": 1.0, "high": 2.0}}}, r"k0 is derived"),
+    ({"search": {"envelopes.k4.mu": {"same_as": "envelopes.k3.mu"}}}, r"`search.envelopes.k4.mu.same_as`"),
+    ({"tune.objectives": ["k_inf", "speed"]}, r"`tune.objectives`"),
+    ({"tune.sampler": "cma"}, r"`tune.sampler`: expected one of"),
+    ({"sampled": {"rate_hz": 100.0, "jitter": 1.0}}, r"`sampled.jitter`: unknown key"),
+    ({"k0": {"mode": "derived", "margin": 1.0}}, r"`k0.margin`"),
+    ({"sample.controller.lambda3": {"dist": "uniform", "low": 1.0, "high": 2.0}}, r"also searched"),
+    ({"sample.faults.right.onsett": {"dist": "uniform", "low": 0.2, "high": 1.0}}, r"`sample.faults.right.onsett`"),
+    # the horizon ends before some runs' fault: the study could not ask its question
+    ({"sample.faults.right.onset": {"dist": "uniform", "low": 0.5, "high": 3.0}}, r"past the horizon"),
+    ({"overrides.faults.left": {"kind": "step", "onset": 5.0, "level": 0.5}}, r"`faults.left.onset`"),
+])
+def test_bad_specs_name_the_key(changes, match):
+    with pytest.raises(ConfigError, match=match):
+        tune_spec_from_dict(small(**changes))
+
+
+def test_a_deployment_is_required():
+    with pytest.raises(ConfigError, match=r"`sampled`: missing"):
+        tune_spec_from_dict(small(sampled=None))
+
+
+def test_derived_k0_meets_the_initial_conditions_with_the_margin():
+    # no sampled initial state: the only start is the paper's
+    spec = tune_spec_from_dict(small(**{"sample.initial.theta": None}))
+    starts = _pose_starts(_initial_states(spec, spec.campaign))
+    design = complete_design(spec, {"controller.lambda3": 10.0, "envelopes.k.k_inf": 0.05, "k0.margin.k3": 0.5},
+                             starts)
+    r = 5.0 / math.sqrt(2.0)                                     # the circle at t = 0, eq (4)
+    ex, ey, th = r - 4.1355, r - 3.9355, 0.7584
+    e0 = math.hypot(ex, ey)
+    assert design["envelopes.k.k0"] == pytest.approx(e0 / 0.6, rel=1e-9)           # margin 0.4
+    z2 = (ex * math.sin(th) - ey * math.cos(th)) / e0
+    assert design["envelopes.k2.k0"] == pytest.approx(abs(z2) / 0.6, rel=1e-6)
+    from wmr_ftc import laws
+    from wmr_ftc.tune import design_scenario
+
+    scn = design_scenario(spec, design)
+    s = laws.control_law(scn.encode(), 0.0, *scn.initial.as_array())
+    assert abs(s[13]) / s[15] == pytest.approx(0.5, rel=1e-9)    # |z3(0)| / k3(0) = 1 - margin k3
+    assert abs(s[14]) / s[16] == pytest.approx(0.6, rel=1e-9)    # k4: the spec's margin 0.4
+
+
+def test_wilson_is_scipys():
+    from scipy.stats import binomtest
+
+    ci = binomtest(990, 1000).proportion_ci(method="wilson")
+    assert wilson(990, 1000) == pytest.approx((ci.low, ci.high))
+    low, high = wilson(1000, 1000)
+    assert high == 1.0 and 0.996 < low < 0.997
+
+
+def _trials(out):
+    import optuna
+
+    study = optuna.load_study(study_name="small", storage=f"sqlite:///{out / 'study.db'}")
+    return [(r["number"], r["params"], r["evaluation"]["held"], r["feasible"]) for r in trial_records(study)]
+
+
+def test_small_tuning_seeded_resumable_and_reported(tmp_path):
+    spec = tune_spec_from_dict(small())
+    a = tune(spec.with_budgets(trials=2), tmp_path / "a", workers=2)
+    b = tune(spec, tmp_path / "b", workers=2)
+    assert a.tuning.trials_total == 2 and b.tuning.trials_total == 3
+    # resuming a to 3 trials keeps its first two; a fresh study with the same seed makes the same first two
+    tune(spec, tmp_path / "a", workers=2, accuracy=False, figures=False)
+    ta, tb = _trials(tmp_path / "a"), _trials(tmp_path / "b")
+    assert len(ta) == 3 and ta[:2] == tb[:2]
+    out = tmp_path / "b"
+    for name in ("report.md", "tune.json", "study.db", "spec.toml", "pareto.png"):
+        assert (out / name).exists(), name
+    text = (out / "report.md").read_text()
+    assert "Held-out verification" in text and "Wilson" in text and "Theorem 1" in text
+    assert "accuracy your sensors can promise" in text
+    ver = b.verification
+    assert ver["runs"] == 5 and ver["paper"]["runs"] == 5
+    assert all(d["runs"] == 5 for d in ver["designs"])
+    # the tuned (or closest) design is a scenario file ready for simulate, with the deployment
+    from wmr_ftc.scenarios import load_scenario
+
+    scn = load_scenario(out / "tuned.toml")
+    assert scn.sampled is not None and scn.sampled.rate_hz == 100.0
+    tuned = next(d for d in ver["designs"] if d["trial"] == ver["tuned"]["trial"])
+    assert scn.envelopes.k.k_inf == pytest.approx(tuned["design"]["envelopes.k.k_inf"])
+    # another spec on the same directory is refused
+    with pytest.raises(ConfigError, match="another spec"):
+        tune(tune_spec_from_dict(small(**{"tune.seed": 4})), out)
+
+
+def test_a_violated_trial_is_data_and_stops_early(tmp_path):
+    # a 0.05 N·m actuator cannot follow the reference: every run violates, and each trial stops
+    # after its first sub-batch (2 of 3 runs), complete and scored infeasible
+    data = small(**{"sampled": {**SMALL["sampled"], "u_max": 0.05}, "tune.trials": 2})
+    report = tune(tune_spec_from_dict(data), tmp_path / "v", workers=1, accuracy=False, figures=False)
+    recs = _trials(tmp_path / "v")
+    assert len(recs) == 2 and not any(r[3] for r in recs)
+    import json
+
+    trials = json.loads((tmp_path / "v" / "tune.json").read_text())["trials"]
+    assert all(t["evaluation"]["stopped_early"] and t["evaluation"]["runs_done"] == 2 for t in trials)
+    assert report.verification["tuned"]["accepted"] is False
+    assert "No verified design reaches" in (tmp_path / "v" / "report.md").read_text()
+
+
+def test_a_promise_beyond_the_horizon_is_not_simulated(tmp_path):
+    # 2 s runs cannot show k(t) reaching k_inf (mu = 0.3 /s): such a design is infeasible, unsimulated
+    data = small(**{"tune.settle_tolerance": 0.1, "tune.trials": 2})
+    tune(tune_spec_from_dict(data), tmp_path / "u", workers=1, accuracy=False, figures=False)
+    import json
+
+    trials = json.loads((tmp_path / "u" / "tune.json").read_text())["trials"]
+    assert all(t["evaluation"]["runs_done"] == 0 and t["constraint"][2] > 0 and not t["feasible"] for t in trials)
+
+
+def test_cli_bad_input_exits_2(tmp_path, capsys):
+    from wmr_ftc.cli import main
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[tune]\nbase = "paper"\ntrails = 3\n')
+    assert main(["tune", str(bad), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "`tune.trails`: unknown key" in err and "Traceback" not in err
+    assert main(["tune", str(EXAMPLE), "--out", str(tmp_path / "o"), "--trials", "0"]) == 2
+
+
+def test_cli_runs_with_budgets(tmp_path, capsys):
+    import tomli_w
+
+    from wmr_ftc.cli import main
+
+    spec = tmp_path / "s.toml"
+    spec.write_text(tomli_w.dumps(small()))
+    out = tmp_path / "o"
+    assert main(["tune", str(spec), "--out", str(out), "--trials", "1", "--runs-per-trial", "2", "--verify-runs", "3",
+                 "--no-accuracy", "--quiet"]) == 0
+    assert "small: 1 trials" in capsys.readouterr().out
+    stored = tomllib.loads((out / "spec.toml").read_text())
+    assert stored["tune"]["runs_per_trial"] == 2
