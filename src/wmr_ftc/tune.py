@@ -15,7 +15,7 @@ A spec (TOML)::
     trials = 200              # budgets (also --trials, --runs-per-trial, --verify-runs)
     runs_per_trial = 50
     verify_runs = 1000
-    objectives = ["k_inf", "tau_peak"]
+    objectives = ["k_end", "tau_peak"]   # k(T): the accuracy promised at the end of the runs
 
     [sampled]                 # the deployment (the scenario's [sampled] keys)
     rate_hz = 200.0
@@ -91,9 +91,13 @@ MARGIN_KEYS = tuple(f"k0.margin.{env}" for env in ENVS)
 
 # objective name -> (direction, what it is)
 OBJECTIVES = {
-    "k_inf": ("minimize", "promised final position accuracy k_inf of envelope (6), m, reached within the runs"),
+    "k_end": ("minimize", "position accuracy k(T) that envelope (6) promises at the end T of the runs, m: the "
+                          "promised final accuracy as far as the runs test it (k(T) -> k_inf beyond T, untested)"),
+    "k_inf": ("minimize", "asymptotic position accuracy k_inf of envelope (6), m; with it, k(T) must be within "
+                          "`settle_tolerance` of k_inf so the promise is reached inside the runs"),
     "tau_peak": ("minimize", "largest peak |tau| over the trial's runs, N·m"),
     "margin": ("maximize", "smallest envelope margin 1 - |z|/k over the trial's runs"),
+    "u_tv": ("minimize", "median total variation of u per second (both wheels), N·m/s: chattering"),
 }
 
 _TUNE_KEYS = {"name", "base", "law", "seed", "trials", "runs_per_trial", "verify_runs", "verify_seed", "workers",
@@ -344,7 +348,7 @@ def tune_spec_from_dict(data: Mapping[str, Any], *, base_dir: str | Path = ".") 
     sampler = tune.get("sampler", "tpe")
     if sampler not in SAMPLERS:
         raise ConfigError(f"`tune.sampler`: expected one of {', '.join(SAMPLERS)}, got {sampler!r}")
-    objectives = tune.get("objectives", ["k_inf", "tau_peak"])
+    objectives = tune.get("objectives", ["k_end", "tau_peak"])
     if not isinstance(objectives, list) or not objectives or any(o not in OBJECTIVES for o in objectives) \
             or len(set(objectives)) != len(objectives):
         raise ConfigError(f"`tune.objectives`: expected a list of distinct names from {', '.join(OBJECTIVES)}, "
@@ -357,8 +361,11 @@ def tune_spec_from_dict(data: Mapping[str, Any], *, base_dir: str | Path = ".") 
     confidence = _number("tune.confidence", tune.get("confidence", DEFAULT_CONFIDENCE), low=0.0, high=1.0,
                          low_open=True, high_open=True)
     verify_designs = integer("tune.verify_designs", tune.get("verify_designs", DEFAULT_VERIFY_DESIGNS), 1)
-    settle = _number("tune.settle_tolerance", tune.get("settle_tolerance", DEFAULT_SETTLE_TOLERANCE), low=0.0,
-                     low_open=True)
+    # the settling constraint applies when k_inf itself is minimised (k_end needs none)
+    default_settle = DEFAULT_SETTLE_TOLERANCE if "k_inf" in (tune.get("objectives") or []) else math.inf
+    settle = tune.get("settle_tolerance", default_settle)
+    if settle != math.inf:
+        settle = _number("tune.settle_tolerance", settle, low=0.0, low_open=True)
 
     # the deployment
     raw_sampled = data.get("sampled", base.get("sampled"))
@@ -666,6 +673,7 @@ class DesignEvaluation:
     runs_planned: int
     stopped_early: bool
     wall_s: float
+    horizon: float = math.nan
 
     @property
     def runs_done(self) -> int:
@@ -691,6 +699,10 @@ class DesignEvaluation:
         vals = [r["tau_peak"] for r in self.rows if r["tau_peak"] is not None]
         return float(np.median(vals)) if vals else math.nan
 
+    def u_tv_median(self) -> float:
+        vals = [r["u_tv"] for r in self.rows if r.get("u_tv") is not None]
+        return float(np.median(vals)) if vals else math.nan
+
     def status_counts(self) -> dict[str, int]:
         counts: dict[str, int] = {}
         for r in self.rows:
@@ -700,17 +712,23 @@ class DesignEvaluation:
     def objective(self, name: str) -> float:
         if name == "k_inf":
             return self.design["envelopes.k.k_inf"]
+        if name == "k_end":
+            return k_at(self.design, self.horizon)
         if name == "tau_peak":
             value = self.tau_peak
             return value if math.isfinite(value) else 1e12
         if name == "margin":
             return self.min_margin
+        if name == "u_tv":
+            value = self.u_tv_median()
+            return value if math.isfinite(value) else 1e12
         raise AssertionError(name)
 
     def summary(self) -> dict[str, Any]:
         return {"runs_done": self.runs_done, "runs_planned": self.runs_planned, "held": self.held,
                 "violations": self.violations, "stopped_early": self.stopped_early,
                 "min_margin": self.min_margin, "tau_peak": self.tau_peak, "tau_peak_median": self.tau_peak_median(),
+                "u_tv_median": self.u_tv_median(),
                 "statuses": self.status_counts(), "wall_s": self.wall_s,
                 "violated": _violation_counts(self.rows),
                 "first_violation_s": min((float(r["violation_time"] or 0.0) for r in self.rows if not r["held"]),
@@ -727,8 +745,14 @@ def _violation_counts(rows: Sequence[Mapping[str, Any]]) -> dict[str, int]:
 
 def _row(run: int, summary: Mapping[str, Any]) -> dict[str, Any]:
     peaks = [p for w in summary["windows"] for p in w["tau_peak"] if p is not None]
+    t_end = float(summary["t_end"])
+    tv = 0.0
+    for w in summary["windows"]:   # total variation of u over the run, both wheels, per second
+        span = max(0.0, min(w["t_end"], t_end) - w["t_start"])
+        tv += sum(v * span for v in w["u_tv_per_s"] if v is not None)
     return {"run": run, "status": summary["status"], "held": summary["status"] == "success",
             "margin": float(summary["envelope_margin"]), "tau_peak": max(peaks) if peaks else None,
+            "u_tv": tv / t_end if t_end > 0 else None,
             "violated": summary["violated_constraint"], "violation_time": summary["violation_time"],
             "max_e_over_k": summary["max_e_over_k"], "final_e": summary["final_e"]}
 
@@ -774,6 +798,7 @@ def evaluate_design(design: Mapping[str, float], runs: Sequence[tuple[int, dict[
                 indices.append(run)
             except ConfigError as exc:   # infeasible start (or k0 not above k_inf): no run possible
                 rows.append({"run": run, "status": "infeasible", "held": False, "margin": 0.0, "tau_peak": None,
+                             "u_tv": None,
                              "violated": "initial conditions (7), (12), (19)", "violation_time": 0.0,
                              "max_e_over_k": None, "final_e": None, "message": str(exc)})
         if scenarios:
@@ -783,7 +808,8 @@ def evaluate_design(design: Mapping[str, float], runs: Sequence[tuple[int, dict[
             stopped = True
             break
     rows.sort(key=lambda r: r["run"])
-    return DesignEvaluation(dict(design), rows, len(runs), stopped, time.perf_counter() - started)
+    horizon = float(runs[0][1]["horizon"]) if runs else math.nan
+    return DesignEvaluation(dict(design), rows, len(runs), stopped, time.perf_counter() - started, horizon)
 
 
 # ----------------------------------------------------------------------------- the study
@@ -880,6 +906,14 @@ def trial_constraints(ev: DesignEvaluation, spec: TuneSpec) -> list[float]:
     return [float(first), second]
 
 
+def accuracy_of(design: Mapping[str, float], spec: TuneSpec) -> float:
+    """The design's promised accuracy as the spec measures it: k(T) (objective ``k_end``,
+    the default) or k_inf (objective ``k_inf``, with the settling constraint)."""
+    if "k_inf" in spec.objectives and "k_end" not in spec.objectives:
+        return float(design["envelopes.k.k_inf"])
+    return k_at(design, spec.horizon)
+
+
 def k_at(design: Mapping[str, float], t: float) -> float:
     """The position envelope k(t) of eq (6) of ``design``."""
     k0, kinf, mu = design["envelopes.k.k0"], design["envelopes.k.k_inf"], design["envelopes.k.mu"]
@@ -889,6 +923,8 @@ def k_at(design: Mapping[str, float], t: float) -> float:
 def settle_excess(design: Mapping[str, float], spec: TuneSpec) -> float:
     """k(horizon) / k_inf - (1 + settle_tolerance): > 0 when the envelope has not come down
     to its promised final accuracy by the end of the runs (a promise the runs cannot test)."""
+    if math.isinf(spec.settle_tolerance):
+        return 0.0
     value = k_at(design, spec.horizon) / design["envelopes.k.k_inf"] - (1.0 + spec.settle_tolerance)
     return float(value) if math.isfinite(value) else 1e12
 
@@ -957,12 +993,14 @@ def run_tuning(spec: TuneSpec, out: str | Path, *, workers: int | None = None,
         design = complete_design(spec, values, starts)
         unsettled = settle_excess(design, spec)
         if unsettled > 0:   # k(t) does not reach k_inf within the runs: an untestable promise, not simulated
-            ev = DesignEvaluation(design, [], len(runs), False, 0.0)
+            ev = DesignEvaluation(design, [], len(runs), False, 0.0, spec.horizon)
         else:
             ev = evaluate_design(design, runs, workers=workers, batch_size=spec.batch_size,
                                  stop_after=spec.max_violations, name=f"{spec.name}-trial{trial.number}")
         simulated += ev.runs_done
         constraint = trial_constraints(ev, spec) + [unsettled]
+        if unsettled > 0:   # worse than any simulated design: as if its first sub-batch failed at t = 0
+            constraint[0] = float(min(spec.batch_size, len(runs)))
         trial.set_user_attr("constraint", constraint)
         if _HAS_SET_CONSTRAINT():
             trial.set_constraint("violations", constraint[0])
@@ -1045,7 +1083,7 @@ def verified_entry(label: str, ev: DesignEvaluation, confidence: float) -> dict[
     return {"label": label, "design": ev.design, "runs": ev.runs_done, "held": ev.held,
             "held_rate": ev.held / ev.runs_done if ev.runs_done else math.nan, "wilson_low": low, "wilson_high": high,
             "min_margin": ev.min_margin, "margin_p05": float(np.percentile(margins, 5)) if margins else math.nan,
-            "tau_peak_max": ev.tau_peak, "tau_peak_median": ev.tau_peak_median(),
+            "tau_peak_max": ev.tau_peak, "tau_peak_median": ev.tau_peak_median(), "u_tv_median": ev.u_tv_median(),
             "statuses": ev.status_counts(), "violated": _violation_counts(ev.rows), "wall_s": ev.wall_s}
 
 
@@ -1091,7 +1129,7 @@ def verify(spec: TuneSpec, candidates: Sequence[Mapping[str, Any]], *, workers: 
             f"({ev.wall_s:.0f} s)")
     accepted = [d for d in out["designs"] if d["wilson_low"] >= spec.accept_lower_bound]
     if accepted:
-        best = min(accepted, key=lambda d: (d["design"]["envelopes.k.k_inf"], d["tau_peak_max"]))
+        best = min(accepted, key=lambda d: (accuracy_of(d["design"], spec), d["tau_peak_max"]))
         out["tuned"] = {"trial": best["trial"], "accepted": True}
     elif out["designs"]:
         best = max(out["designs"], key=lambda d: (d["wilson_low"], d["min_margin"]))
@@ -1117,8 +1155,8 @@ def accuracy_table(spec: TuneSpec, records: Sequence[Mapping[str, Any]], tuned: 
     if tuned is not None:
         cands.append(dict(tuned))
     uniq: dict[float, dict[str, float]] = {}
-    for d in sorted(cands, key=lambda d: d["envelopes.k.k_inf"]):
-        uniq.setdefault(round(d["envelopes.k.k_inf"], 12), d)
+    for d in sorted(cands, key=lambda d: accuracy_of(d, spec)):
+        uniq.setdefault(round(accuracy_of(d, spec), 12), d)
     ordered = list(uniq.values())
     runs = run_data(verification_campaign(spec, runs=spec.accuracy_runs, seed=spec.seed + ACCURACY_SEED_OFFSET))
     cells = []
@@ -1132,20 +1170,21 @@ def accuracy_table(spec: TuneSpec, records: Sequence[Mapping[str, Any]], tuned: 
                 ev = evaluate_design(d, runs, workers=workers, batch_size=spec.batch_size, stop_after=0,
                                      sampled=noise)
                 if ev.violations == 0 and ev.runs_done == len(runs):
-                    found = {"k_inf": d["envelopes.k.k_inf"], "min_margin": ev.min_margin, "tau_peak": ev.tau_peak}
+                    found = {"accuracy": accuracy_of(d, spec), "k_inf": d["envelopes.k.k_inf"],
+                             "k_end": k_at(d, spec.horizon), "min_margin": ev.min_margin, "tau_peak": ev.tau_peak}
                     break
             cells.append({"noise_pose": pose, "noise_theta": pose * ratio, "encoder_cpr": cpr, "found": found,
                           "tried": tried})
-            say(f"accuracy: pose {pose:g} m, cpr {cpr}: " + (f"k_inf {found['k_inf']:.4g} m" if found else "none held"))
+            say(f"accuracy: pose {pose:g} m, cpr {cpr}: " + (f"{found['accuracy']:.4g} m" if found else "none held"))
     return {"rate_hz": dep["rate_hz"], "runs": len(runs), "candidates": len(ordered),
-            "candidate_k_inf": [d["envelopes.k.k_inf"] for d in ordered], "theta_per_pose": ratio, "cells": cells}
+            "candidate_accuracy": [accuracy_of(d, spec) for d in ordered], "theta_per_pose": ratio, "cells": cells}
 
 
 def _accuracy_candidates(records: Sequence[Mapping[str, Any]], n: int) -> list[dict[str, float]]:
     records = [r for r in records if r["evaluation"]["runs_done"] > 0]
     if not records:
         return []
-    kinf = np.array([r["design"]["envelopes.k.k_inf"] for r in records])
+    kinf = np.array([r["values"].get("k_end", r["design"]["envelopes.k.k_inf"]) for r in records])
     lo, hi = float(kinf.min()), float(kinf.max())
     edges = np.geomspace(lo, hi * (1 + 1e-12), n + 1) if hi > lo else np.array([lo, hi * (1 + 1e-12) + 1e-300])
     out = []
@@ -1249,22 +1288,28 @@ def _figures(spec: TuneSpec, out: Path, records: Sequence[Mapping[str, Any]], pa
         v = ev["tau_peak"]
         return v if v is not None and math.isfinite(v) else math.nan
 
-    ax.scatter([r["design"]["envelopes.k.k_inf"] for r in infeas], [peak(r["evaluation"]) for r in infeas],
+    def acc(d: Mapping[str, float]) -> float:
+        return accuracy_of(d, spec)
+
+    simulated = [r for r in infeas if r["evaluation"]["runs_done"] > 0]
+    ax.scatter([acc(r["design"]) for r in simulated], [peak(r["evaluation"]) for r in simulated],
                marker="x", color="0.6", s=18, label="violated on the tuning runs")
-    ax.scatter([r["design"]["envelopes.k.k_inf"] for r in feas], [peak(r["evaluation"]) for r in feas],
+    ax.scatter([acc(r["design"]) for r in feas], [peak(r["evaluation"]) for r in feas],
                color="tab:blue", s=22, label="every run held")
-    front = pareto_front(records, ("k_inf", "tau_peak")) if feas else []
+    front = pareto_front(records, (("k_end" if "k_end" in spec.objectives else "k_inf"), "tau_peak")) \
+        if feas and "tau_peak" in spec.objectives else []
     if front:
-        ax.plot([r["design"]["envelopes.k.k_inf"] for r in front], [peak(r["evaluation"]) for r in front],
-                "-", color="tab:blue", lw=1, label="Pareto front (k_inf, peak |tau|)")
+        ax.plot([acc(r["design"]) for r in front], [peak(r["evaluation"]) for r in front],
+                "-", color="tab:blue", lw=1, label="Pareto front (accuracy, peak |tau|)")
     pd = base_design(spec)
-    ax.scatter([pd["envelopes.k.k_inf"]], [peak(paper)], marker="*", s=160, color="tab:red", zorder=5,
+    ax.scatter([acc(pd)], [peak(paper)], marker="*", s=160, color="tab:red", zorder=5,
                label=f"paper design ({paper['held']}/{paper['runs_done']} held)")
     for d in verification.get("designs", []):
-        ax.annotate(f"#{d['trial']}: {100 * d['held_rate']:.1f} %", (d["design"]["envelopes.k.k_inf"],
+        ax.annotate(f"#{d['trial']}: {100 * d['held_rate']:.1f} %", (acc(d["design"]),
                     d["tuning"]["tau_peak"]), fontsize=7, xytext=(4, 4), textcoords="offset points")
     ax.set_xscale("log")
-    ax.set_xlabel("promised final accuracy k_inf (m)")
+    ax.set_xlabel("promised accuracy " + ("k_inf" if "k_end" not in spec.objectives else
+                                           f"k(T), T = {spec.horizon:g} s") + " (m)")
     ax.set_ylabel("peak |tau| over the tuning runs (N·m)")
     ax.set_title(f"{spec.name}: trials on the tuning runs (labels: held-out held rate)")
     ax.grid(True, which="both", alpha=0.3)
@@ -1385,9 +1430,10 @@ def report_markdown(spec: TuneSpec, data: Mapping[str, Any], files: Sequence[str
         else f"`{p.key}` = `{p.same_as}`" for p in spec.search) + ".",
         f"k0: {'derived: k0 = max(|x(0)|, k_inf) / (1 − margin) over the base, tuning and support-corner initial states, x = e, z2, z3, z4 (conditions (7), (12), (19)); margins ' + ', '.join(f'{e} {m:g}' for e, m in spec.k0_margin.items()) + ' unless searched' if spec.k0_mode == 'derived' else 'searched or fixed at the base'}.",
         f"Objectives: {', '.join(f'{o} ({OBJECTIVES[o][0]}: {OBJECTIVES[o][1]})' for o in spec.objectives)}; "
-        f"subject to at most {spec.max_violations} violated run(s) per trial, k(horizon) ≤ "
-        f"{1 + spec.settle_tolerance:g} k_inf (the promise is reached, and so tested, within the runs; designs "
-        "that do not settle are scored infeasible without simulation)"
+        f"subject to at most {spec.max_violations} violated run(s) per trial"
+        + ("" if math.isinf(spec.settle_tolerance) else
+           f", k(T) ≤ {1 + spec.settle_tolerance:g} k_inf (the promise is reached, and so tested, within the runs; "
+           "designs that do not settle are scored infeasible without simulation)")
         + (f" and an envelope margin ≥ {spec.min_margin:g}" if spec.min_margin else "") + ".", ""]
     lines += ["## The study", "",
               f"optuna, sampler `{spec.sampler}` (seed {spec.seed}, constrained multi-objective), study in `study.db` "
@@ -1429,13 +1475,14 @@ def report_markdown(spec: TuneSpec, data: Mapping[str, Any], files: Sequence[str
                   f"TRUE state for the whole horizon; {100 * spec.confidence:g} % Wilson interval "
                   "(`scipy.stats.binomtest(...).proportion_ci(method=\"wilson\")`).", "",
                   "| design | k_inf (m) | k(T) (m) | held | held rate | Wilson interval | min margin | 5th pct margin | "
-                  "peak \\|τ\\| max | median | violated |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "peak \\|τ\\| max | median | TV of u (N·m/s, median) | violated |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for e in [ver["paper"], *ver["designs"]]:
             lines.append(f"| {e['label']} | {_fmt(e['design']['envelopes.k.k_inf'])} | "
                          f"{_fmt(k_at(e['design'], spec.horizon))} | {e['held']}/{e['runs']} | "
                          f"{100 * e['held_rate']:.1f} % | {100 * e['wilson_low']:.1f}–{100 * e['wilson_high']:.1f} % | "
                          f"{_fmt(e['min_margin'], 3)} | {_fmt(e['margin_p05'], 3)} | {_fmt(e['tau_peak_max'], 3)} | "
-                         f"{_fmt(e['tau_peak_median'], 3)} | "
+                         f"{_fmt(e['tau_peak_median'], 3)} | {_fmt(e.get('u_tv_median'), 3)} | "
                          + (", ".join(f"{k} ×{v}" for k, v in e["violated"].items()).replace("|", "\\|") or "—")
                          + " |")
         lines.append("")
@@ -1444,16 +1491,19 @@ def report_markdown(spec: TuneSpec, data: Mapping[str, Any], files: Sequence[str
             best = next(d for d in ver["designs"] if d["trial"] == tuned["trial"])
             if tuned["accepted"]:
                 lines += [f"**Tuned design: trial {tuned['trial']}**, the smallest k_inf among the verified designs "
-                          f"whose Wilson lower bound reaches {100 * spec.accept_lower_bound:g} %: promised final "
-                          f"accuracy **k_inf = {best['design']['envelopes.k.k_inf']:.4g} m**, held in "
+                          f"whose Wilson lower bound reaches {100 * spec.accept_lower_bound:g} %: promised accuracy "
+                          f"**k(T) = {k_at(best['design'], spec.horizon):.4g} m** at the end of the {spec.horizon:g} s "
+                          f"runs (k_inf = {best['design']['envelopes.k.k_inf']:.4g} m beyond it), held in "
                           f"{best['held']}/{best['runs']} held-out runs ({100 * best['wilson_low']:.1f}–"
                           f"{100 * best['wilson_high']:.1f} %). Written to `tuned.toml`.", ""]
-                headline += (f"; tuned trial {tuned['trial']}: k_inf {best['design']['envelopes.k.k_inf']:.4g} m, "
+                headline += (f"; tuned trial {tuned['trial']}: k(T) {k_at(best['design'], spec.horizon):.4g} m, "
+                             f"k_inf {best['design']['envelopes.k.k_inf']:.4g} m, "
                              f"held {best['held']}/{best['runs']} (Wilson {100 * best['wilson_low']:.1f}–"
                              f"{100 * best['wilson_high']:.1f} %)")
             else:
                 lines += [f"**No verified design reaches a Wilson lower bound of {100 * spec.accept_lower_bound:g} % in "
-                          f"the searched ranges.** The closest is trial {tuned['trial']} (k_inf = "
+                          f"the searched ranges.** The closest is trial {tuned['trial']} (k(T) = "
+                          f"{k_at(best['design'], spec.horizon):.4g} m, k_inf = "
                           f"{best['design']['envelopes.k.k_inf']:.4g} m, {best['held']}/{best['runs']} held, "
                           f"{100 * best['wilson_low']:.1f}–{100 * best['wilson_high']:.1f} %), written to `tuned.toml` "
                           "as the closest design, not as a tuned one.", ""]
@@ -1477,10 +1527,13 @@ def report_markdown(spec: TuneSpec, data: Mapping[str, Any], files: Sequence[str
         if "tuned_run.png" in files:
             lines += ["![tuned design on a representative faulty run](tuned_run.png)", ""]
     acc = data.get("accuracy")
+    acc_name = "k_inf" if accuracy_of({"envelopes.k.k_inf": 1.0, "envelopes.k.k0": 2.0, "envelopes.k.mu": 0.0},
+                                      spec) == 1.0 else "k(T)"
     if acc:
         lines += ["## The accuracy your sensors can promise", "",
-                  f"The smallest k_inf (m) among {acc['candidates']} designs (of the study, the paper's, the tuned; k_inf "
-                  f"{', '.join(_fmt(k, 3) for k in acc['candidate_k_inf'])}) that held all {acc['runs']} fresh runs at "
+                  f"The smallest promised accuracy {acc_name} (m) among {acc['candidates']} designs (of the study, the "
+                  f"paper's, the tuned; {', '.join(_fmt(k, 3) for k in acc['candidate_accuracy'])}) that held all "
+                  f"{acc['runs']} fresh runs at "
                   f"{acc['rate_hz']:g} Hz, per pose noise and encoder resolution; σθ = "
                   f"{acc['theta_per_pose']:g} rad/m × σ_pose. A full re-tuning per cell could only find smaller "
                   "values; \"none\" means none of these designs held there.", ""]
@@ -1491,7 +1544,7 @@ def report_markdown(spec: TuneSpec, data: Mapping[str, Any], files: Sequence[str
             row = []
             for c in cprs:
                 cell = next(x for x in acc["cells"] if x["noise_pose"] == pose and x["encoder_cpr"] == c)
-                row.append(_fmt(cell["found"]["k_inf"], 3) if cell["found"] else "none")
+                row.append(_fmt(cell["found"]["accuracy"], 3) if cell["found"] else "none")
             lines.append(f"| {pose:g} | " + " | ".join(row) + " |")
         lines.append("")
     lines += ["## What this shows and what it does not", "",
