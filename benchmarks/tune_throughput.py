@@ -1,13 +1,13 @@
 """Throughput of `wmr-ftc tune`'s inner loop: one design on a paired batch of sampled-data runs.
 
-    python benchmarks/tune_throughput.py [SPEC] [RUNS]
+    python benchmarks/tune_throughput.py [SPEC] [RUNS] [TUNED.toml]
 
 Reports ratios, not absolute promises (the machine is shared): threads 2 vs 1 through the
 batch API (``simulate_batch(..., summary=True)``, the path a trial uses), the sampled
 kernel's share of a run (the rest: signal reconstruction, result assembly, metrics), and
-one RK4 step per sample (max_step = period) against 1 ms sub-steps. The design is the
-spec's anchor (the base design's values clipped into the search ranges) with every
-envelope widened so that all runs go the full horizon.
+one RK4 step per sample (max_step = period) against 1 ms sub-steps. The design is the one
+in TUNED.toml (a `wmr-ftc tune` result: its runs go the whole horizon), else the spec's
+anchor (the base design's values clipped into the search ranges). Noise-free, exact speeds.
 """
 
 from __future__ import annotations
@@ -30,7 +30,18 @@ def main() -> None:
     spec = load_tune_spec(spec_path).with_budgets(runs_per_trial=runs_n)
     starts = _pose_starts(_initial_states(spec, spec.campaign))
     design = complete_design(spec, _anchor(spec, starts), starts)
-    # noise-free and exact speeds so that every run goes the whole horizon (a fair per-run cost)
+    if len(sys.argv) > 3:
+        from wmr_ftc.scenarios import load_scenario, scenario_to_dict
+        from wmr_ftc.tune import SEARCHABLE
+
+        tuned = scenario_to_dict(load_scenario(sys.argv[3]))
+        design = {}
+        for key in SEARCHABLE:
+            node = tuned
+            for part in key.split("."):
+                node = node[part]
+            design[key] = float(node)
+    # noise-free and exact speeds
     quiet = {"noise_x": 0.0, "noise_y": 0.0, "noise_theta": 0.0, "encoder_cpr": 0}
     runs = run_data(spec.campaign)
     evaluate_design(design, runs[:2], workers=1, sampled=quiet)   # compile / load the cache

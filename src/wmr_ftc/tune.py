@@ -1016,7 +1016,8 @@ def run_tuning(spec: TuneSpec, out: str | Path, *, workers: int | None = None,
                 f"{k_at(design, spec.horizon):.4g} m: envelope (6) does not settle within the horizon, not simulated")
             continue
         survived = [min(spec.horizon, float(r["violation_time"] or 0.0)) for r in ev.rows if not r["held"]]
-        say(f"trial {trial.number}: k_inf {design['envelopes.k.k_inf']:.4g} m, {ev.held}/{ev.runs_done} held"
+        say(f"trial {trial.number}: k(T) {k_at(design, spec.horizon):.4g} m (k_inf {design['envelopes.k.k_inf']:.4g}), "
+            f"{ev.held}/{ev.runs_done} held"
             + (f" (violations at {min(survived):.2f}-{max(survived):.2f} s)" if survived else "")
             + f"{' (stopped early)' if ev.stopped_early else ''}, peak |tau| {ev.tau_peak:.3g} N·m, margin "
             f"{ev.min_margin:.3f}{', feasible' if feasible else ''} ({ev.wall_s:.1f} s)")
@@ -1308,6 +1309,9 @@ def _figures(spec: TuneSpec, out: Path, records: Sequence[Mapping[str, Any]], pa
         ax.annotate(f"#{d['trial']}: {100 * d['held_rate']:.1f} %", (acc(d["design"]),
                     d["tuning"]["tau_peak"]), fontsize=7, xytext=(4, 4), textcoords="offset points")
     ax.set_xscale("log")
+    from matplotlib.ticker import NullFormatter
+
+    ax.xaxis.set_minor_formatter(NullFormatter())   # decade labels only (minor ones overlap)
     ax.set_xlabel("promised accuracy " + ("k_inf" if "k_end" not in spec.objectives else
                                            f"k(T), T = {spec.horizon:g} s") + " (m)")
     ax.set_ylabel("peak |tau| over the tuning runs (N·m)")
@@ -1490,7 +1494,7 @@ def report_markdown(spec: TuneSpec, data: Mapping[str, Any], files: Sequence[str
         if tuned:
             best = next(d for d in ver["designs"] if d["trial"] == tuned["trial"])
             if tuned["accepted"]:
-                lines += [f"**Tuned design: trial {tuned['trial']}**, the smallest k_inf among the verified designs "
+                lines += [f"**Tuned design: trial {tuned['trial']}**, the smallest promised accuracy among the verified designs "
                           f"whose Wilson lower bound reaches {100 * spec.accept_lower_bound:g} %: promised accuracy "
                           f"**k(T) = {k_at(best['design'], spec.horizon):.4g} m** at the end of the {spec.horizon:g} s "
                           f"runs (k_inf = {best['design']['envelopes.k.k_inf']:.4g} m beyond it), held in "
@@ -1536,7 +1540,11 @@ def report_markdown(spec: TuneSpec, data: Mapping[str, Any], files: Sequence[str
                   f"{acc['runs']} fresh runs at "
                   f"{acc['rate_hz']:g} Hz, per pose noise and encoder resolution; σθ = "
                   f"{acc['theta_per_pose']:g} rad/m × σ_pose. A full re-tuning per cell could only find smaller "
-                  "values; \"none\" means none of these designs held there.", ""]
+                  "values; \"none\" means none of these designs held there. This is a screening: "
+                  f"{acc['runs']}/{acc['runs']} held is a Wilson lower bound of "
+                  f"{100 * wilson(acc['runs'], acc['runs'])[0]:.0f} %, so a marginal design (one whose held-out rate "
+                  "is below 100 %) can hold in one cell and not in its neighbour by chance; verify a cell's design "
+                  "with its own `wmr-ftc tune` run before promising it.", ""]
         cprs = sorted({c["encoder_cpr"] for c in acc["cells"]})
         lines += ["| σ_pose (m) | " + " | ".join(f"{c} cpr" if c else "exact speeds" for c in cprs) + " |",
                   "|---|" + "---|" * len(cprs)]
