@@ -1,8 +1,10 @@
 """The ``wmr-ftc`` command: thin sub-commands over the library.
 
-Bad input (a :class:`~wmr_ftc.errors.ConfigError`, an unreadable file) prints one line
-on stderr and exits with status 2, without a traceback. Sub-command groups of other
-modules register themselves through ``register_cli(subparsers)`` (see ``_GROUPS``).
+Exit codes (``EXITS``): 0 success; 1 a simulation that ran but did not succeed (envelope
+violation, step budget, integration failure: the message says which and when); 2 bad
+input (a :class:`~wmr_ftc.errors.ConfigError`, an unreadable file), one line on stderr
+without a traceback. Sub-command groups of other modules register themselves through
+``register_cli(subparsers)`` (see ``_GROUPS``).
 """
 
 from __future__ import annotations
@@ -16,12 +18,29 @@ from typing import Callable, Sequence
 from .errors import ConfigError
 
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
+EXITS = ("exit status: 0 success; 1 a simulation ran but did not succeed (envelope violation, step budget, "
+         "integration failure: the message says which and when); 2 bad input (one line on stderr)")
 
 # modules that add their own sub-commands with ``register_cli(sub, groups)``
 _GROUPS = ("campaign_cli", "stress_cli", "rate_cli")
 
 
+class _HelpFormatter(argparse.HelpFormatter):
+    """Help text with each option's default, unless the text already states it."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        if (action.option_strings and action.default not in (None, False, argparse.SUPPRESS)
+                and "default" not in text):
+            text += " (default: %(default)s)"
+        return text
+
+
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args, **kwargs) -> None:
+        kwargs.setdefault("formatter_class", _HelpFormatter)
+        super().__init__(*args, **kwargs)
+
     def error(self, message: str) -> None:  # argparse's usage errors: exit 2, one message
         self.print_usage(sys.stderr)
         raise ConfigError(message)
@@ -76,7 +95,24 @@ def _cmd_scenario_show(args: argparse.Namespace) -> int:
     from .scenarios import get_preset, scenario_to_toml
 
     kwargs = {} if args.controller is None else {"controller": args.controller}
-    sys.stdout.write(scenario_to_toml(get_preset(args.name, **kwargs)))
+    sys.stdout.write(scenario_to_toml(get_preset(args.name, **kwargs), comments=not args.plain))
+    return EXIT_OK
+
+
+def _cmd_scenario_list(args: argparse.Namespace) -> int:
+    from .scenarios import PRESETS
+
+    width = max(map(len, PRESETS))
+    for name, make in sorted(PRESETS.items()):
+        summary = (make.__doc__ or "").strip().split("\n")[0]
+        print(f"{name:<{width}}  {summary}")
+    return EXIT_OK
+
+
+def _cmd_scenario_keys(args: argparse.Namespace) -> int:
+    from .scenario_keys import keys_table
+
+    sys.stdout.write(keys_table(args.section))
     return EXIT_OK
 
 
@@ -100,7 +136,7 @@ def subgroup(sub: argparse._SubParsersAction, groups: dict, name: str, help: str
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="wmr-ftc", description="Simulate, compare and stress-test fault-tolerant "
-                     "prescribed-performance controllers of wheeled mobile robots.")
+                     "prescribed-performance controllers of wheeled mobile robots.", epilog=EXITS)
     from .results import package_version
 
     parser.add_argument("--version", action="version", version=f"wmr-ftc {package_version()}")
@@ -108,26 +144,35 @@ def build_parser() -> argparse.ArgumentParser:
 
     rep = sub.add_parser("reproduce", help="reproduce the paper's Section 5 (figures, metrics.json, claims.md)")
     rep.add_argument("--out", required=True, help="output directory")
-    rep.add_argument("--horizon", type=positive_float, default=60.0, help="seconds (default 60)")
-    rep.add_argument("--engine", default="reference", choices=("reference", "compiled"))
+    rep.add_argument("--horizon", type=positive_float, default=60.0, help="simulated seconds")
+    rep.add_argument("--engine", default="reference", choices=("reference", "compiled"),
+                     help="scipy solve_ivp (reference) or the numba engine (compiled)")
     rep.add_argument("--quiet", action="store_true", help="no progress display")
     rep.set_defaults(func=_cmd_reproduce)
 
-    sim = sub.add_parser("simulate", help="simulate one scenario file (or preset name)")
+    sim = sub.add_parser("simulate", help="simulate one scenario file (or preset name)", epilog=EXITS)
     sim.add_argument("scenario", help="scenario TOML file, or a preset name such as 'paper'")
     sim.add_argument("--out", required=True, help="output directory")
-    sim.add_argument("--engine", default="reference", choices=("reference", "compiled"))
-    sim.add_argument("--no-figures", action="store_true")
+    sim.add_argument("--engine", default="reference", choices=("reference", "compiled"),
+                     help="scipy solve_ivp (reference) or the numba engine (compiled)")
+    sim.add_argument("--no-figures", action="store_true", help="write result.npz and metrics.json only")
     sim.set_defaults(func=_cmd_simulate)
 
     scn = sub.add_parser("scenario", help="scenario presets and files")
     scn_sub = scn.add_subparsers(dest="scenario_command", required=True, parser_class=_Parser)
-    show = scn_sub.add_parser("show", help="print a preset as TOML")
-    show.add_argument("name", help="preset name (paper, figure-eight, ...)")
-    show.add_argument("--controller", default=None, help="law to put in the preset")
+    show = scn_sub.add_parser("show", help="print a preset as commented TOML, ready to copy and edit")
+    show.add_argument("name", help="preset name (wmr-ftc scenario list)")
+    show.add_argument("--controller", default=None, help="law to put in the preset (default: the preset's)")
+    show.add_argument("--plain", action="store_true", help="no comments, keys in the library's order")
     show.set_defaults(func=_cmd_scenario_show)
+    lst = scn_sub.add_parser("list", help="list the presets, one line each")
+    lst.set_defaults(func=_cmd_scenario_list)
+    keys = scn_sub.add_parser("keys", help="list a section's keys with types, units and defaults")
+    keys.add_argument("section", help="e.g. robot, faults.right.step, disturbance.noise, sampled, "
+                      "envelopes.k; empty ('') for the top level")
+    keys.set_defaults(func=_cmd_scenario_keys)
     check = scn_sub.add_parser("check", help="validate a scenario file")
-    check.add_argument("scenario")
+    check.add_argument("scenario", help="scenario TOML file, or a preset name")
     check.set_defaults(func=_cmd_scenario_check)
 
     groups: dict[str, argparse._SubParsersAction] = {"": sub}

@@ -16,7 +16,7 @@ from typing import Literal
 
 from . import laws
 from ._validate import positive
-from .errors import field_error
+from .errors import did_you_mean, field_error
 
 LAWS: dict[str, int] = {
     "mixed_gain": laws.LAW_MIXED_GAIN,
@@ -40,7 +40,7 @@ class Controller:
 
     def __post_init__(self) -> None:
         if self.law not in LAWS:
-            raise field_error("controller.law", f"one of {sorted(LAWS)}", self.law)
+            raise field_error("controller.law", f"one of {sorted(LAWS)}", self.law, hint=did_you_mean(self.law, LAWS))
         for name in ("lambda1", "lambda2", "lambda3"):
             positive(f"controller.{name}", getattr(self, name))
 
@@ -56,5 +56,6 @@ def get_controller(name_or_instance: "str | Controller", **gains: float) -> Cont
             raise TypeError("gains given together with a Controller instance: use dataclasses.replace")
         return name_or_instance
     if name_or_instance not in LAWS:
-        raise field_error("controller", f"one of {sorted(LAWS)}", name_or_instance)
+        raise field_error("controller", f"one of {sorted(LAWS)}", name_or_instance,
+                          hint=did_you_mean(name_or_instance, LAWS))
     return Controller(law=name_or_instance, **gains)  # type: ignore[arg-type]

@@ -7,6 +7,9 @@ field in backticks, the expected and the received value; a numerical failure is 
 
 from __future__ import annotations
 
+import difflib
+from typing import Iterable
+
 
 class ConfigError(ValueError):
     """A scenario, campaign or command-line input is invalid."""
@@ -30,3 +33,20 @@ def field_error(field: str, expected: str, received: object, *, hint: str = "") 
     if hint:
         message += f" ({hint})"
     return ConfigError(message)
+
+
+
+def did_you_mean(received: object, choices: Iterable[str]) -> str:
+    """``"did you mean `x`?"`` for the choice closest to ``received``, or ``""``."""
+    if not isinstance(received, str):
+        return ""
+    # separators and case are the commonest slips (mixed-gain for mixed_gain); compare without them
+    normal = {c.replace("-", "_").lower(): c for c in choices}
+    match = difflib.get_close_matches(received.replace("-", "_").lower(), list(normal), n=1, cutoff=0.75)
+    return f"did you mean `{normal[match[0]]}`?" if match else ""
+
+
+def closest(received: object, choices: Iterable[str]) -> str:
+    """:func:`did_you_mean` as a message suffix: ``" (did you mean `x`?)"`` or ``""``."""
+    hint = did_you_mean(received, choices)
+    return f" ({hint})" if hint else ""

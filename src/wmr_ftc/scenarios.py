@@ -19,9 +19,9 @@ from typing import Any, Callable
 import tomli_w
 from pydantic import ConfigDict, TypeAdapter, ValidationError
 
-from . import controllers, disturbances, envelopes, faults, plant, references, scenario
+from . import controllers, disturbances, envelopes, faults, plant, references, scenario, scenario_keys
 from .controllers import Controller
-from .errors import ConfigError
+from .errors import ConfigError, closest
 from .faults import paper_faults
 from .scenario import Faults, InitialState, Scenario, Solver
 
@@ -41,8 +41,9 @@ _configure_strict()
 
 
 def paper_scenario(controller: str | Controller = "mixed_gain", horizon: float = 60.0) -> Scenario:
-    """Section 5 of Zhang & Chai: circle of radius 5 at 0.1 rad/s, faults h1 (t >= 20 s) and
-    h2 (t >= 40 s), k = 0.98 e^-0.3t + 0.02, k2 = 0.8 e^-0.3t + 0.1, k3 = k4 = 9.5 e^-0.3t + 0.5,
+    """Section 5 of Zhang & Chai: a circle, faults on both wheels from 20 s and 40 s.
+
+    Circle of radius 5 at 0.1 rad/s, faults h1 (t >= 20 s) and h2 (t >= 40 s), k = 0.98 e^-0.3t + 0.02, k2 = 0.8 e^-0.3t + 0.1, k3 = k4 = 9.5 e^-0.3t + 0.5,
     lambda1 = lambda2 = 5, lambda3 = 10, x(0) = (4.1355, 3.9355, 0.7584, 0, 0).
     """
     ctrl = controllers.get_controller(controller)
@@ -64,7 +65,9 @@ def figure_eight_scenario(controller: str | Controller = "mixed_gain", horizon: 
 
 
 def not_strongly_controllable_scenario(controller: str | Controller = "mixed_gain", horizon: float = 60.0) -> Scenario:
-    """:func:`wmr_ftc.stress.not_strongly_controllable` (BP + (BP)^T indefinite for part of the run)."""
+    """Faults that take the robot out of strong controllability (BP + (BP)^T indefinite, Remark 1).
+
+    See :func:`wmr_ftc.stress.not_strongly_controllable`."""
     from .stress import not_strongly_controllable
 
     return not_strongly_controllable(controller, horizon=horizon)
@@ -80,7 +83,7 @@ PRESETS: dict[str, Callable[..., Scenario]] = {
 def get_preset(name: str, **kwargs: Any) -> Scenario:
     """A preset scenario by name (see :data:`PRESETS`)."""
     if name not in PRESETS:
-        raise ConfigError(f"`scenario`: expected one of {sorted(PRESETS)}, got {name!r}")
+        raise ConfigError(f"`scenario`: expected one of {sorted(PRESETS)}, got {name!r}{closest(name, PRESETS)}")
     return PRESETS[name](**kwargs)
 
 
@@ -89,12 +92,28 @@ def _adapter() -> TypeAdapter:
     return TypeAdapter(Scenario)
 
 
+# the discriminator tags pydantic inserts in a location (e.g. faults.right.sinusoid.offset)
+_KIND_TAGS = {*scenario_keys.FAULT_KINDS, *scenario_keys.DISTURBANCE_KINDS, *scenario_keys.REFERENCE_KINDS}
+
+
 def _location(loc: tuple[Any, ...]) -> str:
-    # drop the discriminator tags pydantic inserts (e.g. faults.right.sinusoid.offset)
-    tags = {"healthy", "constant", "step", "ramp", "sinusoid", "stuck", "bias", "dropout", "none", "noise",
-            "circle", "figure_eight", "line"}
-    parts = [str(p) for i, p in enumerate(loc) if not (i > 0 and str(p) in tags)]
+    parts = [str(p) for i, p in enumerate(loc) if not (i > 0 and str(p) in _KIND_TAGS)]
     return ".".join(parts)
+
+
+def _unknown_key(loc: tuple[Any, ...]) -> str:
+    """The unknown-key message: the keys accepted at that place for that kind, the closest one."""
+    parts = [str(p) for p in loc]
+    key, section = parts[-1], parts[:-1]
+    kind = section.pop() if len(section) > 1 and section[-1] in _KIND_TAGS else None
+    where = ".".join(section + [key])
+    accepted = scenario_keys.accepted_keys(tuple(section), kind)
+    if not accepted:
+        return f"`{where}`: unknown key (remove it or check its spelling)"
+    place = f"`[{'.'.join(section)}]`" if section else "the top level"
+    of_kind = f" with kind = {kind!r}" if kind else ""
+    return (f"`{where}`: unknown key; {place}{of_kind} accepts {', '.join(accepted)}"
+            f"{closest(key, accepted)}")
 
 
 def _describe(error: dict[str, Any]) -> str:
@@ -103,8 +122,7 @@ def _describe(error: dict[str, Any]) -> str:
     kind = error.get("type", "")
     received = error.get("input")
     if kind in ("extra_forbidden", "unexpected_keyword_argument"):
-        return f"`{where}`: unknown key (remove it or check its spelling; " \
-               "`wmr-ftc scenario show paper` lists every key)"
+        return _unknown_key(loc)
     if kind == "value_error":
         inner = error.get("ctx", {}).get("error")
         text = str(inner) if inner is not None else error.get("msg", "")
@@ -115,7 +133,12 @@ def _describe(error: dict[str, Any]) -> str:
         return text
     if kind == "union_tag_invalid":
         expected = error.get("ctx", {}).get("expected_tags", "")
-        return f"`{where}.kind`: expected one of {expected}, got {error.get('ctx', {}).get('tag')!r}"
+        tag = error.get("ctx", {}).get("tag")
+        choices = [c.strip(" '") for c in str(expected).split(",")]
+        return f"`{where}.kind`: expected one of {expected}, got {tag!r}{closest(tag, choices)}"
+    if kind == "literal_error":
+        choices = re.findall(r"'([^']*)'", str(error.get("ctx", {}).get("expected", "")))
+        return f"`{where}`: {error.get('msg', 'invalid value').lower()}, got {received!r}{closest(received, choices)}"
     if kind == "union_tag_not_found":
         return f"`{where}.kind`: missing (every `{where}` section needs `kind = ...`)"
     return f"`{where}`: {error.get('msg', 'invalid value').lower()}, got {received!r}"
@@ -165,7 +188,8 @@ def scenario_to_dict(scn: Scenario) -> dict[str, Any]:
     return _adapter().dump_python(scn, mode="python", exclude_none=True)
 
 
-def scenario_to_toml(scn: Scenario) -> str:
-    """The scenario as a complete TOML document (round-trips through :func:`scenario_from_toml`)."""
+def scenario_to_toml(scn: Scenario, *, comments: bool = False) -> str:
+    """The scenario as a complete TOML document (round-trips through :func:`scenario_from_toml`);
+    with ``comments``, ``kind`` first in each table and the kinds and units in comments."""
     data = scenario_to_dict(scn)
-    return tomli_w.dumps(data)
+    return scenario_keys.commented_toml(data) if comments else tomli_w.dumps(data)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from .engines import ENGINES, EngineRun
-from .errors import ConfigError, SimulationError
+from .errors import ConfigError, closest, SimulationError
 from .results import SimulationResult
 from .scenario import Scenario
 
@@ -27,7 +27,8 @@ def simulate(scenario: Scenario, *, engine: str | EngineRun = "reference", rtol:
         raise ConfigError(f"`scenario`: expected a wmr_ftc.Scenario, got {type(scenario).__name__}")
     run = ENGINES.get(engine) if isinstance(engine, str) else engine
     if run is None:
-        raise ConfigError(f"`engine`: expected one of {sorted(ENGINES)} or an engine callable, got {engine!r}")
+        raise ConfigError(f"`engine`: expected one of {sorted(ENGINES)} or an engine callable, got {engine!r}"
+                          + closest(engine, ENGINES))
     if scenario.sampled is not None:
         # sampled-data control has one integrator of its own (exact ZOH intervals, RK4
         # sub-steps): the same for either engine name
