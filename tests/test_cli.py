@@ -82,3 +82,13 @@ def test_campaign_without_the_extra_says_how_to_install(monkeypatch, capsys):
     assert main(["campaign", "report", "nowhere"]) == 2
     err = capsys.readouterr().err
     assert "pip install 'wmr-ftc[campaign]'" in err and "Traceback" not in err
+
+
+def test_simulate_exits_1_on_a_run_that_did_not_succeed(tmp_path, capsys):
+    """Exit codes: 0 success, 1 a run that ran but did not succeed (the message says which and
+    when), 2 bad input. The printed sign of (24) leaves |z3| < k3 at t = 0.347 s."""
+    path = tmp_path / "printed.toml"
+    path.write_text(scenario_to_toml(wmr_ftc.paper_scenario("variable_gain_printed", horizon=2.0)))
+    assert main(["simulate", str(path), "--out", str(tmp_path / "out"), "--no-figures"]) == 1
+    out = capsys.readouterr().out
+    assert "envelope_violation" in out and "violated at t = 0.34" in out
