@@ -22,7 +22,7 @@ EXITS = ("exit status: 0 success; 1 a simulation ran but did not succeed (envelo
          "integration failure: the message says which and when); 2 bad input (one line on stderr)")
 
 # modules that add their own sub-commands with ``register_cli(sub, groups)``
-_GROUPS = ("campaign_cli", "stress_cli", "rate_cli")
+_GROUPS = ("compare", "campaign_cli", "stress_cli", "rate_cli")
 
 
 class _HelpFormatter(argparse.HelpFormatter):
