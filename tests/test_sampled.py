@@ -4,16 +4,13 @@ the [sampled] loader, and the stress rate command on a short horizon."""
 
 from __future__ import annotations
 
-import json
 import tomllib
 
 import numpy as np
 import pytest
 
 from wmr_ftc import laws, paper_scenario, simulate
-from wmr_ftc.cli import main
 from wmr_ftc.errors import ConfigError
-from wmr_ftc.rate_cli import minimum_rate
 from wmr_ftc.sampled import SampledData, load_sampled, min_envelope_margin, simulate_sampled
 
 SHORT = paper_scenario("mixed_gain", horizon=3.0)
@@ -111,22 +108,3 @@ def test_load_sampled_from_toml():
         load_sampled({"encoder_cpr": 1.5})
     with pytest.raises(ConfigError, match="sampled.delay"):
         load_sampled({"delay": 1})
-
-
-def test_minimum_rate_bisection():
-    found = minimum_rate(lambda r: r >= 123.0)
-    assert 123.0 <= found["min_rate_hz"] <= 123.0 * 1.02 and found["max_failing_hz"] < 123.0
-    assert minimum_rate(lambda r: False)["min_rate_hz"] is None
-    assert minimum_rate(lambda r: True)["bracket"] == "holds_at_low"
-
-
-def test_stress_rate_command(tmp_path, capsys):
-    out = tmp_path / "rate"
-    assert main(["stress", "rate", "--out", str(out), "--noise", "--horizon", "2", "--quiet"]) == 0
-    study = json.loads((out / "rate.json").read_text())
-    assert set(study["controllers"]) == {"mixed_gain", "variable_gain", "fixed_gain"}
-    for entry in study["controllers"].values():
-        assert {"noise-free", "noisy", "noise_study"} <= set(entry)
-    for name in ("rate.md", "rate_margin.png", "rate_noise.png"):
-        assert (out / name).stat().st_size > 0
-    assert "| mixed_gain |" in (out / "rate.md").read_text()

@@ -273,6 +273,25 @@ def profile_breakpoints(profile: FaultProfile, horizon: float) -> tuple[float, .
     return tuple(p for p in points if 0.0 < p < horizon)
 
 
+def fault_start(profile: FaultProfile) -> float | None:
+    """When the actuator first departs from healthy (p = 1, no bias): 0 for a profile that is
+    faulty from the start (``before`` != 1, a constant level != 1), its onset otherwise, None
+    for a healthy actuator. Studies use it to refuse a horizon that ends before any fault."""
+    if isinstance(profile, Healthy):
+        return None
+    if isinstance(profile, Constant):
+        return None if profile.level == 1.0 else 0.0
+    if getattr(profile, "before", 1.0) != 1.0:
+        return 0.0
+    return float(profile.onset)
+
+
+def first_fault_start(*profiles: FaultProfile) -> float | None:
+    """The earliest :func:`fault_start` of the given profiles (None when all are healthy)."""
+    starts = [s for s in (fault_start(p) for p in profiles) if s is not None]
+    return min(starts) if starts else None
+
+
 def paper_faults() -> tuple[Sinusoid, Sinusoid]:
     """The actuator faults h1, h2 of Section 5 (right wheel, left wheel)."""
     return (Sinusoid(onset=20.0, offset=0.3, amplitude=0.1, omega=1.0),

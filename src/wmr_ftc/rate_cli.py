@@ -1,6 +1,7 @@
 """``wmr-ftc stress rate``: how fast must the control loop be, and how much noise can it take.
 
-For each compared controller (mixed_gain, variable_gain, fixed_gain) on the paper scenario:
+For each compared controller (mixed_gain, variable_gain, fixed_gain) on a scenario (the
+paper's by default, or any preset or TOML file: ``wmr-ftc stress rate my.toml``):
 
 * the lowest control rate at which every envelope holds, found by geometric bisection on
   the rate (:func:`minimum_rate`), without noise and (``--noise``) with the sensor noise of
@@ -10,12 +11,16 @@ For each compared controller (mixed_gain, variable_gain, fixed_gain) on the pape
   :func:`wmr_ftc.metrics.window_metrics`) against the noise level (multiples of
   :data:`NOISE`) at a fixed rate.
 
-Writes ``rate.md``, ``rate.json``, ``rate_margin.png`` (and ``rate_noise.png``) under ``--out``.
+A horizon that ends before the scenario's first fault is refused (the minimum rate of
+runs in which no fault happens does not answer the question); a scenario without faults
+is studied as such and says so. Writes ``rate.md``, ``rate.json``, ``rate_margin.png``
+(and ``rate_noise.png``) under ``--out``.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 from pathlib import Path
 from typing import Any, Callable
@@ -24,6 +29,9 @@ import numpy as np
 
 from ._io import write_json
 from .controllers import COMPARED
+from .errors import ConfigError
+from .faults import first_fault_start
+from .scenario import Scenario
 from .sampled import SampledData, min_envelope_margin, simulate_sampled
 
 # sensor noise of the "with noise" study (std): pose x, y (m), heading (rad), wheel speeds (rad/s)
@@ -65,19 +73,34 @@ def minimum_rate(holds: Callable[[float], bool], *, low: float = RATE_LOW, high:
     return {"min_rate_hz": hi, "max_failing_hz": lo, "evaluations": n, "bracket": "ok"}
 
 
-def rate_study(*, noise: bool, horizon: float = 60.0, seed: int = 0,
+def study_horizon(scenario: Scenario, horizon: float | None, *, field: str = "--horizon") -> tuple[float, float | None]:
+    """The study's horizon (``scenario.horizon`` when None) and the first fault's start;
+    :class:`ConfigError` when faults exist but none starts before the horizon."""
+    horizon = scenario.horizon if horizon is None else float(horizon)
+    start = first_fault_start(scenario.faults.right, scenario.faults.left)
+    if start is not None and start >= horizon:
+        raise ConfigError(f"`{field}`: expected a horizon after the first fault, which starts at {start:g} s, "
+                          f"got {horizon:g} s (runs without a fault cannot answer a fault-tolerance question)")
+    return horizon, start
+
+
+def rate_study(*, noise: bool, horizon: float | None = None, seed: int = 0, scenario: Scenario | None = None,
                progress: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Run the study (see the module documentation); returns JSON-ready data."""
+    """Run the study (see the module documentation) on ``scenario`` (default: the paper's) for
+    each compared law, the scenario's gains kept; returns JSON-ready data."""
     from .metrics import window_metrics
     from .scenarios import paper_scenario
 
+    base = paper_scenario() if scenario is None else scenario
+    horizon, first_fault = study_horizon(base, 60.0 if scenario is None and horizon is None else horizon)
     say = progress or (lambda _msg: None)
     cases = [("noise-free", 0.0)] + ([("noisy", 1.0)] if noise else [])
-    out: dict[str, Any] = {"scenario": "paper", "horizon_s": horizon, "seed": seed, "noise": NOISE,
+    out: dict[str, Any] = {"scenario": base.name, "horizon_s": horizon, "first_fault_s": first_fault,
+                           "seed": seed, "noise": NOISE,
                            "bracket_hz": [RATE_LOW, RATE_HIGH], "rel_tol": REL_TOL,
                            "sweep_rates_hz": list(SWEEP_RATES), "controllers": {}}
     for law in COMPARED:
-        scn = paper_scenario(law, horizon=horizon)
+        scn = dataclasses.replace(base, horizon=horizon, controller=dataclasses.replace(base.controller, law=law))
         entry: dict[str, Any] = {}
         for label, scale in cases:
             def holds(rate: float) -> bool:
@@ -121,8 +144,10 @@ def _fmt_rate(found: dict[str, Any]) -> str:
 
 def report_markdown(study: dict[str, Any]) -> str:
     noisy = any("noisy" in e for e in study["controllers"].values())
-    lines = ["# Minimum control rate (paper scenario, sampled-data control)", "",
-             f"Zero-order hold, no computation delay, horizon {study['horizon_s']:g} s; bisection on the rate "
+    fault = ("no fault in this scenario: fault-free rates" if study.get("first_fault_s") is None
+             else f"first fault at {study['first_fault_s']:g} s")
+    lines = [f"# Minimum control rate (scenario `{study['scenario']}`, sampled-data control)", "",
+             f"Zero-order hold, no computation delay, horizon {study['horizon_s']:g} s ({fault}); bisection on the rate "
              f"in [{RATE_LOW:g}, {RATE_HIGH:g}] Hz to {100 * REL_TOL:g} %. A rate holds when the TRUE state "
              "keeps every envelope (6), (11), (18) for the whole run.", ""]
     if noisy:
@@ -177,7 +202,7 @@ def figures(study: dict[str, Any]) -> dict[str, Any]:
             ax.semilogx(rates, margins, style, label=f"{law} ({lab})", markersize=4)
     ax.set_xlabel("control rate (Hz)")
     ax.set_ylabel("min envelope margin  1 - |z|/k  (0 = violated)")
-    ax.set_title("Envelope margin against control rate (paper scenario)")
+    ax.set_title(f"Envelope margin against control rate (scenario {study['scenario']})")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     figs["rate_margin"] = fig
@@ -205,7 +230,9 @@ def figures(study: dict[str, Any]) -> dict[str, Any]:
 def _cmd_rate(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    study = rate_study(noise=args.noise, horizon=args.horizon, seed=args.seed,
+    from .scenarios import load_scenario
+
+    study = rate_study(noise=args.noise, horizon=args.horizon, seed=args.seed, scenario=load_scenario(args.scenario),
                        progress=None if args.quiet else print)
     write_json(out / "rate.json", study)
     text = report_markdown(study)
@@ -222,13 +249,16 @@ def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
 
     grp = subgroup(sub, groups, "stress", "stress tests")
     p = grp.add_parser("rate", help="lowest control rate keeping the envelopes, per controller (sampled-data)")
+    p.add_argument("scenario", nargs="?", default="paper",
+                   help="scenario TOML file or preset name (default: paper)")
     p.add_argument("--out", default="stress-rate", help="output directory (default stress-rate)")
     p.add_argument("--noise", action="store_true",
                    help="also with sensor noise, and the noise-level study of the control fluctuation")
-    p.add_argument("--horizon", type=positive_float, default=60.0, help="seconds (default 60)")
+    p.add_argument("--horizon", type=positive_float, default=None,
+                   help="seconds (default: the scenario's horizon); must end after the first fault")
     p.add_argument("--seed", type=int_at_least(0), default=0, help="noise seed (default 0)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=_cmd_rate)
 
 
-__all__ = ["NOISE", "minimum_rate", "rate_study", "report_markdown", "figures", "register_cli"]
+__all__ = ["NOISE", "minimum_rate", "rate_study", "report_markdown", "figures", "register_cli", "study_horizon"]
