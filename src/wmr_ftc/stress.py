@@ -40,7 +40,9 @@ from . import laws
 from .controllers import COMPARED, Controller, get_controller
 from .disturbances import BandLimitedNoise, ConstantDisturbance, NoDisturbance, SinusoidDisturbance
 from .envelopes import Envelope, Envelopes
-from .faults import Bias, Constant, Dropout, Healthy, Ramp, Sinusoid, Step, Stuck, paper_faults
+from .errors import ConfigError
+from .faults import (Bias, Constant, Dropout, Healthy, Ramp, Sinusoid, Step, Stuck, first_fault_start,
+                     paper_faults)
 from .plant import RobotParams
 from .references import Circle, FigureEight
 from .results import ENVELOPE_VIOLATION, STEP_BUDGET, SUCCESS, SimulationResult
@@ -374,45 +376,50 @@ def beyond_assumption_faults() -> dict[str, Faults]:
 # ------------------------------------------------------------------ breakdown analysis
 @dataclass(frozen=True)
 class Family:
-    """A fault family with a scalar severity: ``faults(level)`` builds the faults;
-    ``mild`` is a level survived, ``severe`` the most severe level searched;
-    ``log`` bisects in log scale; ``unit`` is the level's unit."""
+    """A fault family with a scalar severity: ``faults(level, onset, base)`` builds the faults
+    from the severity, the onset (s) and the scenario's own faults ``base``; ``mild`` is a
+    level survived, ``severe`` the most severe level searched; ``log`` bisects in log scale;
+    ``unit`` is the level's unit; ``needs_onset`` is False for a family that acts from t = 0
+    (the saturation acts on the scenario's own faults)."""
 
     name: str
     description: str
-    faults: Callable[[float], Faults]
+    faults: Callable[[float, float, Faults], Faults]
     mild: float
     severe: float
     log: bool = False
     unit: str = ""
+    needs_onset: bool = True
 
     def midpoint(self, a: float, b: float) -> float:
         return math.sqrt(a * b) if self.log else 0.5 * (a + b)
 
 
-def _paper_left():
-    return paper_faults()[1]
-
-
 FAMILIES: dict[str, Family] = {f.name: f for f in (
-    Family("p_one_wheel", "smallest constant p on the right wheel from t = 20 s (left healthy)",
-           lambda p: Faults(right=Step(onset=20.0, level=p), allow_beyond_assumptions=True), 1.0, -1.0),
-    Family("p_both_wheels", "smallest constant p on both wheels from t = 20 s",
-           lambda p: Faults(right=Step(onset=20.0, level=p), left=Step(onset=20.0, level=p),
-                            allow_beyond_assumptions=True), 1.0, -1.0),
-    Family("bias", "largest additive torque bias on the right wheel from t = 20 s (p = 1)",
-           lambda b: Faults(right=Bias(onset=20.0, torque=b), allow_beyond_assumptions=True), 0.01, 1e4, True, "N·m"),
-    Family("stuck", "largest constant torque of a stuck right wheel from t = 20 s",
-           lambda b: Faults(right=Stuck(onset=20.0, torque=b), allow_beyond_assumptions=True), 1e-4, 1e3, True, "N·m"),
-    Family("tau_max", "smallest saturation |tau| <= tau_max with the paper's faults",
-           lambda m: Faults(right=paper_faults()[0], left=_paper_left(), tau_max=m), 1e3, 1e-3, True, "N·m"),
-    Family("p_dot", "largest frequency of p = 0.5 + 0.4 sin(w t) on the right wheel from t = 20 s",
-           lambda w: Faults(right=Sinusoid(onset=20.0, offset=0.5, amplitude=0.4, omega=w), left=_paper_left()),
+    Family("p_one_wheel", "smallest constant p on the right wheel from the onset (left healthy)",
+           lambda p, t0, base: Faults(right=Step(onset=t0, level=p), allow_beyond_assumptions=True), 1.0, -1.0),
+    Family("p_both_wheels", "smallest constant p on both wheels from the onset",
+           lambda p, t0, base: Faults(right=Step(onset=t0, level=p), left=Step(onset=t0, level=p),
+                                      allow_beyond_assumptions=True), 1.0, -1.0),
+    Family("bias", "largest additive torque bias on the right wheel from the onset (p = 1)",
+           lambda b, t0, base: Faults(right=Bias(onset=t0, torque=b), allow_beyond_assumptions=True),
+           0.01, 1e4, True, "N·m"),
+    Family("stuck", "largest constant torque of a stuck right wheel from the onset",
+           lambda b, t0, base: Faults(right=Stuck(onset=t0, torque=b), allow_beyond_assumptions=True),
+           1e-4, 1e3, True, "N·m"),
+    Family("tau_max", "smallest saturation |tau| <= tau_max with the scenario's own faults",
+           lambda m, t0, base: dataclasses.replace(base, tau_max=m), 1e3, 1e-3, True, "N·m", needs_onset=False),
+    Family("p_dot", "largest frequency of p = 0.5 + 0.4 sin(w t) on the right wheel from the onset "
+           "(left wheel: the scenario's)",
+           lambda w, t0, base: Faults(right=Sinusoid(onset=t0, offset=0.5, amplitude=0.4, omega=w), left=base.left,
+                                      allow_beyond_assumptions=base.allow_beyond_assumptions),
            0.1, 1e3, True, "rad/s"),
-    Family("dropout", "longest dropout fraction of each 1 s period on the right wheel from t = 20 s",
-           lambda f: Faults(right=Dropout(onset=20.0, period=1.0, fraction=f), allow_beyond_assumptions=True),
+    Family("dropout", "longest dropout fraction of each 1 s period on the right wheel from the onset",
+           lambda f, t0, base: Faults(right=Dropout(onset=t0, period=1.0, fraction=f), allow_beyond_assumptions=True),
            0.0, 1.0),
 )}
+# a family's fault must act for at least this long before the horizon for the search to mean anything
+MIN_FAULTY_TIME = 1.0  # s
 
 BREAKDOWN_SOLVER = Solver(rtol=1e-8, atol=1e-10, output_dt=0.01, max_steps=300_000)
 
@@ -439,25 +446,45 @@ class Search:
         return abs(self.bad - self.ok)
 
 
-def breakdown_scenario(controller: str, faults: Faults, horizon: float = 60.0) -> Scenario:
-    from .scenarios import paper_scenario
+def breakdown_scenario(base: Scenario, controller: str, faults: Faults) -> Scenario:
+    """``base`` under ``controller`` (its gains kept) with ``faults``, on the breakdown solver."""
+    return dataclasses.replace(base, name=f"breakdown-{base.name}", faults=faults, solver=BREAKDOWN_SOLVER,
+                               controller=dataclasses.replace(base.controller, law=controller))
 
-    base = paper_scenario(controller, horizon=horizon)
-    return dataclasses.replace(base, name="breakdown", faults=faults, solver=BREAKDOWN_SOLVER)
+
+def breakdown_onset(scenario: Scenario, onset: float | None = None) -> float:
+    """The onset of the searched faults: ``onset``, else the scenario's first fault, else a
+    third of the horizon; :class:`ConfigError` unless it leaves MIN_FAULTY_TIME of faulty run."""
+    if onset is None:
+        start = first_fault_start(scenario.faults.right, scenario.faults.left)
+        onset = start if start is not None and start > 0.0 else scenario.horizon / 3.0
+    if not 0.0 <= onset <= scenario.horizon - MIN_FAULTY_TIME:
+        raise ConfigError(f"`--onset`: expected a fault onset in [0, horizon - {MIN_FAULTY_TIME:g} s] = "
+                          f"[0, {scenario.horizon - MIN_FAULTY_TIME:g}] s, got {onset:g} s (a fault that "
+                          "starts at or after the horizon cannot break anything; raise --horizon)")
+    return float(onset)
 
 
 def breakdown(controllers: Iterable[str] = COMPARED, families: Iterable[str] | None = None, *,
-              iterations: int = 10, horizon: float = 60.0, engine: str | None = None, workers: int | None = None,
+              iterations: int = 10, horizon: float | None = None, scenario: Scenario | None = None,
+              onset: float | None = None, engine: str | None = None, workers: int | None = None,
               progress: Callable[[str], None] | None = None) -> list[Search]:
-    """Bisect, for every controller and fault family, the most severe level survived on the
-    paper scenario (its faults replaced by the family's). All searches advance together, one
-    batch of simulations per iteration. A run counts as survived only with status ``success``;
-    a step-budget exhaustion counts as not survived (its status is recorded)."""
+    """Bisect, for every controller and fault family, the most severe level survived on
+    ``scenario`` (default: the paper's, 60 s), its faults replaced by the family's from
+    ``onset`` (:func:`breakdown_onset`; 20 s on the paper scenario). All searches advance
+    together, one batch of simulations per iteration. A run counts as survived only with
+    status ``success``; a step-budget exhaustion counts as not survived (its status is recorded)."""
+    from .scenarios import paper_scenario
+
+    base = paper_scenario() if scenario is None else scenario
+    if horizon is not None:
+        base = dataclasses.replace(base, horizon=float(horizon))
+    t0 = breakdown_onset(base, onset)
     fams = [FAMILIES[f] for f in (families or FAMILIES)]
     searches = [Search(c, f, ok=f.mild, bad=f.severe) for c in controllers for f in fams]
 
     def run(levels: list[tuple[Search, float]]) -> list[SimulationResult]:
-        scns = [breakdown_scenario(s.controller, s.family.faults(level), horizon) for s, level in levels]
+        scns = [breakdown_scenario(base, s.controller, s.family.faults(level, t0, base.faults)) for s, level in levels]
         return simulate_many(scns, engine=engine, workers=workers)
 
     # the end points: the mild level must survive, the severe one may
@@ -491,6 +518,7 @@ def breakdown(controllers: Iterable[str] = COMPARED, families: Iterable[str] | N
 
 
 def breakdown_table(searches: Sequence[Search]) -> list[dict[str, Any]]:
+    """One row per (controller, family) search, JSON-ready."""
     rows = []
     for s in searches:
         rows.append({"controller": s.controller, "family": s.family.name, "description": s.family.description,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import dataclasses
 import time
 from pathlib import Path
 
@@ -67,10 +68,17 @@ def _cmd_breakdown(args: argparse.Namespace) -> int:
     for f in families:
         if f not in stress.FAMILIES:
             raise ConfigError(f"`--families`: expected names from {sorted(stress.FAMILIES)}, got {f!r}")
-    searches = stress.breakdown(controllers, families, iterations=args.iterations, horizon=args.horizon,
+    from .scenarios import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    if args.horizon is not None:
+        scenario = dataclasses.replace(scenario, horizon=args.horizon)
+    onset = stress.breakdown_onset(scenario, args.onset)
+    searches = stress.breakdown(controllers, families, iterations=args.iterations, scenario=scenario, onset=onset,
                                 engine=args.engine, workers=args.workers, progress=print)
     rows = stress.breakdown_table(searches)
-    table = stress.breakdown_markdown(rows)
+    table = (f"# Breakdown on scenario `{scenario.name}`: faults from t = {onset:g} s, horizon {scenario.horizon:g} s"
+             "\n\n" + stress.breakdown_markdown(rows))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "breakdown.md").write_text(table, encoding="utf-8")
@@ -98,11 +106,18 @@ def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
     th.set_defaults(func=_cmd_theorem)
 
     bd = grp.add_parser("breakdown", help="bisect the most severe fault level each controller survives")
+    bd.add_argument("scenario", nargs="?", default="paper",
+                    help="scenario TOML file or preset name whose faults the families replace (default: paper)")
     bd.add_argument("--out", default="breakdown", help="output directory (default ./breakdown)")
-    bd.add_argument("--controllers", default="mixed_gain,variable_gain,fixed_gain")
+    bd.add_argument("--controllers", default="mixed_gain,variable_gain,fixed_gain",
+                    help="comma-separated law names")
     bd.add_argument("--families", default=None, help="comma-separated (default: all)")
-    bd.add_argument("--iterations", type=int_at_least(0), default=10)
-    bd.add_argument("--horizon", type=positive_float, default=60.0)
-    bd.add_argument("--engine", choices=("reference", "compiled"), default=None)
-    bd.add_argument("--workers", type=int_at_least(1), default=None)
+    bd.add_argument("--iterations", type=int_at_least(0), default=10, help="bisection steps per search")
+    bd.add_argument("--horizon", type=positive_float, default=None, help="seconds (default: the scenario's)")
+    bd.add_argument("--onset", type=float, default=None,
+                    help="seconds; when the searched faults start (default: the scenario's first fault, "
+                    "else a third of the horizon)")
+    bd.add_argument("--engine", choices=("reference", "compiled"), default=None,
+                    help="default: the compiled engine")
+    bd.add_argument("--workers", type=int_at_least(1), default=None, help="threads (default: one per CPU)")
     bd.set_defaults(func=_cmd_breakdown)
