@@ -201,8 +201,9 @@ def test_cli_runs_with_budgets(tmp_path, capsys):
     spec = tmp_path / "s.toml"
     spec.write_text(tomli_w.dumps(small()))
     out = tmp_path / "o"
+    # exit 1: the tuning ran, but 3 held-out runs cannot reach a Wilson lower bound of 98.5 %
     assert main(["tune", str(spec), "--out", str(out), "--trials", "1", "--runs-per-trial", "2", "--verify-runs", "3",
-                 "--no-accuracy", "--quiet"]) == 0
+                 "--no-accuracy", "--quiet"]) == 1
     assert "small: 1 trials" in capsys.readouterr().out
     stored = tomllib.loads((out / "spec.toml").read_text())
     assert stored["tune"]["runs_per_trial"] == 2

@@ -8,7 +8,7 @@ from pathlib import Path
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
-    from .cli import EXIT_OK
+    from .cli import EXIT_FAILURE, EXIT_OK
     from .tune import _require_optuna, load_tune_spec, tune
 
     _require_optuna()
@@ -18,14 +18,17 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     report = tune(spec, Path(args.out), workers=args.workers, accuracy=not args.no_accuracy, progress=say)
     print(report.headline)
     print(f"wrote {args.out}/" + ", ".join(report.files))
-    return EXIT_OK
+    accepted = (report.verification.get("tuned") or {}).get("accepted", False)
+    return EXIT_OK if accepted else EXIT_FAILURE
 
 
 def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
     from .cli import int_at_least
 
     p = sub.add_parser("tune", help="design envelopes and gains for a sampled-data deployment (optuna study, "
-                                    "held-out verification, report)")
+                                    "held-out verification, report)",
+                       epilog="exit status: 0 a tuned design reached the spec's accept_lower_bound on the held-out "
+                              "runs; 1 the tuning ran but none did (report.md shows the closest); 2 bad input")
     p.add_argument("spec", help="tune spec TOML (see examples/tune/)")
     p.add_argument("--out", required=True, help="output directory (study.db, report.md; rerun to resume)")
     p.add_argument("--trials", type=int_at_least(1), default=None, help="override the spec's trials")
