@@ -129,7 +129,7 @@ def _trials(out):
 
 def test_small_tuning_seeded_resumable_and_reported(tmp_path):
     spec = tune_spec_from_dict(small())
-    a = tune(spec.with_budgets(trials=2), tmp_path / "a", workers=2)
+    a = tune(spec.with_budgets(trials=2), tmp_path / "a", workers=2, accuracy=False, figures=False)
     b = tune(spec, tmp_path / "b", workers=2)
     assert a.tuning.trials_total == 2 and b.tuning.trials_total == 3
     # resuming a to 3 trials keeps its first two; a fresh study with the same seed makes the same first two

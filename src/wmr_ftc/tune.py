@@ -823,7 +823,7 @@ def wilson(held: int, n: int, confidence: float = DEFAULT_CONFIDENCE) -> tuple[f
     return float(ci.low), float(ci.high)
 
 
-def _require_optuna() -> Any:
+def require_optuna() -> Any:
     try:
         import optuna
     except ModuleNotFoundError:
@@ -837,7 +837,7 @@ def _constraints(trial: Any) -> Sequence[float]:
 
 
 def _sampler(spec: TuneSpec, n_done: int) -> Any:
-    optuna = _require_optuna()
+    optuna = require_optuna()
     # re-seeded by the number of trials already told: a resumed study is as deterministic as a fresh one
     seed = spec.seed + n_done
     # optuna >= 5 reads the constraints a trial sets itself (Trial.set_constraint); before, a constraints_func
@@ -862,7 +862,7 @@ def storage_url(out: Path) -> str:
 
 def open_study(spec: TuneSpec, out: str | Path) -> Any:
     """Create or resume the study in ``out/study.db`` (a different spec is refused)."""
-    optuna = _require_optuna()
+    optuna = require_optuna()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -966,7 +966,7 @@ class TuningSummary:
 def run_tuning(spec: TuneSpec, out: str | Path, *, workers: int | None = None,
                progress: Callable[[str], None] | None = None) -> tuple[Any, TuningSummary]:
     """Run (or resume) the study until ``spec.trials`` trials are complete (or the time budget)."""
-    optuna = _require_optuna()
+    optuna = require_optuna()
     from optuna.trial import TrialState
 
     say = progress or (lambda _m: None)

@@ -9,9 +9,9 @@ from pathlib import Path
 
 def _cmd_tune(args: argparse.Namespace) -> int:
     from .cli import EXIT_FAILURE, EXIT_OK
-    from .tune import _require_optuna, load_tune_spec, tune
+    from .tune import load_tune_spec, require_optuna, tune
 
-    _require_optuna()
+    require_optuna()
     spec = load_tune_spec(Path(args.spec)).with_budgets(trials=args.trials, runs_per_trial=args.runs_per_trial,
                                                          verify_runs=args.verify_runs)
     say = None if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
