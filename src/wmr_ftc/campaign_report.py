@@ -49,35 +49,36 @@ HIST_METRICS = PAIRED_METRICS + (("envelope_margin", "envelope margin 1 − max 
 
 # ----------------------------------------------------------------------------- statistics
 def wilson_interval(successes: int, n: int, confidence: float = CONFIDENCE) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion (nan, nan for n = 0)."""
+    """Wilson score interval of a binomial proportion (nan, nan for n = 0): scipy's
+    ``binomtest(successes, n).proportion_ci(method="wilson")``."""
     if n <= 0:
         return (math.nan, math.nan)
-    from scipy.stats import norm
+    from scipy.stats import binomtest
 
-    z = float(norm.ppf(0.5 + confidence / 2))
-    p = successes / n
-    denom = 1 + z * z / n
-    center = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    low = 0.0 if successes == 0 else max(0.0, center - half)
-    high = 1.0 if successes == n else min(1.0, center + half)   # exact bounds, not rounded ones
-    return (low, high)
+    ci = binomtest(int(successes), int(n)).proportion_ci(confidence_level=confidence, method="wilson")
+    return (float(ci.low), float(ci.high))
 
 
 def bootstrap_median_ci(d: np.ndarray, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = BOOTSTRAP_SEED,
                         confidence: float = CONFIDENCE) -> tuple[float, float]:
-    """Percentile-bootstrap interval of the median of ``d`` (seeded: reproducible)."""
+    """Percentile-bootstrap interval of the median of ``d`` (seeded: reproducible):
+    :func:`scipy.stats.bootstrap` with ``method="percentile"``, resampled in blocks of
+    ``_BOOTSTRAP_BLOCK`` (bounds the memory of large campaigns)."""
+    import inspect
+
+    from scipy.stats import bootstrap
+
     d = np.asarray(d, dtype=float)
     if len(d) == 0:
         return (math.nan, math.nan)
+    if len(d) == 1 or np.all(d == d[0]):
+        return (float(d[0]), float(d[0]))      # one value: every resample's median is that value
     rng = np.random.default_rng(seed)
-    medians = []
-    for start in range(0, resamples, _BOOTSTRAP_BLOCK):
-        block = min(_BOOTSTRAP_BLOCK, resamples - start)
-        medians.append(np.median(d[rng.integers(0, len(d), size=(block, len(d)))], axis=1))
-    m = np.concatenate(medians)
-    alpha = (1 - confidence) / 2
-    return (float(np.quantile(m, alpha)), float(np.quantile(m, 1 - alpha)))
+    seeding = {"rng": rng} if "rng" in inspect.signature(bootstrap).parameters else {"random_state": rng}
+    res = bootstrap((d,), np.median, n_resamples=resamples, batch=_BOOTSTRAP_BLOCK, method="percentile",
+                    confidence_level=confidence, vectorized=True, axis=-1, **seeding)
+    ci = res.confidence_interval
+    return (float(ci.low), float(ci.high))
 
 
 def wilcoxon_p(d: np.ndarray) -> float:

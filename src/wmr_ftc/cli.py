@@ -18,7 +18,7 @@ from .errors import ConfigError
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
 
 # modules that add their own sub-commands with ``register_cli(sub, groups)``
-_GROUPS = ("campaign_cli", "stress_cli", "rate_cli")
+_GROUPS = ("campaign_cli", "stress_cli", "rate_cli", "export", "report_cli")
 
 
 class _Parser(argparse.ArgumentParser):

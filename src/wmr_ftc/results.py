@@ -3,6 +3,9 @@
 Saved as ``.npz`` (``numpy.savez_compressed``, loaded with ``allow_pickle=False``): no
 extra dependency, exact float64 round-trip, safe to open (never pickled), and the
 scenario travels inside as its TOML text so the run can be replayed bit for bit.
+Format 2 stores one named array per series (``np.load(path)["u1"]``: ``t``, the states
+``x`` … ``v2`` and every signal of ``laws.SIGNAL_NAMES``), which also compresses far
+better than format 1's row-major ``states``/``signals`` matrices (still read).
 """
 
 from __future__ import annotations
@@ -26,6 +29,8 @@ ENVELOPE_VIOLATION = "envelope_violation"
 STEP_BUDGET = "step_budget"
 INTEGRATION_FAILURE = "integration_failure"
 STATUSES = (SUCCESS, ENVELOPE_VIOLATION, STEP_BUDGET, INTEGRATION_FAILURE)
+
+FILE_FORMAT = 2   # 1: t, states (n, 5), signals (n, N_SIGNALS); 2: one named array per series
 
 
 def package_version() -> str:
@@ -81,36 +86,76 @@ class SimulationResult:
             return self.signals[:, laws.SIGNAL_NAMES.index(name)]
         raise KeyError(f"`{name}`: no such signal; expected one of {', '.join(self.names)}")
 
-    def save(self, path: str | Path) -> Path:
-        """Write the result to ``path`` (.npz)."""
+    def to_xarray(self) -> Any:
+        """The run as an :class:`xarray.Dataset` (see :func:`wmr_ftc.export.to_xarray`;
+        needs the ``export`` extra)."""
+        from .export import to_xarray
+
+        return to_xarray(self)
+
+    def save(self, path: str | Path, *, compact: bool = False) -> Path:
+        """Write the result to ``path`` (.npz, compressed, one named array per series).
+
+        ``compact=True`` stores only ``t`` and the states (about a fifth of the size: float64
+        series hardly compress) and :meth:`load` recomputes the signals from them with
+        :func:`wmr_ftc.laws.closed_loop_signals`, as the engines did; exact with the same
+        package version, which the file records.
+        """
         from .scenarios import scenario_to_toml
 
-        meta = {"status": self.status, "message": self.message, "violation_time": self.violation_time,
-                "violated_constraint": self.violated_constraint, "provenance": self.provenance,
-                "signal_names": list(laws.SIGNAL_NAMES), "state_names": list(STATE_NAMES)}
+        meta = {"format": FILE_FORMAT, "compact": bool(compact), "status": self.status, "message": self.message,
+                "violation_time": self.violation_time, "violated_constraint": self.violated_constraint,
+                "provenance": self.provenance, "signal_names": list(laws.SIGNAL_NAMES),
+                "state_names": list(STATE_NAMES)}
+        series = {name: np.ascontiguousarray(self.states[:, i]) for i, name in enumerate(STATE_NAMES)}
+        if not compact:
+            series |= {name: np.ascontiguousarray(self.signals[:, i]) for i, name in enumerate(laws.SIGNAL_NAMES)}
         path = Path(path)
         with open(path, "wb") as fh:
-            np.savez_compressed(fh, t=self.t, states=self.states, signals=self.signals,
-                                meta=np.array(json.dumps(meta)), scenario=np.array(scenario_to_toml(self.scenario)))
+            np.savez_compressed(fh, t=self.t, **series, meta=np.array(json.dumps(meta)),
+                                scenario=np.array(scenario_to_toml(self.scenario)))
         return path
 
     @classmethod
     def load(cls, path: str | Path) -> "SimulationResult":
-        """Read a result written by :meth:`save`."""
+        """Read a result written by :meth:`save` (this format or format 1)."""
         from .scenarios import scenario_from_toml
 
         try:
             data = np.load(Path(path), allow_pickle=False)
-        except (OSError, ValueError) as exc:
+        except (OSError, ValueError, EOFError) as exc:
             raise ConfigError(f"`{path}`: cannot read a result file ({exc})") from None
         with data:
-            if not {"t", "states", "signals", "meta", "scenario"} <= set(data.files):
-                raise ConfigError(f"`{path}`: not a wmr-ftc result (expected t, states, signals, meta, scenario; "
-                                  f"got {sorted(data.files)})")
+            files = set(data.files)
+            if not {"t", "meta", "scenario"} <= files:
+                raise ConfigError(f"`{path}`: not a wmr-ftc result (expected t, meta, scenario and the signals; "
+                                  f"got {sorted(files)[:12]})")
             meta = json.loads(str(data["meta"]))
-            if tuple(meta["signal_names"]) != laws.SIGNAL_NAMES:
-                raise ConfigError(f"`{path}`: written by a version with other signals ({meta['signal_names']})")
-            return cls(t=data["t"], states=data["states"], signals=data["signals"], status=meta["status"],
+            names = tuple(meta.get("signal_names", ()))
+            if meta.get("format", 1) == 1:
+                if not {"states", "signals"} <= files:
+                    raise ConfigError(f"`{path}`: not a wmr-ftc result (format 1 needs states and signals; "
+                                      f"got {sorted(files)})")
+                if names != laws.SIGNAL_NAMES:
+                    raise ConfigError(f"`{path}`: written by a version with other signals ({list(names)})")
+                states, signals = data["states"], data["signals"]
+            else:
+                compact = bool(meta.get("compact", False))
+                missing = [n for n in STATE_NAMES + (() if compact else laws.SIGNAL_NAMES) if n not in files]
+                if missing:
+                    raise ConfigError(f"`{path}`: written by a version with other signals (missing "
+                                      f"{', '.join(missing)}; has {list(names)})")
+                states = np.column_stack([data[n] for n in STATE_NAMES]) if len(data["t"]) else \
+                    np.empty((0, len(STATE_NAMES)))
+                scenario = scenario_from_toml(str(data["scenario"]))
+                if compact:
+                    signals = laws.closed_loop_signals(scenario.encode(), np.ascontiguousarray(data["t"]),
+                                                       np.ascontiguousarray(states)) \
+                        if len(data["t"]) else np.empty((0, laws.N_SIGNALS))
+                else:
+                    signals = np.column_stack([data[n] for n in laws.SIGNAL_NAMES]) if len(data["t"]) else \
+                        np.empty((0, laws.N_SIGNALS))
+            return cls(t=data["t"], states=states, signals=signals, status=meta["status"],
                        message=meta["message"], scenario=scenario_from_toml(str(data["scenario"])),
                        provenance=meta["provenance"], violation_time=meta["violation_time"],
                        violated_constraint=meta["violated_constraint"])
