@@ -1,0 +1,319 @@
+"""Interactive, self-contained HTML reports of a run or of a campaign store (plotly).
+
+Owns :func:`run_report_html` (one :class:`~wmr_ftc.results.SimulationResult`: e with k,
+z2..z4 with their envelopes, u and tau, p, the path), :func:`campaign_report_html` (a
+campaign directory: held rates with Wilson intervals, histograms, heat maps of a grid
+sweep, the paired differences, the worst runs with their replay commands) and
+:func:`write_html`. The page embeds plotly's JavaScript once (no CDN, no network: it opens
+offline); every plot is a ``div.plotly-graph-div`` with a stable ``id``.
+
+Long runs are drawn decimated for the browser: at most :data:`MAX_POINTS` points per
+trace, keeping the minimum and the maximum of each of ``MAX_POINTS / 2`` equal time
+buckets (:func:`decimate`), so peaks and the envelope of an oscillation survive.
+Needs the ``html`` extra (``pip install 'wmr-ftc[html]'``).
+"""
+
+from __future__ import annotations
+
+import html
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from .errors import ConfigError
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .results import SimulationResult
+
+MAX_POINTS = 4000          # per trace in the browser
+_COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b")
+_ENVELOPE = {"color": "#555555", "dash": "dash", "width": 1}
+_CONFIG = {"displaylogo": False, "responsive": True, "toImageButtonOptions": {"format": "svg"}}
+
+_CSS = """
+body { font-family: system-ui, -apple-system, "Segoe UI", sans-serif; margin: 1.5em auto; max-width: 1100px;
+       color: #222; padding: 0 1em; }
+h1 { font-size: 1.5em; } h2 { font-size: 1.2em; margin-top: 1.6em; border-bottom: 1px solid #ddd; }
+table { border-collapse: collapse; font-size: 0.9em; margin: 0.6em 0; }
+td, th { border: 1px solid #ccc; padding: 0.25em 0.5em; text-align: left; vertical-align: top; }
+th { background: #f3f3f3; } code, pre { font-family: ui-monospace, monospace; font-size: 0.9em; }
+pre { background: #f7f7f7; padding: 0.6em; overflow-x: auto; }
+.status-success { color: #18794e; } .status-fail { color: #b42318; font-weight: 600; }
+.note { color: #555; font-size: 0.9em; }
+"""
+
+
+def _plotly() -> tuple[Any, Any]:
+    try:
+        import plotly.graph_objects as go
+        import plotly.io as pio
+    except ImportError:
+        raise ConfigError("`plotly`: not installed; install the extra: pip install 'wmr-ftc[html]'") from None
+    return go, pio
+
+
+def decimate(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """(t, y) with at most about ``max_points`` points: the min and max of every bucket."""
+    t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
+    n = len(y)
+    if n <= max_points:
+        return t, y
+    buckets = max_points // 2
+    edges = np.linspace(0, n, buckets + 1).astype(int)
+    idx = [0, n - 1]
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        if hi > lo:
+            seg = y[lo:hi]
+            idx += [lo + int(np.argmin(seg)), lo + int(np.argmax(seg))]
+    keep = np.unique(np.array(idx))
+    return t[keep], y[keep]
+
+
+def _fig_html(fig: Any, div_id: str) -> str:
+    _, pio = _plotly()
+    return pio.to_html(fig, full_html=False, include_plotlyjs=False, include_mathjax=False, div_id=div_id,
+                       config=_CONFIG)
+
+
+def _page(title: str, body: Sequence[str]) -> str:
+    from plotly.offline import get_plotlyjs
+
+    return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+            f"<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\"><title>{html.escape(title)}</title>"
+            f"<style>{_CSS}</style><script type=\"text/javascript\">{get_plotlyjs()}</script></head><body>\n"
+            + "\n".join(body) + "\n</body></html>\n")
+
+
+def _layout(fig: Any, title: str, ytitle: str, *, xtitle: str = "time t (s)", height: int = 360) -> None:
+    fig.update_layout(title={"text": title, "x": 0.01}, height=height, margin={"l": 70, "r": 20, "t": 50, "b": 50},
+                      template="plotly_white", hovermode="x unified",
+                      legend={"orientation": "h", "yanchor": "bottom", "y": 1.0, "x": 1.0, "xanchor": "right"})
+    fig.update_xaxes(title_text=xtitle)
+    fig.update_yaxes(title_text=ytitle)
+
+
+def _onsets(fig: Any, result: SimulationResult) -> None:
+    t_end = float(result.t[-1]) if len(result.t) else 0.0
+    for b in result.scenario.breakpoints():
+        if b <= t_end:
+            fig.add_vline(x=b, line={"color": "gray", "dash": "dot", "width": 1})
+    if result.violation_time is not None:
+        fig.add_vline(x=float(result.violation_time), line={"color": "#b42318", "width": 2},
+                      annotation_text=f"violation: {result.violated_constraint}", annotation_position="top left")
+
+
+def _line(go: Any, t: np.ndarray, y: np.ndarray, name: str, **line: Any) -> Any:
+    x, yy = decimate(t, y)
+    return go.Scatter(x=x, y=yy, mode="lines", name=name, line=line or None)
+
+
+# ----------------------------------------------------------------------------- one run
+def run_figures(result: SimulationResult) -> dict[str, Any]:
+    """The plotly figures of one run, by div id: ``position-error``, ``z2``, ``z3``,
+    ``z4``, ``torques``, ``effectiveness``, ``path``."""
+    go, _ = _plotly()
+    from .plotting import _law_label
+
+    law = _law_label(result.scenario.controller.law)
+    t = result.t
+    figs: dict[str, Any] = {}
+
+    fig = go.Figure([_line(go, t, result["e"], "e(t)", color=_COLORS[0]),
+                     _line(go, t, result["k"], "k(t)", **_ENVELOPE)])
+    _layout(fig, f"Position error e and its envelope k (eqs 5, 6), {law}", "position error (m)")
+    fig.update_yaxes(type="log")
+    _onsets(fig, result)
+    figs["position-error"] = fig
+
+    for z, k, eq, unit in (("z2", "k2", "9, 11", "–"), ("z3", "k3", "16, 18", "rad/s"), ("z4", "k4", "17, 18", "rad/s")):
+        fig = go.Figure([_line(go, t, result[z], f"{z}(t)", color=_COLORS[0]),
+                         _line(go, t, result[k], f"+{k}(t)", **_ENVELOPE),
+                         _line(go, t, -result[k], f"−{k}(t)", **_ENVELOPE)])
+        _layout(fig, f"{z} within ±{k} (eqs {eq}), {law}", f"{z} ({unit})")
+        _onsets(fig, result)
+        figs[z] = fig
+
+    fig = go.Figure([_line(go, t, result[n], label, color=c, width=1)
+                     for n, label, c in (("u1", "u1 (right)", _COLORS[0]), ("tau1", "τ1 (right)", _COLORS[1]),
+                                         ("u2", "u2 (left)", _COLORS[2]), ("tau2", "τ2 (left)", _COLORS[3]))])
+    _layout(fig, f"Designed input u and actuator output τ = P u (eq 2), {law}", "torque (N·m)")
+    _onsets(fig, result)
+    figs["torques"] = fig
+
+    fig = go.Figure([_line(go, t, result["p1"], "p1 (right)", color=_COLORS[0]),
+                     _line(go, t, result["p2"], "p2 (left)", color=_COLORS[1])])
+    _layout(fig, f"Actuator effectiveness p (eq 2), {law}", "effectiveness p (–)", height=300)
+    _onsets(fig, result)
+    figs["effectiveness"] = fig
+
+    step = max(1, -(-len(t) // MAX_POINTS))      # the path is not a function of time: every step-th sample
+    fig = go.Figure([go.Scatter(x=result["x_d"][::step], y=result["y_d"][::step], mode="lines",
+                                name="reference (x_d, y_d)", line={"color": _COLORS[1], "dash": "dash"}),
+                     go.Scatter(x=result["x"][::step], y=result["y"][::step], mode="lines",
+                                name="WMR (x, y)", line={"color": _COLORS[0]}),
+                     go.Scatter(x=result["x"][:1], y=result["y"][:1], mode="markers", name="WMR start",
+                                marker={"color": _COLORS[0], "size": 9})])
+    _layout(fig, f"Path, {law}", "y (m)", xtitle="x (m)", height=520)
+    fig.update_yaxes(scaleanchor="x", scaleratio=1)
+    fig.update_layout(hovermode="closest")
+    figs["path"] = fig
+    return figs
+
+
+def run_report_html(result: SimulationResult, *, source: str = "") -> str:
+    """One self-contained HTML page of a run (see :func:`run_figures`)."""
+    from .plotting import _law_label
+    from .scenarios import scenario_to_toml
+
+    figs = run_figures(result)
+    ok = result.status == "success"
+    n = len(result.t)
+    body = [f"<h1>wmr-ftc run: {html.escape(result.scenario.name)}, {html.escape(_law_label(result.scenario.controller.law))}</h1>",
+            f"<p>Status <b class=\"{'status-success' if ok else 'status-fail'}\">{html.escape(result.status)}</b>: "
+            f"{html.escape(result.message)}. {n} samples on [0, {float(result.t[-1]) if n else 0:g}] s"
+            + (f"; drawn with at most {MAX_POINTS} points per trace (min and max of each time bucket)"
+               if n > MAX_POINTS else "") + ". Drag to zoom, double-click to reset; fault onsets dotted."
+            + (f" Source: <code>{html.escape(source)}</code>." if source else "") + "</p>"]
+    for div_id, fig in figs.items():
+        body.append(_fig_html(fig, div_id))
+    prov = ", ".join(f"{k} = {v}" for k, v in result.provenance.items() if not isinstance(v, (dict, list)))
+    body += ["<h2>Provenance</h2>", f"<p class=\"note\">{html.escape(prov)}</p>",
+             "<details><summary>Scenario (TOML; replay with <code>wmr-ftc simulate FILE --out DIR</code>)</summary>"
+             f"<pre>{html.escape(scenario_to_toml(result.scenario))}</pre></details>"]
+    return _page(f"wmr-ftc run {result.scenario.name}", body)
+
+
+# ----------------------------------------------------------------------------- a campaign
+def _table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    head = "".join(f"<th>{html.escape(str(h))}</th>" for h in header)
+    body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in row) + "</tr>" for row in rows)
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def campaign_figures(out: str | Path) -> tuple[dict[str, Any], Any, Any]:
+    """(figures by div id, the :class:`~wmr_ftc.campaign_report.CampaignReport`, the spec)."""
+    import warnings
+
+    go, _ = _plotly()
+    from .campaign import read_store, stored_spec
+    from .campaign_report import HIST_METRICS, _analyse, _columns, grid_values, heatmap_grid
+
+    out = Path(out)
+    spec = stored_spec(out)
+    cols = _columns(read_store(out))
+    report = _analyse(out, spec, cols, 5)
+    controllers = list(spec.controller_names)
+    figs: dict[str, Any] = {}
+
+    fracs = [100 * h.fraction if h.started else math.nan for h in report.held]
+    lo = [100 * h.interval[0] if h.started else math.nan for h in report.held]
+    hi = [100 * h.interval[1] if h.started else math.nan for h in report.held]
+    fig = go.Figure([go.Scatter(
+        x=controllers, y=fracs, mode="markers", name="held (%)", marker={"size": 11, "color": _COLORS[0]},
+        error_y={"type": "data", "symmetric": False, "array": [h - f for h, f in zip(hi, fracs)],
+                 "arrayminus": [f - low for f, low in zip(fracs, lo)]},
+        text=[f"{h.held}/{h.started} held" for h in report.held], hoverinfo="text+y")])
+    _layout(fig, "Envelopes held (status success), with 95 % Wilson intervals", "runs held (%)", xtitle="controller")
+    fig.update_yaxes(range=[min([0.0] + [v for v in lo if math.isfinite(v)]) - 2, 102])
+    figs["held"] = fig
+
+    ok = cols["status"] == "success"
+    for column, label, unit in HIST_METRICS:
+        values = cols[column][ok & np.isfinite(cols[column])]
+        if not len(values):
+            continue
+        positive = bool(np.all(values > 0))
+        long_tail = positive and float(values.max()) > 10 * max(float(np.median(values)), 1e-300)
+        traces = []
+        for i, name in enumerate(controllers):
+            v = cols[column][ok & (cols["controller"] == name)]
+            v = v[np.isfinite(v)]
+            traces.append(go.Histogram(x=np.log10(v) if long_tail else v, name=name, opacity=0.6,
+                                       marker={"color": _COLORS[i % len(_COLORS)]}, nbinsx=30))
+        fig = go.Figure(traces)
+        xt = f"{label} ({unit})" if unit else label
+        _layout(fig, f"{label}: completed runs", "runs", xtitle=f"log10 of {xt}" if long_tail else xt, height=320)
+        fig.update_layout(barmode="overlay", hovermode="closest")
+        figs[f"hist-{column}"] = fig
+
+    if len(spec.grid_keys) >= 2:
+        xv, yv = grid_values(spec)[:2]
+        kx, ky = spec.grid_keys[:2]
+        for column, label, worst in (("envelope_margin", "min envelope margin 1 − max ratio", "min"),
+                                     ("tau_peak", "max peak |τ| (N·m)", "max")):
+            for name in controllers:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", RuntimeWarning)
+                    grid, violated = heatmap_grid(cols, spec, name, column, worst)
+                text = [[("violated" if violated[i, j] else "") for i in range(len(xv))] for j in range(len(yv))]
+                fig = go.Figure([go.Heatmap(z=grid.T, x=[str(v) for v in xv], y=[str(v) for v in yv],
+                                            colorscale="Viridis", text=text, colorbar={"title": {"text": label}},
+                                            hovertemplate=f"{kx} = %{{x}}<br>{ky} = %{{y}}<br>{label}: %{{z}}"
+                                                          "<br>%{text}<extra></extra>")])
+                _layout(fig, f"{label} over the grid, {name}", ky, xtitle=kx, height=360)
+                fig.update_layout(hovermode="closest")
+                figs[f"heatmap-{column}-{name}"] = fig
+    return figs, report, spec
+
+
+def campaign_report_html(out: str | Path) -> str:
+    """One self-contained HTML page of a campaign store (see :func:`campaign_figures`)."""
+    from .campaign_report import BOOTSTRAP_RESAMPLES, PAIRED_METRICS, _g, _pct
+
+    figs, report, spec = campaign_figures(out)
+    body = [f"<h1>wmr-ftc campaign: {html.escape(spec.name)}</h1>",
+            f"<p>{html.escape(report.headline)}</p>", _fig_html(figs.pop("held"), "held")]
+    body.append(_table(["controller", "held / started", "fraction", "95 % Wilson CI", "not started", "min margin"],
+                       [[html.escape(h.controller), f"{h.held} / {h.started}", _pct(h.fraction),
+                         f"{_pct(h.interval[0])} – {_pct(h.interval[1])}", h.not_started, _g(h.min_margin)]
+                        for h in report.held]))
+    labels = {c: f"{label} ({unit})" for c, label, unit in PAIRED_METRICS}
+    body += ["<h2>Paired differences</h2>",
+             f"<p class=\"note\">Median of A − B over runs both completed, {BOOTSTRAP_RESAMPLES}-resample percentile "
+             "bootstrap interval (scipy.stats.bootstrap), Wilcoxon signed-rank p.</p>",
+             _table(["A", "B", "metric", "n", "median A − B", "95 % CI", "Wilcoxon p"],
+                    [[p.a, p.b, html.escape(labels[p.metric]), p.n, _g(p.median_diff),
+                      f"[{_g(p.interval[0])}, {_g(p.interval[1])}]", _g(p.p_value, 3)] for p in report.paired])]
+    hist = [k for k in figs if k.startswith("hist-")]
+    if hist:
+        body.append("<h2>Histograms</h2><p class=\"note\">Long-tailed metrics (max > 10 × median) are binned "
+                    "in log10.</p>")
+        body += [_fig_html(figs[k], k) for k in hist]
+    heat = [k for k in figs if k.startswith("heatmap-")]
+    if heat:
+        body.append("<h2>Heat maps over the first two grid keys</h2>")
+        body += [_fig_html(figs[k], k) for k in heat]
+    body.append("<h2>Worst runs</h2><p class=\"note\">Violations first, then the smallest envelope margin.</p>")
+    for name, rows in report.worst.items():
+        body.append(f"<h3>{html.escape(name)}</h3>")
+        body.append(_table(["run", "status", "margin", "violated", "at (s)", "sampled", "replay"],
+                           [[w["run"], html.escape(str(w["status"])), _g(w["margin"]),
+                             html.escape(w["violated_constraint"] or "—"), _g(w["violation_time"]),
+                             html.escape(", ".join(f"{k} = {_g(v)}" for k, v in w["samples"].items())),
+                             f"<code>{html.escape(w['command'])}</code>"] for w in rows]))
+    return _page(f"wmr-ftc campaign {spec.name}", body)
+
+
+def write_html(source: str | Path, out: str | Path | None = None) -> Path:
+    """Write the report of ``source`` (a result ``.npz`` or a campaign directory) to ``out``
+    (default: ``RESULT.html`` beside the result, ``DIR/report.html`` for a campaign)."""
+    source = Path(source)
+    if source.is_dir():
+        text = campaign_report_html(source)
+        path = Path(out) if out else source / "report.html"
+    elif source.exists():
+        from .results import SimulationResult
+
+        text = run_report_html(SimulationResult.load(source), source=source.name)
+        path = Path(out) if out else source.with_suffix(".html")
+    else:
+        raise ConfigError(f"`{source}`: no such result file or campaign directory")
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+__all__ = ["MAX_POINTS", "campaign_figures", "campaign_report_html", "decimate", "run_figures",
+           "run_report_html", "write_html"]
