@@ -22,6 +22,8 @@ from wmr_ftc.cli import main
 pytest.importorskip("plotly")
 from wmr_ftc import html_report  # noqa: E402
 
+SHOT_DIR = os.environ.get("WMR_FTC_SCREENSHOT_DIR")
+SHOT_DIR = Path(SHOT_DIR).resolve() if SHOT_DIR else None
 CHROMIUM = next((p for p in (os.environ.get("WMR_FTC_CHROMIUM"), "/usr/bin/chromium", shutil.which("chromium"),
                              shutil.which("chromium-browser")) if p and Path(p).exists()), None)
 
@@ -97,9 +99,8 @@ def open_report(browser, path: Path, screenshot: str) -> list[dict]:
     plots = page.evaluate(_PLOTS_JS)
     shot = path.with_suffix(".png")
     page.screenshot(path=str(shot), full_page=True)
-    keep = os.environ.get("WMR_FTC_SCREENSHOT_DIR")
-    if keep:
-        shutil.copy(shot, Path(keep) / screenshot)
+    if SHOT_DIR is not None:
+        shutil.copy(shot, SHOT_DIR / screenshot)
     page.close()
     assert errors == [] and remote == []
     assert shot.stat().st_size > 10_000
