@@ -236,5 +236,80 @@ def test_paper_figures_formats_and_titles(results, tmp_path, monkeypatch):
     names = sorted(p.name for p in written)
     assert names == sorted([f"fig{n:02d}.png" for n in range(9, 14)] + [
         "control_overlay_u1.png", "control_overlay_u2.png", "controllability_margin.png"])
-    assert titles[0] == "Fig. 9. The position error by the comparative controller."
-    assert titles[3].startswith("Fig. 12. The input and output of the actuator by the comparative controller.")
+    assert titles[0] == "Fig. 9. The position error by the comparative controller.\nvariable gain, law (24)"
+    assert titles[3] == ("Fig. 12. The input and output of the actuator by the comparative controller.\n"
+                         "wheel 1 (right), variable gain, law (24)")
+
+
+# --------------------------------------------------------------------------- what a reader expects
+def test_every_paper_figure_names_its_law(results, tmp_path, monkeypatch):
+    titles: dict[str, str] = {}
+    real_save = plotting._save
+
+    def spy(fig, out_dir, stem, formats):
+        titles[stem] = fig.axes[0].get_title()
+        return real_save(fig, out_dir, stem, formats)
+
+    monkeypatch.setattr(plotting, "_save", spy)
+    plotting.paper_figures(results, tmp_path, formats=("pdf",))
+    for n in range(2, 14):
+        law = "mixed gain, law (23)" if n <= 8 else "variable gain, law (24)"
+        assert titles[f"fig{n:02d}"].startswith(f"Fig. {n}. ") and titles[f"fig{n:02d}"].endswith(law)
+    assert (tmp_path / "fig07.pdf").read_bytes()[:4] == b"%PDF"
+
+
+@pytest.fixture(scope="module")
+def past_42():
+    """The paper run to 42.5 s: the inset window [40, 42] s is covered."""
+    return wmr_ftc.simulate(wmr_ftc.paper_scenario("mixed_gain", horizon=42.5), engine="compiled")
+
+
+def test_actuator_has_a_zoomed_inset_on_40_42(past_42, result):
+    fig = plotting.plot_actuator(past_42, 1)
+    ax = fig.axes[0]
+    insets = [a for a in ax.child_axes if a.get_label() == "zoom inset"]
+    assert len(insets) == 1
+    inset = insets[0]
+    assert inset.get_xlim() == (40.0, 42.0) and "40–42 s" in inset.get_title()
+    t = past_42.t
+    sel = (t >= 40.0) & (t <= 42.0)
+    u, tau = (ln.get_ydata() for ln in inset.get_lines()[:2])
+    np.testing.assert_array_equal(u, past_42["u1"][sel])
+    np.testing.assert_array_equal(tau, past_42["tau1"][sel])
+    assert ax.get_xlim() == (0.0, 42.5)
+    # a 5-s run does not reach the window: no inset; inset=None: none either
+    assert not plotting.plot_actuator(result, 1).axes[0].child_axes
+    assert not plotting.plot_actuator(past_42, 1, inset=None).axes[0].child_axes
+
+
+@pytest.mark.parametrize("law", ["mixed_gain", "variable_gain"])
+def test_envelopes_stay_inside_the_axes(results, law):
+    r = results[law]
+    top, bottom = plotting.plot_intermediate_errors(r).axes
+    for ax, k in ((top, r["k3"]), (bottom, r["k4"])):
+        lo, hi = ax.get_ylim()
+        assert hi >= k.max() and lo <= -k.max()
+    (ax,) = plotting.plot_auxiliary(r).axes
+    lo, hi = ax.get_ylim()
+    assert hi >= r["k2"].max() and lo <= -r["k2"].max()
+    (ax,) = plotting.plot_position_error(r).axes
+    lo, hi = ax.get_ylim()
+    assert hi >= r["k"].max() and lo <= r["e"][r["e"] > 0].min()
+    # the legend sits below the axes, never over the envelopes
+    assert ax.get_legend().get_bbox_to_anchor().y0 < ax.get_window_extent().y0
+
+
+def test_violation_marker_and_label():
+    """The printed sign of (24) leaves |z3| < k3 at t = 0.347 s."""
+    r = wmr_ftc.simulate(wmr_ftc.paper_scenario("variable_gain_printed", horizon=1.0))
+    assert r.status == "envelope_violation" and r.violated_constraint == "|z3| < k3 (18)"
+    top, bottom = plotting.plot_intermediate_errors(r).axes
+    marks = [ln for ln in top.get_lines() if str(ln.get_label()).startswith("violation")]
+    assert len(marks) == 1
+    assert list(marks[0].get_xdata()) == [r.t[-1]] and list(marks[0].get_ydata()) == [r["z3"][-1]]
+    assert f"at t = {r.violation_time:.4g} s" in marks[0].get_label()
+    assert any(t.startswith("violation: |z3| < k3 (18)") for t in legend_texts(top))
+    # the other panels show the time of the violation, without a marker
+    assert not [ln for ln in bottom.get_lines() if str(ln.get_label()).startswith("violation")]
+    assert vertical_lines_at(bottom, r.violation_time) == 1
+    assert vertical_lines_at(plotting.plot_position_error(r).axes[0], r.violation_time) == 1

@@ -28,12 +28,16 @@ from typing import Any, Sequence
 import numpy as np
 
 from .campaign import STATUS_INFEASIBLE, STATUS_INVALID, read_manifest, read_store, stored_spec
+from .scenario_reference import key_label
 
 CONFIDENCE = 0.95
 BOOTSTRAP_RESAMPLES = 2000
 BOOTSTRAP_SEED = 20240611
 _BOOTSTRAP_BLOCK = 200           # resamples per block (bounds the memory of large campaigns)
 HIST_BINS = 30
+HIST_COLUMNS = 3                 # panels per row of the histogram grid
+LONG_TAIL_RATIO = 10.0           # max / median above which a positive metric is drawn on log axes
+COLORBAR_WRAP = 28               # characters per line of a colour-bar label
 FIGURE_DPI = 110
 NOT_STARTED = (STATUS_INFEASIBLE, STATUS_INVALID)
 
@@ -243,32 +247,55 @@ def _g(x: Any, digits: int = 4) -> str:
 
 # ----------------------------------------------------------------------------- figures
 def _save(fig: Any, path: Path) -> Path:
+    """``path`` (PNG, linked from report.md) and the same figure as PDF beside it (for papers)."""
     fig.savefig(path, dpi=FIGURE_DPI)
+    fig.savefig(path.with_suffix(".pdf"))
     return path
 
 
+def long_tailed(values: np.ndarray) -> bool:
+    """Positive values spanning more than a decade above their median: draw on log axes."""
+    values = np.asarray(values, dtype=float)
+    values = values[np.isfinite(values)]
+    return bool(len(values) > 1 and np.all(values > 0)
+                and float(values.max()) > LONG_TAIL_RATIO * float(np.median(values)))
+
+
 def histogram_figure(cols: dict[str, np.ndarray], controllers: Sequence[str]) -> Any:
-    """One panel per metric, one histogram per controller (completed runs)."""
+    """A grid of panels (:data:`HIST_COLUMNS` across), one per metric, one step histogram
+    per controller (completed runs), a legend in every panel; long-tailed metrics
+    (:func:`long_tailed`) on a log x axis with logarithmic bins, counts on a log y axis."""
     from matplotlib.figure import Figure
 
     metrics = [m for m in HIST_METRICS if m[0] in cols]
-    fig = Figure(figsize=(4.2 * len(metrics), 3.4), layout="constrained")
-    axes = fig.subplots(1, len(metrics), squeeze=False)[0]
+    ncols = min(HIST_COLUMNS, max(len(metrics), 1))
+    nrows = max(1, math.ceil(len(metrics) / ncols))
+    fig = Figure(figsize=(4.6 * ncols, 3.3 * nrows), layout="constrained")
+    axes = list(fig.subplots(nrows, ncols, squeeze=False).ravel())
     ok = cols["status"] == "success"
     for ax, (column, label, unit) in zip(axes, metrics):
         values = cols[column][ok & np.isfinite(cols[column])]
+        ax.set_xlabel(f"{label} ({unit})" if unit else label)
+        ax.set_ylabel("runs")
+        ax.grid(True, which="both", alpha=0.3)
         if not len(values):
+            ax.text(0.5, 0.5, "no completed run", transform=ax.transAxes, ha="center", va="center")
             continue
         lo, hi = float(values.min()), float(values.max())
-        bins = np.linspace(lo, hi if hi > lo else lo + 1.0, HIST_BINS + 1)
+        log = long_tailed(values)
+        if log:
+            bins = np.geomspace(lo, hi if hi > lo else lo * 10.0, HIST_BINS + 1)
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+        else:
+            bins = np.linspace(lo, hi if hi > lo else lo + 1.0, HIST_BINS + 1)
         for name in controllers:
             v = cols[column][ok & (cols["controller"] == name)]
             ax.hist(v[np.isfinite(v)], bins=bins, histtype="step", linewidth=1.5, label=name)
-        ax.set_xlabel(f"{label} ({unit})" if unit else label)
-        ax.set_ylabel("runs")
-    if axes[0].get_legend_handles_labels()[0]:
-        axes[0].legend(fontsize="small")
-    fig.suptitle("completed runs (status success)")
+        ax.legend(fontsize="small")
+    for ax in axes[len(metrics):]:
+        ax.set_visible(False)
+    fig.suptitle("completed runs (status success); log axes where a metric is long-tailed")
     return fig
 
 
@@ -314,7 +341,7 @@ def heatmap_figure(cols: dict[str, np.ndarray], controllers: Sequence[str], spec
 
     keys = spec.grid_keys[:2]
     xv, yv = grid_values(spec)[:2]
-    fig = Figure(figsize=(4.4 * len(controllers), 3.8), layout="constrained")
+    fig = Figure(figsize=(4.4 * len(controllers) + 1.0, 4.0), layout="constrained")
     axes = fig.subplots(1, len(controllers), squeeze=False)[0]
     grids = [heatmap_grid(cols, spec, name, column, worst) for name in controllers]
     finite = np.concatenate([g[np.isfinite(g)] for g, _ in grids]) if grids else np.empty(0)
@@ -329,10 +356,13 @@ def heatmap_figure(cols: dict[str, np.ndarray], controllers: Sequence[str], spec
         _index_ticks(ax, "y", yv)
         ax.tick_params(axis="x", labelrotation=45)
         ax.set_title(name)
-        ax.set_xlabel(keys[0])
-        ax.set_ylabel(keys[1])
+        ax.set_xlabel(key_label(keys[0]))
+        ax.set_ylabel(key_label(keys[1]))
     if image is not None:
-        fig.colorbar(image, ax=list(axes), label=label)
+        import textwrap
+
+        # wrapped so that a long label fits the height of the colour bar
+        fig.colorbar(image, ax=list(axes), label="\n".join(textwrap.wrap(label, COLORBAR_WRAP)))
     return fig
 
 
@@ -356,7 +386,7 @@ def sweep_line_figure(cols: dict[str, np.ndarray], controllers: Sequence[str], s
                 ys.append(agg(v) if np.any(np.isfinite(v)) else np.nan)
             ax.plot(range(len(values)), ys, marker="o", label=name)
         _index_ticks(ax, "x", values)
-        ax.set_xlabel(key)
+        ax.set_xlabel(key_label(key))
         ax.set_ylabel(label)
     axes[0].legend(fontsize="small")
     return fig

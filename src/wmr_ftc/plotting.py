@@ -87,6 +87,11 @@ _STYLE: dict[str, Any] = {
 _FIGSIZE = (6.0, 3.6)
 _ACTUATOR_FIGSIZE = (6.0, 3.9)
 PEAK_WINDOW_S = 0.5  # window of the running peak in plot_control_overlay
+INSET_WINDOW_S = (40.0, 42.0)  # zoomed inset of plot_actuator: where (23) oscillates at about 3 Hz
+ENVELOPE_HEADROOM = 1.08       # y-limits of the envelope plots: the largest envelope value times this
+_VIOLATION = {"color": "#b42318", "linewidth": 1.2, "linestyle": "-"}
+# the constraint (laws.CONSTRAINT_NAMES) each plotted signal belongs to
+_CONSTRAINT_OF = {"e": "0 < e < k (6)", "z2": "|z2| < k2 (11)", "z3": "|z3| < k3 (18)", "z4": "|z4| < k4 (18)"}
 _ENVELOPE = {"color": "0.35", "linestyle": "--", "linewidth": 1.0}
 _ONSET = {"color": "tab:gray", "linestyle": ":", "linewidth": 0.8}
 _COLORS = ("tab:blue", "tab:red", "tab:green", "tab:orange", "tab:purple", "tab:brown")
@@ -151,6 +156,24 @@ def _mark_onsets(ax: Axes, result: SimulationResult, label: bool = False) -> Non
         ax.axvline(b, **_ONSET, label="fault onset" if (label and i == 0) else None, zorder=0.5)
 
 
+def _mark_violation(ax: Axes, result: SimulationResult, signal: str) -> None:
+    """At an envelope violation: a vertical line at its time and, on the axes of the violated
+    signal, a marker at the last accepted sample labelled with the constraint and the time."""
+    if result.violation_time is None or not len(result.t):
+        return
+    tv = float(result.violation_time)
+    ax.axvline(tv, **_VIOLATION, zorder=0.7)
+    if result.violated_constraint == _CONSTRAINT_OF.get(signal):
+        y = float(result[signal][-1])
+        ax.plot([float(result.t[-1])], [y], marker="X", color=_VIOLATION["color"], markersize=9,
+                linestyle="none", label=f"violation: {result.violated_constraint} at t = {tv:.4g} s", zorder=5)
+
+
+def _legend_below(ax: Axes, ncols: int = 4) -> None:
+    """The legend under the axes, where it can cover neither a signal nor an envelope."""
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), ncols=ncols, fontsize=7.5, frameon=False)
+
+
 def _finish_time_axis(ax: Axes, result: SimulationResult) -> None:
     if len(result.t):
         ax.set_xlim(float(result.t[0]), float(result.t[-1]))
@@ -198,10 +221,15 @@ def plot_position_error(result: SimulationResult, ax: Axes | None = None, *,
     ax.plot(t, result["e"], color="tab:blue", label=r"$e(t)$")
     ax.plot(t, result["k"], **_ENVELOPE, label=r"$k(t)$")
     _mark_onsets(ax, result, label=True)
+    _mark_violation(ax, result, "e")
     ax.set_yscale("log")
     ax.set_ylabel("position error (m)")
     _finish_time_axis(ax, result)
-    ax.legend(loc="upper right")
+    if len(t):
+        positive = result["e"][result["e"] > 0]
+        lo = min(float(positive.min()) if positive.size else float(result["k"].min()), float(result["k"].min()))
+        ax.set_ylim(lo / 2.0, float(result["k"].max()) * ENVELOPE_HEADROOM)
+    _legend_below(ax)
     ax.set_title(title if title is not None else _default_title("Position error", result))
     return fig
 
@@ -217,9 +245,13 @@ def plot_auxiliary(result: SimulationResult, ax: Axes | None = None, *, title: s
     ax.plot(t, -k2, **_ENVELOPE)
     ax.axhline(0.0, color="black", linewidth=0.5, zorder=0.6)
     _mark_onsets(ax, result, label=True)
+    _mark_violation(ax, result, "z2")
     ax.set_ylabel(r"auxiliary variable $z_2$ (–)")
     _finish_time_axis(ax, result)
-    ax.legend(loc="upper right")
+    if len(t):
+        top = float(k2.max()) * ENVELOPE_HEADROOM
+        ax.set_ylim(-top, top)
+    _legend_below(ax)
     ax.set_title(title if title is not None else _default_title("Auxiliary variable", result))
     return fig
 
@@ -250,16 +282,22 @@ def plot_intermediate_errors(result: SimulationResult, ax: Axes | Sequence[Axes]
         a.plot(t, result[z], color=color, label=rf"$z_{n}(t)$")
         a.plot(t, result[k], **env, label=rf"$\pm k_{n}(t)$")
         a.plot(t, -result[k], **env)
+        _mark_violation(a, result, z)
         if i == 0 or not shared:
             a.axhline(0.0, color="black", linewidth=0.5, zorder=0.6)
             _mark_onsets(a, result, label=(i == 0))
             a.set_ylabel(r"$z_3, z_4$ (rad/s)" if shared else rf"$z_{n}$ (rad/s)")
     for a in ([axes[0]] if shared else axes):
-        # k3(0) = k4(0) = 10 while the errors stay within a few rad/s and settle to ~0.1:
-        # frame the errors and let the envelopes leave the frame during the first seconds.
-        _frame_data(a, [result["z3"], result["z4"]] if shared else [result["z3" if a is axes[0] else "z4"]])
+        # the envelopes stay inside the frame (k3(0) = k4(0) = 10 while the errors stay within
+        # a few rad/s): the frame holds the largest envelope value and every error
+        names = ["z3", "z4"] if shared else (["z3"] if a is axes[0] else ["z4"])
+        envs = [result["k" + z[1]] for z in names]
+        top = max([float(k.max()) for k in envs if k.size] + [0.0]) * ENVELOPE_HEADROOM
+        _frame_data(a, [result[z] for z in names] + envs + [-k for k in envs], margin=0.0)
+        lo, hi = a.get_ylim()
+        a.set_ylim(min(lo, -top), max(hi, top))
         _finish_time_axis(a, result)
-        a.legend(loc="upper right", ncols=2 if shared else 1)
+        _legend_below(a, ncols=4 if shared else 3)
     if not shared:
         axes[0].set_xlabel("")
     axes[0].set_title(title if title is not None else _default_title("Intermediate errors", result))
@@ -313,10 +351,15 @@ def plot_heading_and_speeds(result: SimulationResult, axes: Sequence[Axes] | Non
 # ----------------------------------------------------------------------------- Figs. 7, 8, 12, 13
 @_styled
 def plot_actuator(result: SimulationResult, wheel: int, ax: Axes | None = None, *,
-                  title: str | None = None) -> Figure:
+                  title: str | None = None, inset: tuple[float, float] | None = INSET_WINDOW_S) -> Figure:
     """Designed input u_i and actuator output tau_i = p_i u_i (eq 2) of wheel ``wheel``
     (1 right, 2 left), with the effectiveness p_i on a secondary axis (Figs. 7, 8, 12, 13).
-    Fault onsets are marked with thin vertical lines."""
+    Fault onsets are marked with thin vertical lines.
+
+    ``inset`` (s, s): a zoomed inset of u_i and tau_i on that window (default [40, 42] s,
+    where law (23) oscillates at about 3 Hz after the second fault), drawn when the run
+    covers it; None for none.
+    """
     if wheel not in (1, 2):
         raise ValueError(f"wheel must be 1 (right) or 2 (left), got {wheel!r}")
     fig, ax = _fig_ax(ax, _ACTUATOR_FIGSIZE)
@@ -336,12 +379,30 @@ def plot_actuator(result: SimulationResult, wheel: int, ax: Axes | None = None, 
     ax2.set_ylim(0.0, 1.1)
     ax2.set_ylabel(rf"effectiveness $p_{wheel}$ (–)", color="tab:green")
     ax2.tick_params(axis="y", colors="tab:green")
+    if inset is not None and len(t) and float(t[-1]) >= inset[1] and inset[0] < inset[1]:
+        _zoom_inset(ax, result, wheel, inset)
     # Below the axes: inside, any corner hides the oscillation of the faulty phases.
     ax.legend(lines, [str(ln.get_label()) for ln in lines], loc="upper center",
               bbox_to_anchor=(0.5, -0.17), ncols=3, fontsize=7.5, frameon=False)
     what = f"Actuator of wheel {wheel} ({_WHEEL_NAMES[wheel]})"
     ax.set_title(title if title is not None else _default_title(what, result))
     return fig
+
+
+def _zoom_inset(ax: Axes, result: SimulationResult, wheel: int, window: tuple[float, float]) -> Axes:
+    """An inset of u_i, tau_i on ``window`` in the upper middle of ``ax``, its frame marked."""
+    t = result.t
+    sel = (t >= window[0]) & (t <= window[1])
+    inset = ax.inset_axes((0.36, 0.60, 0.30, 0.36), zorder=6)
+    inset.set_label("zoom inset")
+    inset.plot(t[sel], result[f"u{wheel}"][sel], color="tab:blue", linewidth=0.9)
+    inset.plot(t[sel], result[f"tau{wheel}"][sel], color="tab:red", linewidth=0.9)
+    inset.set_xlim(*window)
+    inset.set_title(f"zoom {window[0]:g}–{window[1]:g} s", fontsize=7, pad=2)
+    inset.tick_params(labelsize=6.5)
+    inset.grid(True, alpha=0.3)
+    ax.indicate_inset_zoom(inset, edgecolor="0.3", alpha=0.8)
+    return inset
 
 
 # ----------------------------------------------------------------------------- extras
@@ -458,8 +519,9 @@ def _save(fig: Figure, out_dir: Path, stem: str, formats: Sequence[str]) -> list
     return paths
 
 
-def _paper_title(number: int) -> str:
-    return f"Fig. {number}. {PAPER_CAPTIONS[number]}"
+def _paper_title(number: int, law: str | None = None) -> str:
+    """``Fig. N. caption``, and the law on a second line (every figure names its law)."""
+    return f"Fig. {number}. {PAPER_CAPTIONS[number]}" + (f"\n{_law_label(law)}" if law else "")
 
 
 def paper_figures(results: Mapping[str, SimulationResult], out_dir: str | Path,
@@ -491,11 +553,12 @@ def paper_figures(results: Mapping[str, SimulationResult], out_dir: str | Path,
         (12, "variable_gain", lambda r, title: plot_actuator(r, 1, title=title)),
         (13, "variable_gain", lambda r, title: plot_actuator(r, 2, title=title)),
     ]
-    wheel_note = {7: "\nWheel 1 (right)", 8: "\nWheel 2 (left)", 12: "\nWheel 1 (right)", 13: "\nWheel 2 (left)"}
+    wheel_note = {7: "wheel 1 (right), ", 8: "wheel 2 (left), ", 12: "wheel 1 (right), ", 13: "wheel 2 (left), "}
     for number, law, plot in plans:
         if law not in results:
             continue
-        fig = plot(results[law], title=_paper_title(number) + wheel_note.get(number, ""))
+        title = _paper_title(number) + "\n" + wheel_note.get(number, "") + _law_label(_law(results[law]))
+        fig = plot(results[law], title=title)
         written += _save(fig, out, f"fig{number:02d}", formats)
     if results:
         for wheel in (1, 2):

@@ -30,7 +30,8 @@ from .sampled import SampledData, min_envelope_margin, simulate_sampled
 NOISE = {"noise_x": 1e-5, "noise_y": 1e-5, "noise_theta": 1e-4, "noise_wheel": 0.01}
 RATE_LOW, RATE_HIGH = 5.0, 5000.0          # Hz, the bisection bracket
 REL_TOL = 0.02                             # bisection stops when hi / lo < 1 + REL_TOL
-SWEEP_RATES = tuple(float(r) for r in np.round(np.geomspace(20.0, 3000.0, 13), 1))
+# from 5 Hz: below the 13-17 Hz where the laws start to fail, so the plot shows the failures
+SWEEP_RATES = tuple(float(r) for r in np.round(np.geomspace(5.0, 3000.0, 16), 1))
 NOISE_LEVELS = (0.0, 0.3, 1.0, 3.0, 10.0)  # multiples of NOISE
 NOISE_STUDY_RATE = 1000.0                  # Hz
 
@@ -173,8 +174,17 @@ def figures(study: dict[str, Any]) -> dict[str, Any]:
             if lab not in entry:
                 continue
             rates = [s["rate_hz"] for s in entry[lab]["sweep"]]
-            margins = [s["margin"] for s in entry[lab]["sweep"]]
-            ax.semilogx(rates, margins, style, label=f"{law} ({lab})", markersize=4)
+            margins = [s["margin"] if s["status"] == "success" else 0.0 for s in entry[lab]["sweep"]]
+            (line,) = ax.semilogx(rates, margins, style, label=f"{law} ({lab})", markersize=4)
+            failed = [r for r, s in zip(rates, entry[lab]["sweep"]) if s["status"] != "success"]
+            if failed:
+                ax.plot(failed, [0.0] * len(failed), "x", color=line.get_color(), markersize=8,
+                        label=f"{law} ({lab}): violated")
+    every = [s["rate_hz"] for e in study["controllers"].values() for lab in ("noise-free", "noisy")
+             if lab in e for s in e[lab]["sweep"]]
+    if every:
+        ax.set_xlim(min(every) / 1.25, max(every) * 1.25)
+    ax.axhline(0.0, color="black", linewidth=0.8)
     ax.set_xlabel("control rate (Hz)")
     ax.set_ylabel("min envelope margin  1 - |z|/k  (0 = violated)")
     ax.set_title("Envelope margin against control rate (paper scenario)")
@@ -212,6 +222,7 @@ def _cmd_rate(args: argparse.Namespace) -> int:
     (out / "rate.md").write_text(text, encoding="utf-8")
     for name, fig in figures(study).items():
         fig.savefig(out / f"{name}.png", dpi=120)
+        fig.savefig(out / f"{name}.pdf")
     print(text)
     print(f"wrote {out}/rate.md, rate.json, rate_margin.png" + (", rate_noise.png" if args.noise else ""))
     return 0
