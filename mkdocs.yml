@@ -1,0 +1,43 @@
+site_name: wmr-ftc
+site_description: Fault-tolerant prescribed-performance trajectory tracking of wheeled mobile robots
+docs_dir: docs
+strict: true
+theme:
+  name: material
+  features: [navigation.sections, content.code.copy]
+hooks:
+  - docs_hooks.py
+nav:
+  - Home: index.md
+  - Getting started: getting-started.md
+  - The model and the laws: model.md
+  - Scenario format: scenario-format.md
+  - Engines and accuracy: engines.md
+  - Campaigns: campaigns.md
+  - Stress studies: stress.md
+  - Sampled-data and real-time use: sampled-realtime.md
+  - Reports, figures and exports: reports-exports.md
+  - The claims, as measured: claims.md
+  - Bad input: bad-input.md
+  - API reference: api.md
+markdown_extensions:
+  - admonition
+  - tables
+  - toc: {permalink: true}
+  - pymdownx.superfences
+  - pymdownx.arithmatex: {generic: true}
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          paths: [src]
+          options:
+            docstring_style: numpy
+            show_source: false
+            show_root_heading: true
+            members_order: source
+            show_signature_annotations: true
+extra_javascript:
+  - js/mathjax-config.js
+  - https://unpkg.com/mathjax@3/es5/tex-mml-chtml.js
