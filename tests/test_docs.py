@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 import wmr_ftc
-from wmr_ftc.scenario_reference import key_unit, scenario_keys
+from wmr_ftc.scenario_reference import key_label, key_unit, scenario_keys_markdown
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
@@ -59,47 +59,24 @@ def test_every_page_is_in_the_nav():
     assert {p.name for p in PAGES} == set(re.findall(r":\s*([\w-]+\.md)\s*$", nav, re.M))
 
 
-def _flatten(data: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in data.items():
-        if isinstance(v, dict):
-            out |= _flatten(v, f"{prefix}{k}.")
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
+def test_scenario_format_page_is_the_scenario_keys_catalogue():
+    """Every section, kind and key of ``wmr-ftc scenario keys`` is on the generated page,
+    with its unit and default."""
+    from wmr_ftc.scenario_keys import SECTIONS, _format_value, keys
 
-
-def test_scenario_key_table_is_what_the_loader_accepts():
-    from dataclasses import replace
-
-    from wmr_ftc.scenarios import PRESETS, get_preset, scenario_from_dict, scenario_to_dict
-
-    table = {(k.key, k.kind) for k in scenario_keys()}
-    keys = {k.key for k in scenario_keys()}
-    for name in PRESETS:
-        scn = get_preset(name)
-        scn = replace(scn, sampled=wmr_ftc.SampledData())
-        data = scenario_to_dict(scn)
-        for key in _flatten(data):
-            assert key in keys, key
-    # every kind of every section, with every key of that kind at its listed default, loads
-    by_kind: dict[tuple[str, str], dict] = {}
-    for k in scenario_keys():
-        if k.kind and not k.key.endswith(".kind"):
-            by_kind.setdefault((k.section, k.kind), {})[k.key.rsplit(".", 1)[1]] = k.default
-    assert {kind for section, kind in by_kind if section == "faults.right"} >= {"step", "ramp", "sinusoid", "stuck"}
-    for (section, kind), fields in by_kind.items():
-        data = scenario_to_dict(wmr_ftc.paper_scenario(horizon=1.0))
-        data["faults"]["allow_beyond_assumptions"] = True
-        node = data
-        for part in section.split(".")[:-1]:
-            node = node[part]
-        node[section.split(".")[-1]] = {"kind": kind, **fields}
-        try:
-            scenario_from_dict(data)
-        except wmr_ftc.InfeasibleInitialState:
-            pass                                   # valid data; this kind's defaults start outside an envelope
-    assert ("faults.right.onset", "step") in table and key_unit("faults.left.onset") == "s"
-    assert key_unit("envelopes.k3.k0") == "rad/s" and key_unit("solver.method") == ""
-    assert all(k.unit or k.type in ("string", "bool") or k.key.endswith(("seed", ".kind")) or "one of" in k.type
-               for k in scenario_keys()), [k.key for k in scenario_keys() if not k.unit]
+    page = scenario_keys_markdown()
+    for section, target in SECTIONS.items():
+        for name in ([f"{section}.{k}" for k in target] if isinstance(target, dict) else [section]):
+            for k in keys(name):
+                if k.name == "kind" or k.type == "table":
+                    continue
+                path = f"{section}.{k.name}" if section else k.name
+                row = next((line for line in page.splitlines() if line.startswith(f"| `{path}` |")
+                            and (k.default is None or f"`{_format_value(k.default)}`" in line)), None)
+                assert row is not None, (name, k)
+                assert f"| {k.unit} |" in row if k.unit else True
+        if isinstance(target, dict):
+            for kind in target:
+                assert f'`kind = "{kind}"`' in page
+    assert key_unit("faults.left.onset") == "s" and key_label("initial.theta") == "initial.theta (rad)"
+    assert key_unit("solver.method") == "" and key_unit("no.such.key") == ""

@@ -76,7 +76,7 @@ values = [0.7, 0.8]
     canvas.draw()
     heat_axes = [ax for ax in fig.axes if ax.images]
     for ax in heat_axes:
-        assert ax.get_xlabel() == "faults.right.level (–)" and ax.get_ylabel() == "initial.theta (rad)"
+        assert ax.get_xlabel() == "faults.right.level" and ax.get_ylabel() == "initial.theta (rad)"
     colorbar = [ax for ax in fig.axes if not ax.images][0]
     text = colorbar.get_ylabel()
     assert text.replace("\n", " ") == label                         # the whole label, wrapped
@@ -93,7 +93,7 @@ def test_rate_plot_covers_the_failures():
     sweep = [{"rate_hz": r, "status": "success" if r >= 15 else "envelope_violation",
               "margin": 0.5 if r >= 15 else -0.1, "violation_time": None if r >= 15 else 3.0, "violated": None}
              for r in SWEEP_RATES]
-    study = {"controllers": {"mixed_gain": {"noise-free": {"sweep": sweep}}}}
+    study = {"scenario": "paper", "controllers": {"mixed_gain": {"noise-free": {"sweep": sweep}}}}
     ax = figures(study)["rate_margin"].axes[0]
     lo, hi = ax.get_xlim()
     assert lo < min(SWEEP_RATES) and hi > max(SWEEP_RATES)
