@@ -244,18 +244,16 @@ def test_paper_figures_formats_and_titles(results, tmp_path, monkeypatch):
 # --------------------------------------------------------------------------- what a reader expects
 def test_every_paper_figure_names_its_law(results, tmp_path, monkeypatch):
     titles: dict[str, str] = {}
-    real_save = plotting._save
 
-    def spy(fig, out_dir, stem, formats):
+    def spy(fig, out_dir, stem, formats):       # titles only: the files are tested above
         titles[stem] = fig.axes[0].get_title()
-        return real_save(fig, out_dir, stem, formats)
+        return []
 
     monkeypatch.setattr(plotting, "_save", spy)
     plotting.paper_figures(results, tmp_path, formats=("pdf",))
     for n in range(2, 14):
         law = "mixed gain, law (23)" if n <= 8 else "variable gain, law (24)"
         assert titles[f"fig{n:02d}"].startswith(f"Fig. {n}. ") and titles[f"fig{n:02d}"].endswith(law)
-    assert (tmp_path / "fig07.pdf").read_bytes()[:4] == b"%PDF"
 
 
 @pytest.fixture(scope="module")
