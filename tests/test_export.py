@@ -149,3 +149,18 @@ def test_campaign_store_as_dataset_and_pandas(tmp_path):
     assert dataset.to_table(filter=ds.field("u_peak") > 2.5).num_rows == 2
     with pytest.raises(ConfigError, match=r"no trajectories stored"):
         export.campaign_dataset(tmp_path / "store", what="trajectories")
+
+
+@pytest.mark.parametrize("argv, modules, extra", [
+    (["export", "{npz}", "--format", "netcdf"], ("xarray",), "export"),
+    (["report", "{npz}", "--html"], ("plotly", "plotly.graph_objects", "plotly.io"), "html"),
+])
+def test_missing_extra_is_one_message_naming_it(result, tmp_path, capsys, monkeypatch, argv, modules, extra):
+    import sys
+
+    npz = result.save(tmp_path / "r.npz")
+    for name in modules:
+        monkeypatch.setitem(sys.modules, name, None)     # import raises ImportError
+    assert main([a.format(npz=npz) for a in argv]) == 2
+    err = capsys.readouterr().err
+    assert f"pip install 'wmr-ftc[{extra}]'" in err and "Traceback" not in err and len(err.splitlines()) == 1

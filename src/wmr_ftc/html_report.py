@@ -302,6 +302,9 @@ def write_html(source: str | Path, out: str | Path | None = None) -> Path:
     (default: ``RESULT.html`` beside the result, ``DIR/report.html`` for a campaign)."""
     source = Path(source)
     if source.is_dir():
+        from .campaign_cli import _require_extra
+
+        _require_extra()                       # pyarrow and dask: one message naming the extra
         text = campaign_report_html(source)
         path = Path(out) if out else source / "report.html"
     elif source.exists():
