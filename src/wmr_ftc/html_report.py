@@ -200,6 +200,7 @@ def campaign_figures(out: str | Path) -> tuple[dict[str, Any], Any, Any]:
     go, _ = _plotly()
     from .campaign import read_store, stored_spec
     from .campaign_report import HIST_METRICS, _analyse, _columns, grid_values, heatmap_grid
+    from .scenario_reference import key_label
 
     out = Path(out)
     spec = stored_spec(out)
@@ -253,7 +254,7 @@ def campaign_figures(out: str | Path) -> tuple[dict[str, Any], Any, Any]:
                                             colorscale="Viridis", text=text, colorbar={"title": {"text": label}},
                                             hovertemplate=f"{kx} = %{{x}}<br>{ky} = %{{y}}<br>{label}: %{{z}}"
                                                           "<br>%{text}<extra></extra>")])
-                _layout(fig, f"{label} over the grid, {name}", ky, xtitle=kx, height=360)
+                _layout(fig, f"{label} over the grid, {name}", key_label(ky), xtitle=key_label(kx), height=360)
                 fig.update_layout(hovermode="closest")
                 figs[f"heatmap-{column}-{name}"] = fig
     return figs, report, spec
