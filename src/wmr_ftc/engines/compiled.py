@@ -108,6 +108,7 @@ class _Tableau:
             self.error_order = _RK45.error_estimator_order  # 4
             a = np.zeros((ns + 1, ns + 1))
             a[:ns, :ns - 1] = _RK45.A
+            a[ns, :ns] = _RK45.B  # the FSAL stage: y_new (as DOP853's row 12 of A)
             c = np.zeros(ns + 1)
             c[:ns] = _RK45.C
             c[ns] = 1.0
@@ -131,6 +132,7 @@ class _Tableau:
             self.P = np.zeros((ns + 1, 4))
         else:  # pragma: no cover - guarded by _resolve_method
             raise ValueError(name)
+        assert np.array_equal(self.A[ns, :ns], self.B), "row n_stages of A must be B (first same as last)"
         for arr in (self.A, self.C, self.B, self.E, self.E3, self.E5, self.D, self.P):
             arr.flags.writeable = False
 
@@ -149,8 +151,8 @@ def _kernel(m, terms, y0, edges, grid, rtol, atol, fixed_h, max_steps,
 
     Parameters
     ----------
-    m, terms : the model tuple and disturbance terms of :func:`wmr_ftc.laws.model` (values,
-        not arrays: the RHS calls in the loop cost no reference counting).
+    m, terms : the model tuple and the disturbance terms of :func:`wmr_ftc.laws.model` (the
+        closed loop is inlined into the step loop, which therefore does no reference counting).
     y0 : ndarray, shape (5,) — the initial state.
     edges : ndarray — 0, the breakpoints, the horizon (s).
     grid : ndarray — output times (s), sorted, in [edges[0], edges[-1]], including the end;
@@ -225,7 +227,7 @@ def _kernel(m, terms, y0, edges, grid, rtol, atol, fixed_h, max_steps,
             for i in range(n):
                 y_out[n_out, i] = y[i]
             n_out += 1
-        d = laws.closed_loop_derivative(m, terms, t, y[0], y[1], y[2], y[3], y[4])
+        d = _cold_derivative(m, terms, t, y[0], y[1], y[2], y[3], y[4])
         for i in range(n):
             f[i] = d[i]
         nfev += 1
@@ -238,7 +240,7 @@ def _kernel(m, terms, y0, edges, grid, rtol, atol, fixed_h, max_steps,
             break
         if summary:  # after the start is known to be valid (the full path drops it otherwise)
             for _ in range(starts):
-                if not _accumulate(m, terms, a, y, wedges, acc, wacc, prev):
+                if not _cold_accumulate(m, terms, a, y, wedges, acc, wacc, prev):
                     status = _SAMPLE_NONFINITE
                     t_bad = a
                     for i in range(n):
@@ -266,7 +268,7 @@ def _kernel(m, terms, y0, edges, grid, rtol, atol, fixed_h, max_steps,
             h0 = min(h0, b - a)
             for i in range(n):
                 ytmp[i] = y[i] + h0 * f[i]
-            d = laws.closed_loop_derivative(m, terms, t + h0, ytmp[0], ytmp[1], ytmp[2], ytmp[3], ytmp[4])
+            d = _cold_derivative(m, terms, t + h0, ytmp[0], ytmp[1], ytmp[2], ytmp[3], ytmp[4])
             nfev += 1
             d2 = 0.0
             for i in range(n):
@@ -304,24 +306,21 @@ def _kernel(m, terms, y0, edges, grid, rtol, atol, fixed_h, max_steps,
                 h_abs = h
                 for i in range(n):
                     K[0, i] = f[i]
-                for s in range(1, n_stages):
+                # the stages, the last one (row n_stages of A is B) at the new state: FSAL
+                for s in range(1, n_stages + 1):
                     for i in range(n):
                         sa = 0.0
                         for j in range(s):
                             sa += A[s, j] * K[j, i]
                         ytmp[i] = y[i] + h * sa
-                    d = laws.closed_loop_derivative(m, terms, t + C[s] * h, ytmp[0], ytmp[1], ytmp[2], ytmp[3],
-                                                    ytmp[4])
+                    ts = t + C[s] * h
+                    if s == n_stages:
+                        ts = t_new
+                        for i in range(n):
+                            y_new[i] = ytmp[i]
+                    d = laws.closed_loop_derivative(m, terms, ts, ytmp[0], ytmp[1], ytmp[2], ytmp[3], ytmp[4])
                     for i in range(n):
                         K[s, i] = d[i]
-                for i in range(n):
-                    sa = 0.0
-                    for j in range(n_stages):
-                        sa += B[j] * K[j, i]
-                    y_new[i] = y[i] + h * sa
-                d = laws.closed_loop_derivative(m, terms, t_new, y_new[0], y_new[1], y_new[2], y_new[3], y_new[4])
-                for i in range(n):
-                    K[n_stages, i] = d[i]
                 nfev += n_stages
                 ok = True
                 for s in range(1, n_stages + 1):
@@ -551,6 +550,19 @@ def _accumulate(m, terms, ts, yv, wedges, acc, wacc, prev):  # pragma: no cover 
     return True
 
 
+@jit
+def _cold_derivative(m, terms, t, x0, x1, x2, x3, x4):  # pragma: no cover - compiled
+    """laws.closed_loop_derivative, not inlined: for the kernel's calls outside the step loop
+    (one compiled copy instead of one per call site; compile time)."""
+    return laws.closed_loop_derivative(m, terms, t, x0, x1, x2, x3, x4)
+
+
+@jit
+def _cold_accumulate(m, terms, ts, yv, wedges, acc, wacc, prev):  # pragma: no cover - compiled
+    """_accumulate, not inlined: for the samples at segment starts (outside the step loop)."""
+    return _accumulate(m, terms, ts, yv, wedges, acc, wacc, prev)
+
+
 @functools.partial(jit, inline=True)
 def _dense_into(dop, x, h, y, F, Q, out):  # pragma: no cover - compiled (inlined into the kernel)
     """The dense output at the fraction ``x`` of the last step (DOP853: 7th order from F;
@@ -701,9 +713,11 @@ def integrator_for(rhs: Callable) -> Callable:
     py = _kernel.py_func
     scope = dict(py.__globals__)
     scope["laws"] = fake
-    acc = _accumulate.py_func
-    scope["_accumulate"] = numba.njit(inline="always", error_model="numpy")(
-        types.FunctionType(acc.__code__, scope, "_accumulate_for_rhs", acc.__defaults__, acc.__closure__))
+    for name, inline in (("_accumulate", "always"), ("_cold_derivative", "never"), ("_cold_accumulate", "never")):
+        py_helper = globals()[name].py_func
+        scope[name] = numba.njit(inline=inline, error_model="numpy")(
+            types.FunctionType(py_helper.__code__, scope, name + "_for_rhs", py_helper.__defaults__,
+                               py_helper.__closure__))
     fn = types.FunctionType(py.__code__, scope, "_kernel_for_" + getattr(rhs, "__name__", "rhs"),
                             py.__defaults__, py.__closure__)
     kernel = numba.njit(error_model="numpy", nogil=True)(fn)
