@@ -13,9 +13,11 @@ and the table gives the median over the rounds (>= 5):
 * ``summary, 10 ms samples``: the same with the metrics sampled every 10 ms;
 * ``simulate``: ``simulate(engine="compiled")``, all 28 signals on the 1 ms grid;
 * ``simulate + summarize``: the former path of a campaign row;
-* ``before``: this package's path before issue 10, rebuilt in this process: the same kernel
-  over the array RHS (``laws.closed_loop_rhs_into``, reference counted) with the signals
-  rebuilt and checked by numpy in ``build_result``, then ``summarize()``;
+* ``array-RHS kernel``: the structure of the path before issue 10, rebuilt in this process:
+  the same kernel over the array RHS (``laws.closed_loop_rhs_into``, which now also inlines
+  the closed loop, so this is faster than the code before issue 10 was; compare that in
+  separate processes) with the signals rebuilt and checked by numpy in ``build_result``,
+  then ``summarize()``;
 * ``numbalsoda dop853`` / ``lsoda`` (if installed: ``pip install ".[bench]"``): a numba
   cfunc of the same loop written by hand, states on the 1 ms grid;
 * ``hand-written DP5 floor``: a specialised numba Dormand–Prince 5(4) kernel of the same
@@ -276,7 +278,7 @@ def main(argv=None):
             lambda: (r := wmr_ftc.simulate(scn, engine="compiled"), r.provenance["nfev"]),
         "simulate + summarize (former campaign row)":
             lambda: (summarize(r := wmr_ftc.simulate(scn, engine="compiled")), r.provenance["nfev"]),
-        "before issue 10: array RHS kernel + numpy signals + summarize": before,
+        "array-RHS kernel + numpy signals + summarize": before,
         "compiled kernel, states on 1 ms grid only":
             lambda: (o := compiled.integrate(params, scn.initial.as_array(), edges, grid, rtol=RTOL, atol=ATOL),
                      int(o[2][compiled.I_NFEV])),
@@ -338,10 +340,10 @@ def main(argv=None):
         "batch_summary_runs_per_s": {"workers=1": batch[1], "workers=2": batch[2], "scaling": batch[2] / batch[1]},
         "ratios": {
             "summary_vs_numbalsoda_dop853": (dop["ms"] / ref["summary (run_summary, 1 ms samples)"]["ms"]) if dop else None,
-            "simulate_vs_before": ref["simulate(engine='compiled'), 28 signals on 1 ms grid"]["ms"]
-            / ref["before issue 10: array RHS kernel + numpy signals + summarize"]["ms"],
-            "summary_vs_before": ref["summary (run_summary, 1 ms samples)"]["ms"]
-            / ref["before issue 10: array RHS kernel + numpy signals + summarize"]["ms"],
+            "simulate_vs_array_path": ref["simulate(engine='compiled'), 28 signals on 1 ms grid"]["ms"]
+            / ref["array-RHS kernel + numpy signals + summarize"]["ms"],
+            "summary_vs_array_path": ref["summary (run_summary, 1 ms samples)"]["ms"]
+            / ref["array-RHS kernel + numpy signals + summarize"]["ms"],
         },
     }
     (HERE / ("speed-quick.json" if args.quick else "speed.json")).write_text(json.dumps(results, indent=2))
