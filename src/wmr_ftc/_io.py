@@ -1,9 +1,11 @@
-"""Writing the JSON files other tools read (metrics.json, manifests, tables)."""
+"""Writing the JSON files other tools read (metrics.json, manifests, tables), and reading
+the user's input files within the input limits (regular files, size, nesting, value length)."""
 
 from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 from typing import Any
 
@@ -23,3 +25,133 @@ def write_json(path: str | Path, data: Any) -> Path:
     path = Path(path)
     path.write_text(json.dumps(_finite(data), indent=2, allow_nan=False) + "\n", encoding="utf-8")
     return path
+
+
+# ----------------------------------------------------------------------------- reading input files
+# input limits, checked before anything is parsed (docs/bad-input.md)
+MAX_INPUT_BYTES = 4 * 1024 * 1024       # a scenario or spec file (the largest example is ~4 kB)
+MAX_NESTING = 32                        # tables and arrays inside one another
+MAX_STRING_CHARS = 4096                 # one string value
+ELIDE_CHARS = 120                       # a value echoed in a message is cut to about this
+_BOM = "\ufeff"
+
+
+def elide(text: str, limit: int = ELIDE_CHARS) -> str:
+    """``text`` cut in the middle to about ``limit`` characters, saying how long it was."""
+    text = str(text)
+    if len(text) <= limit:
+        return text
+    half = max(limit // 2 - 10, 8)
+    return f"{text[:half]}…{text[-half:]} ({len(text)} characters)"
+
+
+def read_input_text(path: str | Path, what: str) -> str:
+    """The text of a user's input file (``what``: "scenario file", "campaign spec").
+
+    Regular files only (not a FIFO, a device such as /dev/zero or a directory), at most
+    MAX_INPUT_BYTES, UTF-8 with an optional byte-order mark (dropped). Every failure is a
+    ConfigError naming the path."""
+    import stat
+
+    from .errors import ConfigError
+
+    shown = elide(str(path))
+    try:
+        info = os.stat(path)
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"`{shown}`: cannot read the {what} ({_os_reason(exc)})") from None
+    if not stat.S_ISREG(info.st_mode):
+        kind = ("a directory" if stat.S_ISDIR(info.st_mode) else "a FIFO" if stat.S_ISFIFO(info.st_mode)
+                else "a device" if stat.S_ISCHR(info.st_mode) or stat.S_ISBLK(info.st_mode)
+                else "a socket" if stat.S_ISSOCK(info.st_mode) else "not a regular file")
+        raise ConfigError(f"`{shown}`: cannot read the {what}: expected a regular file, got {kind}")
+    if info.st_size > MAX_INPUT_BYTES:
+        raise ConfigError(f"`{shown}`: the {what} has {info.st_size} bytes, expected at most {MAX_INPUT_BYTES}")
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read(MAX_INPUT_BYTES + 1)
+    except OSError as exc:
+        raise ConfigError(f"`{shown}`: cannot read the {what} ({_os_reason(exc)})") from None
+    if len(data) > MAX_INPUT_BYTES:
+        raise ConfigError(f"`{shown}`: the {what} has more than {MAX_INPUT_BYTES} bytes")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"`{shown}`: cannot read the {what} (UnicodeDecodeError: not UTF-8 at byte "
+                          f"{exc.start})") from None
+    return text[1:] if text.startswith(_BOM) else text
+
+
+def _os_reason(exc: BaseException) -> str:
+    return f"{exc.__class__.__name__}: {getattr(exc, 'strerror', None) or elide(str(exc))}"
+
+
+def parse_toml(text: str, source: str) -> dict[str, Any]:
+    """``tomllib.loads`` with the input limits: nesting depth, string length; a leading
+    byte-order mark is dropped. Errors are ConfigError naming ``source`` (or the key)."""
+    import tomllib
+
+    from .errors import ConfigError
+
+    if text.startswith(_BOM):
+        text = text[1:]
+    shown = elide(source)
+    depth = _bracket_depth(text)
+    if depth > MAX_NESTING:
+        raise ConfigError(f"`{shown}`: nested {depth} levels deep, expected at most {MAX_NESTING}")
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"`{shown}`: not valid TOML ({elide(str(exc), 300)})") from None
+    except RecursionError:
+        raise ConfigError(f"`{shown}`: nested too deeply, expected at most {MAX_NESTING} levels") from None
+    _check_limits(data, "", shown)
+    return data
+
+
+def _bracket_depth(text: str) -> int:
+    """The deepest nesting of [ and { outside strings and comments (an upper bound of the
+    TOML nesting; cheap, and done before the recursive parser sees the text)."""
+    depth = best = 0
+    quote = ""
+    i, n = 0, len(text)
+    while i < n:
+        c = text[i]
+        if quote:
+            if c == "\\" and quote == '"':
+                i += 2
+                continue
+            if c == quote:
+                quote = ""
+        elif c in "\"'":
+            quote = c
+        elif c == "#":
+            j = text.find("\n", i)
+            i = n if j < 0 else j
+            continue
+        elif c in "[{":
+            depth += 1
+            best = max(best, depth)
+        elif c in "]}":
+            depth = max(depth - 1, 0)
+        i += 1
+    return best
+
+
+def _check_limits(value: Any, where: str, source: str, depth: int = 0) -> None:
+    from .errors import ConfigError
+
+    if depth > MAX_NESTING:
+        raise ConfigError(f"`{where or source}`: nested more than {MAX_NESTING} levels deep")
+    if isinstance(value, str) and len(value) > MAX_STRING_CHARS:
+        raise ConfigError(f"`{where or source}`: expected a string of at most {MAX_STRING_CHARS} characters, "
+                          f"got {len(value)} characters ({elide(repr(value), 60)})")
+    if isinstance(value, dict):
+        for key, item in value.items():
+            if len(key) > MAX_STRING_CHARS:
+                raise ConfigError(f"`{elide(key, 60)}`: a key of {len(key)} characters, expected at most "
+                                  f"{MAX_STRING_CHARS}")
+            _check_limits(item, f"{where}.{key}" if where else key, source, depth + 1)
+    elif isinstance(value, list):
+        for item in value:
+            _check_limits(item, where, source, depth + 1)

@@ -57,7 +57,6 @@ import os
 import re
 import signal
 import time
-import tomllib
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -65,10 +64,10 @@ from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 
-from ._io import write_json
+from ._io import elide, parse_toml, read_input_text, write_json
 from ._validate import finite, integer
 from .controllers import LAWS
-from .errors import ConfigError, InfeasibleInitialState
+from .errors import CampaignInterrupted, ConfigError, EnvironmentFailure, InfeasibleInitialState
 
 SPEC_FORMAT = 1
 DEFAULT_CHUNK_SIZE = 25
@@ -95,12 +94,20 @@ SPEC_COPY = "spec.toml"
 RUNS_DIR = "runs"
 TRAJ_DIR = "trajectories"
 LOCK_FILE = ".lock"              # held (flock) by the run writing the store
+QUARANTINE_DIR = "quarantine"    # corrupt or foreign files, moved aside (never deleted)
+CHECKSUM = "sha256"              # of every chunk file, recorded in the manifest
 _TMP_MARK = ".tmp-"              # temporary files: .<name>.tmp-<pid of the writer>
 # besides wmr_ftc itself, the packages whose versions a session records (a resume with
 # other versions is refused unless forced)
 VERSIONED_PACKAGES = ("numpy", "scipy", "numba")
-# test-only (see _kill_after_chunks): SIGKILL this process after N committed chunks
+# test-only (see _test_signal_after_chunks): signal this process after N committed chunks
 KILL_AFTER_CHUNKS_ENV = "WMR_FTC_CAMPAIGN_KILL_AFTER_CHUNKS"
+KILL_SIGNAL_ENV = "WMR_FTC_CAMPAIGN_KILL_SIGNAL"
+# liveness: a campaign with no live worker (or no scheduler) for this long stops (s)
+LIVENESS_TIMEOUT_S = 60.0
+CONNECT_TIMEOUT_S = 20.0         # to reach a --scheduler (s)
+CLOSE_TIMEOUT_S = 10.0           # to close the client and the local cluster (s)
+POLL_S = 0.1                     # how often the runner looks at the futures and the watchdog (s)
 
 # columns excluded when two stores are compared (measured time, not results)
 NONDETERMINISTIC_COLUMNS = ("wall_time_s",)
@@ -354,21 +361,13 @@ _TOP_KEYS = {"campaign", "overrides", "sample"}
 def load_spec(path: str | Path) -> CampaignSpec:
     """Read and validate a campaign spec file (errors are ConfigError naming the key)."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"`{path}`: cannot read the campaign spec ({exc.__class__.__name__}: "
-                          f"{getattr(exc, 'strerror', None) or exc})") from None
+    text = read_input_text(path, "campaign spec")
     spec = spec_from_toml(text, base_dir=path.parent, source=str(path))
     return dataclasses.replace(spec, source_text=text)
 
 
 def spec_from_toml(text: str, *, base_dir: str | Path = ".", source: str = "<string>") -> CampaignSpec:
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"`{source}`: not valid TOML ({exc})") from None
-    return spec_from_dict(data, base_dir=base_dir)
+    return spec_from_dict(parse_toml(text, source), base_dir=base_dir)
 
 
 def _resolve_base(base: Any, base_dir: Path) -> tuple[dict[str, Any], str]:
@@ -899,30 +898,102 @@ def chunk_name(chunk: int) -> str:
     return f"chunk-{chunk:06d}.parquet"
 
 
-def write_chunk(out: Path, result: ChunkResult) -> None:
-    """Commit one chunk: trajectories first, the runs file last (its presence marks the
-    chunk done); each through :func:`_atomic_write`."""
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _write_parquet(path: Path, table: Any) -> dict[str, Any]:
+    """Write ``table`` through :func:`_atomic_write` with Parquet page checksums (CRC32 of
+    every page, verified on read); returns the file's record for the manifest (sha256 of
+    the bytes, size, rows)."""
     import pyarrow.parquet as pq
 
+    record: dict[str, Any] = {}
+
+    def write(tmp: Path) -> None:
+        pq.write_table(table, tmp, write_page_checksum=True)
+        record.update({CHECKSUM: _sha256(tmp), "bytes": tmp.stat().st_size, "rows": table.num_rows})
+
+    _atomic_write(path, write)
+    return record
+
+
+def write_chunk(out: Path, result: ChunkResult) -> dict[str, Any]:
+    """Commit one chunk: trajectories first, the runs file last (its presence marks the
+    chunk done); each through :func:`_atomic_write`, with page checksums. Returns the
+    chunk's manifest record (``{"runs": {sha256, bytes, rows}, "trajectories": ...}``)."""
+    record: dict[str, Any] = {}
     if result.trajectories is not None:
         (out / TRAJ_DIR).mkdir(exist_ok=True)
-        _atomic_write(out / TRAJ_DIR / chunk_name(result.chunk), lambda tmp: pq.write_table(result.trajectories, tmp))
-    _atomic_write(out / RUNS_DIR / chunk_name(result.chunk), lambda tmp: pq.write_table(result.table, tmp))
+        record[TRAJ_DIR] = _write_parquet(out / TRAJ_DIR / chunk_name(result.chunk), result.trajectories)
+    record[RUNS_DIR] = _write_parquet(out / RUNS_DIR / chunk_name(result.chunk), result.table)
+    return record
+
+
+class ManifestUnreadable(ConfigError):
+    """``manifest.json`` is missing or is not a manifest (``wmr-ftc campaign repair`` rebuilds it)."""
 
 
 def read_manifest(out: str | Path) -> dict[str, Any]:
+    """The store's manifest; :class:`ManifestUnreadable` when it is missing or is not a
+    JSON object with a ``spec_hash`` (the message says how to rebuild it)."""
     path = Path(out) / MANIFEST
+    repair = f"rebuild it with `wmr-ftc campaign repair {_quote(out)}`"
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
+        raw = path.read_bytes()
     except FileNotFoundError:
-        raise ConfigError(f"`{out}`: not a campaign directory (no {MANIFEST}; run `wmr-ftc campaign run` first)") \
-            from None
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ConfigError(f"`{path}`: unreadable manifest ({exc})") from None
+        raise ManifestUnreadable(f"`{elide(str(out))}`: not a campaign directory (no {MANIFEST}; run `wmr-ftc "
+                                 f"campaign run` first, or {repair} from spec.toml and the chunks)") from None
+    except OSError as exc:
+        raise ManifestUnreadable(f"`{elide(str(path))}`: unreadable manifest ({exc.__class__.__name__}: "
+                                 f"{exc.strerror}); {repair}") from None
+    try:
+        manifest = json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise ManifestUnreadable(f"`{elide(str(path))}`: unreadable manifest ({exc.__class__.__name__}: "
+                                 f"{elide(str(exc), 100)}); {repair}") from None
+    problem = _manifest_problem(manifest)
+    if problem:
+        raise ManifestUnreadable(f"`{elide(str(path))}`: unreadable manifest ({problem}); {repair}")
+    return manifest
+
+
+def _manifest_problem(manifest: Any) -> str | None:
+    if not isinstance(manifest, dict):
+        return f"expected a JSON object, got {type(manifest).__name__} {elide(repr(manifest), 40)}"
+    if not isinstance(manifest.get("spec_hash"), str):
+        return "no `spec_hash`"
+    for key, kind in (("sessions", list), ("chunks", dict), ("quarantined", list)):
+        if key in manifest and not isinstance(manifest[key], kind):
+            return f"`{key}`: expected a JSON {'array' if kind is list else 'object'}"
+    if not all(isinstance(v, dict) for v in manifest.get("sessions", [])):
+        return "`sessions`: expected objects"
+    return None
 
 
 def _write_manifest(out: Path, manifest: dict[str, Any]) -> None:
     _atomic_write(out / MANIFEST, lambda tmp: write_json(tmp, manifest))
+
+
+def _quote(path: Any) -> str:
+    import shlex
+
+    return shlex.quote(str(path))
+
+
+def resume_command(out: str | Path, *, workers: int | None = None, scheduler: str | None = None) -> str:
+    """The command that resumes the campaign stored in ``out`` (its ``spec.toml`` on it)."""
+    out = Path(out)
+    cmd = f"wmr-ftc campaign run {_quote(out / SPEC_COPY)} --out {_quote(out)}"
+    if scheduler is not None:
+        cmd += f" --scheduler {_quote(scheduler)}"
+    elif workers is not None:
+        cmd += f" --workers {workers}"
+    return cmd
 
 
 def stored_spec(out: str | Path) -> CampaignSpec:
@@ -930,10 +1001,7 @@ def stored_spec(out: str | Path) -> CampaignSpec:
     out = Path(out)
     manifest = read_manifest(out)
     path = out / SPEC_COPY
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"`{path}`: cannot read the stored spec ({exc.__class__.__name__})") from None
+    text = read_input_text(path, "stored spec")
     spec = spec_from_toml(text, base_dir=out, source=str(path))
     return dataclasses.replace(spec, base_source=manifest.get("base_source", spec.base_source), source_text=text)
 
@@ -961,27 +1029,164 @@ def spec_toml(spec: CampaignSpec) -> str:
 
 
 def done_chunks(out: str | Path, spec: CampaignSpec) -> set[int]:
-    """Chunks completely in the store (a file with the expected number of rows)."""
+    """Chunks completely in the store whose files verify (:func:`check_store`, against the
+    manifest's checksums when the manifest is readable)."""
+    try:
+        manifest = read_manifest(out)
+    except ConfigError:
+        manifest = {}
+    return set(check_store(out, spec, manifest).good)
+
+
+@dataclass
+class StoreCheck:
+    """What :func:`check_store` found: ``good`` chunk -> its manifest record (``adopted``:
+    chunks that verified but had no record, e.g. after a kill between the chunk's rename
+    and the manifest's update, or a rebuilt manifest), ``bad`` (path, reason) of every
+    file that failed verification or does not belong to the campaign."""
+
+    good: dict[int, dict[str, Any]]
+    adopted: list[int]
+    bad: list[tuple[Path, str]]
+
+
+def check_store(out: str | Path, spec: CampaignSpec, manifest: Mapping[str, Any], *,
+                deep: bool = False) -> StoreCheck:
+    """Verify every chunk file of ``out`` against ``spec`` and the manifest's records.
+
+    A chunk with a recorded sha256 verifies when its bytes have that checksum (``deep``:
+    its Parquet pages are read and checked too); a chunk without a record is read in full
+    with page-checksum verification and must hold exactly the (run, controller) rows of
+    its index with this campaign's sampled values (then it is adopted). A chunk index
+    beyond the campaign, or a file of another campaign, is bad. Never modifies the store."""
+    out = Path(out)
+    records = manifest.get("chunks", {}) if isinstance(manifest.get("chunks"), dict) else {}
+    good: dict[int, dict[str, Any]] = {}
+    adopted: list[int] = []
+    bad: list[tuple[Path, str]] = []
+    runs_dir = out / RUNS_DIR
+    files = sorted(p for p in runs_dir.iterdir() if CHUNK_RE.match(p.name)) if runs_dir.is_dir() else []
+    for path in files:
+        chunk = int(CHUNK_RE.match(path.name).group(1))
+        if chunk >= spec.n_chunks:
+            bad.append((path, f"chunk {chunk} is beyond this campaign's {spec.n_chunks} chunks (a foreign file)"))
+            continue
+        record = records.get(str(chunk))
+        record = record if isinstance(record, dict) else None
+        problem = None
+        if record is not None and isinstance(record.get(RUNS_DIR), dict):
+            problem = _checksum_problem(path, record[RUNS_DIR])
+            if problem is None and deep:
+                problem = _content_problem(path, spec, chunk, samples=False)
+        else:
+            record = None
+            problem = _content_problem(path, spec, chunk, samples=True)
+        traj = out / TRAJ_DIR / path.name
+        if problem is None and traj.exists():
+            traj_record = (record or {}).get(TRAJ_DIR)
+            problem = (_checksum_problem(traj, traj_record) if isinstance(traj_record, dict)
+                       else _readable_problem(traj))
+            if problem is not None:
+                problem = f"its trajectories file {TRAJ_DIR}/{traj.name}: {problem}"
+        if problem is not None:
+            bad.append((path, problem))
+            continue
+        if record is None:
+            record = {RUNS_DIR: _file_record(path)}
+            if traj.exists():
+                record[TRAJ_DIR] = _file_record(traj)
+            adopted.append(chunk)
+        good[chunk] = record
+    return StoreCheck(good, adopted, bad)
+
+
+def _file_record(path: Path) -> dict[str, Any]:
     import pyarrow.parquet as pq
 
-    runs_dir = Path(out) / RUNS_DIR
-    done = set()
-    if not runs_dir.is_dir():
-        return done
-    for path in runs_dir.iterdir():
+    return {CHECKSUM: _sha256(path), "bytes": path.stat().st_size, "rows": pq.read_metadata(path).num_rows}
+
+
+def _checksum_problem(path: Path, record: Mapping[str, Any]) -> str | None:
+    try:
+        actual = _sha256(path)
+    except OSError as exc:
+        return f"unreadable ({exc.__class__.__name__}: {exc.strerror})"
+    if actual != record.get(CHECKSUM):
+        return f"{CHECKSUM} {actual[:12]} differs from the manifest's {str(record.get(CHECKSUM))[:12]}"
+    return None
+
+
+def _read_verified(path: Path, columns: Sequence[str] | None = None) -> Any:
+    """The Parquet file with every page's checksum verified (raises on any damage)."""
+    import pyarrow.parquet as pq
+
+    return pq.read_table(path, columns=list(columns) if columns else None, page_checksum_verification=True)
+
+
+def _readable_problem(path: Path) -> str | None:
+    try:
+        _read_verified(path)
+    except Exception as exc:  # noqa: BLE001 - any failure to read is damage
+        return f"unreadable Parquet ({exc.__class__.__name__}: {elide(str(exc), 100)})"
+    return None
+
+
+def _content_problem(path: Path, spec: CampaignSpec, chunk: int, *, samples: bool) -> str | None:
+    """Why the runs file ``path`` is not chunk ``chunk`` of ``spec`` (None: it is)."""
+    try:
+        table = _read_verified(path)
+    except Exception as exc:  # noqa: BLE001 - any failure to read is damage
+        return f"unreadable Parquet ({exc.__class__.__name__}: {elide(str(exc), 100)})"
+    for column in ("run", "controller"):
+        if column not in table.column_names:
+            return f"no `{column}` column (not a campaign chunk)"
+    try:
+        keys = list(zip(table["run"].to_pylist(), table["controller"].to_pylist()))
+    except Exception:  # noqa: BLE001
+        return "unreadable `run`/`controller` columns"
+    expected = [(r, c) for r in spec.chunk_runs(chunk) for c in spec.controller_names]
+    if sorted(keys, key=repr) != sorted(expected, key=repr):
+        runs = sorted({k[0] for k in keys if isinstance(k[0], int)})
+        return (f"holds {len(keys)} rows of runs {runs[:3]}{'…' if len(runs) > 3 else ''}, expected the "
+                f"{len(expected)} rows of runs {spec.chunk_runs(chunk).start}..{spec.chunk_runs(chunk).stop - 1} "
+                f"x {', '.join(spec.controller_names)} (a chunk of another campaign or another index)")
+    if samples and spec.samples:
+        stored = table.to_pylist()
+        for row in stored:
+            values = sample_run(spec, row["run"])
+            for key, value in values.items():
+                got = row.get(f"sample.{key}")
+                if not (got == value or (isinstance(got, float) and isinstance(value, float)
+                                         and math.isnan(got) and math.isnan(value))):
+                    return (f"run {row['run']} has `sample.{key}` = {elide(repr(got), 40)}, this campaign samples "
+                            f"{elide(repr(value), 40)} (a chunk of another campaign)")
+    return None
+
+
+def quarantine(out: str | Path, bad: Sequence[tuple[Path, str]], manifest: dict[str, Any]) -> list[dict[str, str]]:
+    """Move each bad chunk (and its trajectories file) to ``out/quarantine/<time>-<pid>/``,
+    never deleting anything, and record it in ``manifest["quarantined"]`` (the caller
+    writes the manifest). Returns the records."""
+    out = Path(out)
+    if not bad:
+        return []
+    stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    target = out / QUARANTINE_DIR / f"{stamp}-{os.getpid()}"
+    moved = []
+    for path, reason in bad:
+        for source in (path, out / TRAJ_DIR / path.name):
+            if not source.exists() or (source != path and path.parent.name != RUNS_DIR):
+                continue
+            dest = target / source.relative_to(out)
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(source, dest)
+            moved.append({"file": str(source.relative_to(out)), "moved_to": str(dest.relative_to(out)),
+                          "reason": reason, "time": _now()})
         match = CHUNK_RE.match(path.name)
-        if not match:
-            continue
-        chunk = int(match.group(1))
-        if chunk >= spec.n_chunks:
-            continue
-        try:
-            rows = pq.read_metadata(path).num_rows
-        except Exception:  # noqa: BLE001 - an unreadable file is re-run
-            continue
-        if rows == len(spec.chunk_runs(chunk)) * len(spec.controllers):
-            done.add(chunk)
-    return done
+        if match:
+            manifest.get("chunks", {}).pop(str(int(match.group(1))), None)
+    manifest.setdefault("quarantined", []).extend(moved)
+    return moved
 
 
 def _spec_differences(old: Mapping[str, Any], new: Mapping[str, Any], prefix: str = "") -> list[str]:
@@ -1075,64 +1280,214 @@ def store_lock(out: str | Path) -> Iterator[None]:
         yield   # closing the file releases the lock
 
 
+# what a store directory may hold besides temporary files: a directory with only these is
+# a (perhaps stranded) store that resume or repair can heal
+_STORE_ENTRIES = {MANIFEST, SPEC_COPY, RUNS_DIR, TRAJ_DIR, LOCK_FILE, "report.md"}
+
+
+def _is_store_entry(name: str) -> bool:
+    return (name in _STORE_ENTRIES or name == "quarantine" or name.endswith(".png")
+            or (name.startswith(".") and _TMP_MARK in name))
+
+
 def _check_out(out: Path) -> None:
     if out.exists() and not out.is_dir():
-        raise ConfigError(f"`{out}`: exists and is not a directory; choose a new or empty directory")
-    if out.is_dir() and not (out / MANIFEST).exists() and any(p.name != LOCK_FILE for p in out.iterdir()):
-        raise ConfigError(f"`{out}`: exists, is not empty and holds no campaign ({MANIFEST}); "
+        raise ConfigError(f"`{elide(str(out))}`: exists and is not a directory; choose a new or empty directory")
+    if out.is_dir() and not (out / MANIFEST).exists() and not all(_is_store_entry(p.name) for p in out.iterdir()):
+        raise ConfigError(f"`{elide(str(out))}`: exists, is not empty and holds no campaign ({MANIFEST}); "
                           "choose a new or empty directory")
 
 
-def prepare_store(out: str | Path, spec: CampaignSpec) -> dict[str, Any]:
-    """Create ``out`` for ``spec`` or check that it already holds ``spec``; returns the
-    manifest. Call it holding :func:`store_lock`."""
+def _new_manifest(spec: CampaignSpec) -> dict[str, Any]:
     from .results import package_version
 
-    out = Path(out)
-    _check_out(out)
-    if (out / MANIFEST).exists():
-        manifest = read_manifest(out)
-        if manifest.get("spec_hash") != spec.hash:
-            try:
-                diffs = _spec_differences(_drop_none(stored_spec(out).to_dict()), _drop_none(spec.to_dict()))
-            except ConfigError as exc:
-                diffs = [str(exc)]
-            detail = "; ".join(diffs[:5]) + (f"; and {len(diffs) - 5} more" if len(diffs) > 5 else "")
-            raise ConfigError(f"`{out}`: holds a different campaign (spec hash {manifest.get('spec_hash', '?')[:12]}"
-                              f", given {spec.hash[:12]}): {detail or 'the specs differ'}. Use a new directory, "
-                              "or the same spec to resume")
-        _remove_stale_tmp(out)
-        return manifest
-    (out / RUNS_DIR).mkdir(parents=True, exist_ok=True)
-    text = spec_toml(spec)
-    _atomic_write(out / SPEC_COPY, lambda tmp: tmp.write_text(text, encoding="utf-8"))
-    manifest = {
+    return {
         "campaign": spec.name, "package_version": package_version(), "spec_hash": spec.hash,
         "base_source": spec.base_source, "seed": spec.seed, "runs": spec.runs,
         "controllers": list(spec.controller_names), "chunk_size": spec.chunk_size, "n_chunks": spec.n_chunks,
         "engine": spec.engine, "start_time": _now(), "end_time": None, "complete": False, "sessions": [],
+        "chunks": {}, "quarantined": [],
     }
-    _write_manifest(out, manifest)
-    return manifest
 
 
-def read_store(out: str | Path, *, columns: Sequence[str] | None = None) -> Any:
+def _refuse_other_spec(out: Path, stored_hash: str, stored: CampaignSpec | None, spec: CampaignSpec) -> None:
+    if stored is not None:
+        diffs = _spec_differences(_drop_none(stored.to_dict()), _drop_none(spec.to_dict()))
+    else:
+        diffs = []
+    detail = "; ".join(diffs[:5]) + (f"; and {len(diffs) - 5} more" if len(diffs) > 5 else "")
+    raise ConfigError(f"`{elide(str(out))}`: holds a different campaign (spec hash {stored_hash[:12]}"
+                      f", given {spec.hash[:12]}): {detail or 'the specs differ'}. Use a new directory, "
+                      "or the same spec to resume")
+
+
+def _stored_spec_text(out: Path) -> tuple[CampaignSpec | None, str | None]:
+    """The store's spec.toml as a spec, or (None, why not)."""
+    path = out / SPEC_COPY
+    if not path.exists():
+        return None, "missing"
+    try:
+        return spec_from_toml(read_input_text(path, "stored spec"), base_dir=out, source=str(path)), None
+    except ConfigError as exc:
+        return None, str(exc)
+
+
+def _write_spec_copy(out: Path, spec: CampaignSpec) -> None:
+    text = spec_toml(spec)
+    _atomic_write(out / SPEC_COPY, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+
+
+def _move_aside(out: Path, name: str, reason: str, manifest: dict[str, Any]) -> None:
+    """Quarantine a damaged top-level file (manifest.json, spec.toml) of the store."""
+    stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    dest = out / QUARANTINE_DIR / f"{stamp}-{os.getpid()}" / name
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    os.replace(out / name, dest)
+    manifest.setdefault("quarantined", []).append({"file": name, "moved_to": str(dest.relative_to(out)),
+                                                   "reason": reason, "time": _now()})
+
+
+def open_store(out: str | Path, spec: CampaignSpec | None = None) -> tuple[dict[str, Any], list[str]]:
+    """The manifest of the store ``out`` for ``spec``, creating, checking or healing it;
+    returns it with a list of what was repaired. Call it holding :func:`store_lock`.
+
+    * a new directory: the manifest first (atomically), then ``spec.toml``, then ``runs/``;
+      an early kill leaves a store this function resumes;
+    * a manifest of another spec: refused, naming what differs;
+    * a missing or unreadable manifest (moved aside to ``quarantine/``): rebuilt from
+      ``spec`` (or the stored ``spec.toml`` when ``spec`` is None) and the chunks, which
+      are then verified in full by :func:`check_store`;
+    * a missing or damaged ``spec.toml``: rewritten from ``spec``.
+    """
+    out = Path(out)
+    _check_out(out)
+    _remove_stale_tmp(out)
+    repairs: list[str] = []
+    manifest: dict[str, Any] | None = None
+    had_manifest = (out / MANIFEST).exists()
+    broken_manifest = None
+    if had_manifest:
+        try:
+            manifest = read_manifest(out)
+        except ManifestUnreadable as exc:
+            broken_manifest = str(exc)
+    stored, spec_problem = _stored_spec_text(out)
+    if spec is None:
+        if stored is None:
+            raise ConfigError(f"`{elide(str(out))}`: cannot rebuild the store without its spec ({SPEC_COPY}: "
+                              f"{elide(spec_problem or '', 200)}); give the campaign spec: "
+                              f"`wmr-ftc campaign repair {_quote(out)} --spec SPEC.toml`")
+        spec = stored
+    if manifest is not None and manifest.get("spec_hash") != spec.hash:
+        _refuse_other_spec(out, manifest["spec_hash"], stored, spec)
+    if manifest is None and stored is not None and stored.hash != spec.hash:
+        _refuse_other_spec(out, stored.hash, stored, spec)
+    if manifest is None:
+        manifest = _new_manifest(spec)
+        if broken_manifest is not None:
+            _move_aside(out, MANIFEST, broken_manifest, manifest)
+            repairs.append(f"the manifest was unreadable (moved to {manifest['quarantined'][-1]['moved_to']}); "
+                           "rebuilt from the spec and the verified chunks")
+        elif (out / RUNS_DIR).is_dir() or (out / SPEC_COPY).exists():
+            repairs.append("the manifest was missing; rebuilt from the spec and the verified chunks")
+        if repairs:
+            manifest.setdefault("repairs", []).append({"time": _now(), "what": repairs[-1]})
+        _write_manifest(out, manifest)       # first, so that an early kill leaves a resumable store
+    else:
+        manifest.setdefault("chunks", {})
+        manifest.setdefault("quarantined", [])
+    if stored is None or stored.hash != spec.hash:
+        if (out / SPEC_COPY).exists():
+            _move_aside(out, SPEC_COPY, spec_problem or "another spec", manifest)
+        _write_spec_copy(out, spec)
+        if had_manifest or repairs:
+            repairs.append(f"{SPEC_COPY} was {'missing' if spec_problem == 'missing' else 'unreadable'}; rewritten")
+            manifest.setdefault("repairs", []).append({"time": _now(), "what": repairs[-1]})
+        _write_manifest(out, manifest)
+    (out / RUNS_DIR).mkdir(exist_ok=True)
+    return manifest, repairs
+
+
+def prepare_store(out: str | Path, spec: CampaignSpec) -> dict[str, Any]:
+    """Create ``out`` for ``spec`` or check that it already holds ``spec`` (healing a lost
+    manifest or spec.toml, :func:`open_store`); returns the manifest. Call it holding
+    :func:`store_lock`."""
+    return open_store(out, spec)[0]
+
+
+def repair_store(out: str | Path, spec: CampaignSpec | None = None) -> "RepairSummary":
+    """``wmr-ftc campaign repair``: rebuild a lost or unreadable manifest (from ``spec`` or
+    the stored spec.toml), rewrite a missing spec.toml, verify every chunk and quarantine
+    the corrupt or foreign ones (to be re-run by the next ``campaign run``)."""
+    out = Path(out)
+    if not out.is_dir():
+        raise ConfigError(f"`{elide(str(out))}`: not a directory")
+    with store_lock(out):
+        manifest, repairs = open_store(out, spec)
+        spec = stored_spec(out)
+        check = check_store(out, spec, manifest, deep=True)
+        moved = quarantine(out, check.bad, manifest)
+        manifest.setdefault("chunks", {}).update({str(c): r for c, r in check.good.items()})
+        manifest["complete"] = len(check.good) == spec.n_chunks
+        if moved or check.adopted or repairs:
+            manifest.setdefault("repairs", []).append({"time": _now(), "what": "campaign repair", "quarantined":
+                                                       [m["file"] for m in moved], "adopted": len(check.adopted)})
+        _write_manifest(out, manifest)
+    return RepairSummary(out, spec.n_chunks, len(check.good), len(check.adopted), moved, repairs)
+
+
+@dataclass
+class RepairSummary:
+    out: Path
+    n_chunks: int
+    verified: int
+    adopted: int
+    quarantined: list[dict[str, str]]
+    repairs: list[str]
+
+    def text(self) -> str:
+        lines = [f"campaign {self.out}: {self.verified} of {self.n_chunks} chunks verified"
+                 + (f" ({self.adopted} adopted into the manifest)" if self.adopted else "")
+                 + (f", {len(self.quarantined)} files quarantined" if self.quarantined else "")]
+        lines += [f"  repaired: {r}" for r in self.repairs]
+        lines += [f"  quarantined {q['file']} -> {q['moved_to']}: {q['reason']}" for q in self.quarantined]
+        if self.verified < self.n_chunks:
+            lines.append(f"  {self.n_chunks - self.verified} chunks to run: {resume_command(self.out)}")
+        return "\n".join(lines)
+
+
+def read_store(out: str | Path, *, columns: Sequence[str] | None = None, exclude: Iterable[Path] = ()) -> Any:
     """All stored rows as one pyarrow Table sorted by (run, controller); each (run,
-    controller) once (a chunk file is the unit: duplicates cannot arise, and are checked)."""
+    controller) once (a chunk file is the unit: duplicates cannot arise, and are checked).
+    Every page's checksum is verified; a damaged file is a ConfigError naming it (files in
+    ``exclude``, e.g. those :func:`check_store` found bad, are left out)."""
     import pyarrow as pa
-    import pyarrow.parquet as pq
 
     runs_dir = Path(out) / RUNS_DIR
-    files = sorted(p for p in runs_dir.iterdir() if CHUNK_RE.match(p.name)) if runs_dir.is_dir() else []
+    skip = {Path(p).name for p in exclude}
+    files = sorted(p for p in runs_dir.iterdir() if CHUNK_RE.match(p.name) and p.name not in skip) \
+        if runs_dir.is_dir() else []
     if not files:
-        raise ConfigError(f"`{out}`: no stored runs in {runs_dir}")
-    tables = [pq.read_table(p, columns=list(columns) if columns else None) for p in files]
-    table = pa.concat_tables(tables, promote_options="permissive")
+        raise ConfigError(f"`{elide(str(out))}`: no stored runs in {elide(str(runs_dir))}")
+    tables = []
+    for p in files:
+        try:
+            tables.append(_read_verified(p, columns))
+        except Exception as exc:  # noqa: BLE001 - any failure to read is damage
+            raise ConfigError(f"`{elide(str(p))}`: unreadable chunk ({exc.__class__.__name__}: "
+                              f"{elide(str(exc), 100)}); resume the campaign to quarantine and re-run it: "
+                              f"{resume_command(out)}") from None
+    try:
+        table = pa.concat_tables(tables, promote_options="permissive")
+    except Exception as exc:  # noqa: BLE001 - chunks of incompatible schemas
+        raise ConfigError(f"`{elide(str(out))}`: chunks of incompatible columns ({exc.__class__.__name__}: "
+                          f"{elide(str(exc), 100)}); run `wmr-ftc campaign repair {_quote(out)}`") from None
     order = sorted(range(table.num_rows), key=lambda i: (table["run"][i].as_py(), table["controller"][i].as_py()))
     table = table.take(pa.array(order, type=pa.int64()))
     keys = list(zip(table["run"].to_pylist(), table["controller"].to_pylist()))
     if len(set(keys)) != len(keys):
-        raise ConfigError(f"`{out}`: the store holds some (run, controller) twice")
+        raise ConfigError(f"`{elide(str(out))}`: the store holds some (run, controller) twice; run "
+                          f"`wmr-ftc campaign repair {_quote(out)}`")
     return table
 
 
@@ -1151,6 +1506,8 @@ class CampaignSummary:
     status_counts: dict[str, dict[str, int]]
     new_runs: int = 0
     failures: dict[int, str] = field(default_factory=dict)   # chunk -> repr of its exception
+    quarantined: list[dict[str, str]] = field(default_factory=list)   # files moved aside this session
+    repairs: list[str] = field(default_factory=list)                   # what open_store healed
 
     @property
     def runs_per_s(self) -> float:
@@ -1168,6 +1525,10 @@ class CampaignSummary:
                                                   if self.wall_s > 0 and self.new_runs else ""))
         for chunk, error in list(self.failures.items())[:10]:
             lines.append(f"  chunk {chunk} failed: {error}")
+        for text in self.repairs:
+            lines.append(f"  repaired: {text}")
+        for q in self.quarantined[:10]:
+            lines.append(f"  quarantined {q['file']} -> {q['moved_to']} ({q['reason']}); re-run")
         for ctrl, counts in self.status_counts.items():
             total = sum(counts.values())
             text = ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
@@ -1235,7 +1596,8 @@ class _Progress:
 def run_campaign(spec: CampaignSpec, out: str | Path, *, workers: int | None = None, scheduler: str | None = None,
                  client: Any = None, processes: bool = True, progress: bool = True,
                  on_chunk: Callable[[int], None] | None = None, retries: int = TASK_RETRIES,
-                 force_resume: bool = False) -> CampaignSummary:
+                 force_resume: bool = False, liveness_timeout: float = LIVENESS_TIMEOUT_S,
+                 connect_timeout: float = CONNECT_TIMEOUT_S) -> CampaignSummary:
     """Run (or resume) ``spec`` into the store ``out`` on Dask.
 
     Parameters
@@ -1248,31 +1610,174 @@ def run_campaign(spec: CampaignSpec, out: str | Path, *, workers: int | None = N
     retries : Dask retries of a chunk whose worker died or that raised.
     force_resume : resume even though earlier sessions ran other package versions
         (:func:`versions`); otherwise that is refused with :class:`VersionMismatch`.
+    liveness_timeout : s without a live worker (or without the scheduler) after which the
+        campaign stops with :class:`~wmr_ftc.errors.EnvironmentFailure` naming the cluster
+        and the resume command (default LIVENESS_TIMEOUT_S).
+    connect_timeout : s to reach ``scheduler`` before giving up (EnvironmentFailure).
+
+    SIGINT and SIGTERM (in the main thread) stop the campaign cleanly: the session is
+    closed in the manifest and :class:`~wmr_ftc.errors.CampaignInterrupted` carries the
+    resume command. Every chunk is verified before it is skipped (:func:`check_store`);
+    corrupt or foreign files are quarantined and re-run.
     """
     out = Path(out)
     if workers is not None and scheduler is not None:
         raise ConfigError("`workers` and `scheduler`: give one of them (workers start a local cluster)")
     if workers is not None:
         integer("workers", workers, 1)
+    if scheduler is not None:
+        check_scheduler_address(scheduler)
+    for name, value in (("liveness_timeout", liveness_timeout), ("connect_timeout", connect_timeout)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value < math.inf:
+            raise ConfigError(f"`{name}`: expected a finite number of seconds > 0, got {elide(repr(value))}")
     _check_out(out)  # before the lock file is created in it
     with store_lock(out):
         return _run_locked(spec, out, workers=workers, scheduler=scheduler, client=client, processes=processes,
-                           progress=progress, on_chunk=on_chunk, retries=retries, force_resume=force_resume)
+                           progress=progress, on_chunk=on_chunk, retries=retries, force_resume=force_resume,
+                           liveness_timeout=float(liveness_timeout), connect_timeout=float(connect_timeout))
+
+
+_SCHEDULER_RE = re.compile(r"^(?:(tcp|tls|ws|wss|ucx|inproc)://)?(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(\d{1,5})$")
+
+
+def check_scheduler_address(address: Any) -> str:
+    """``address`` as ``[protocol://]host:port`` (a ConfigError otherwise, before any connection)."""
+    match = _SCHEDULER_RE.match(address) if isinstance(address, str) else None
+    if match is None or not 0 < int(match.group(3)) < 65536:
+        raise ConfigError(f"`--scheduler`: expected a Dask scheduler address such as tcp://host:8786, got "
+                          f"{elide(repr(address))}")
+    return address
+
+
+def _test_signal_after_chunks() -> tuple[int, int] | None:
+    """Test-only: WMR_FTC_CAMPAIGN_KILL_AFTER_CHUNKS=N makes the process send itself a signal
+    right after its N-th chunk is committed (a deterministic `kill` for the resume tests):
+    SIGKILL, or the signal named by WMR_FTC_CAMPAIGN_KILL_SIGNAL (``TERM``, ``INT``).
+    Never set them otherwise."""
+    text = os.environ.get(KILL_AFTER_CHUNKS_ENV)
+    if not text:
+        return None
+    name = os.environ.get(KILL_SIGNAL_ENV, "KILL")
+    return int(text), int(getattr(signal, f"SIG{name}"))
 
 
 def _kill_after_chunks() -> int | None:
-    """Test-only: WMR_FTC_CAMPAIGN_KILL_AFTER_CHUNKS=N makes the process SIGKILL itself right
-    after its N-th chunk is committed (a deterministic `kill -9` for the resume test).
-    Never set it otherwise."""
-    text = os.environ.get(KILL_AFTER_CHUNKS_ENV)
-    return int(text) if text else None
+    found = _test_signal_after_chunks()
+    return None if found is None else found[0]
+
+
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread by the handler :func:`_signals` installs."""
+
+
+@contextlib.contextmanager
+def _signals() -> Iterator[None]:
+    """SIGTERM raises :class:`_Terminated` (like SIGINT's KeyboardInterrupt) while the
+    campaign runs; the previous handler comes back afterwards. Main thread only."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def on_term(signum: int, frame: Any) -> None:
+        raise _Terminated()
+
+    previous = signal.signal(signal.SIGTERM, on_term)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+@contextlib.contextmanager
+def _sigint_ignored_in_children() -> Iterator[None]:
+    """Start processes with SIGINT ignored: a Ctrl-C of the terminal's process group then
+    reaches this process only (which closes the cluster), and the workers print nothing.
+    (A Python started with SIGINT ignored keeps it ignored.)"""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _connect(scheduler: str | None, workers: int | None, processes: bool, connect_timeout: float) -> tuple[Any, Any]:
+    """(client, own cluster or None) for a scheduler address or a new LocalCluster."""
+    import logging
+
+    from distributed import Client, LocalCluster
+
+    if scheduler is not None:
+        try:
+            return Client(scheduler, timeout=connect_timeout), None
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise EnvironmentFailure(f"`--scheduler`: cannot reach the Dask scheduler at {elide(scheduler)} within "
+                                     f"{connect_timeout:g} s ({exc.__class__.__name__}: {elide(str(exc), 120)})") \
+                from None
+    with _sigint_ignored_in_children():
+        cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=processes,
+                               dashboard_address=":0", silence_logs=logging.ERROR)
+        try:
+            client = Client(cluster, timeout=connect_timeout)
+        except BaseException:
+            cluster.close()
+            raise
+    return client, cluster
+
+
+def _cluster_name(scheduler: str | None, workers: int | None, client: Any, own: bool) -> str:
+    if scheduler is not None:
+        return f"the Dask scheduler at {scheduler}"
+    if own:
+        return f"the local Dask cluster started here ({workers or os.cpu_count() or 1} workers)"
+    return f"the Dask scheduler at {getattr(client.scheduler, 'address', '?')}"
+
+
+class _Watchdog:
+    """Liveness of the cluster: how long it has had no live worker, or the client no
+    running connection to the scheduler."""
+
+    def __init__(self, client: Any, timeout: float) -> None:
+        self.client, self.timeout = client, timeout
+        self.dead_since: float | None = None
+        self.what = ""
+
+    def check(self) -> str | None:
+        """None while alive; otherwise (after ``timeout`` s of it) what is wrong."""
+        status = str(getattr(self.client, "status", "running"))
+        if status not in ("running", "newly-created"):
+            problem = f"lost the connection to the scheduler (client {status})"
+        else:
+            try:
+                live = len(self.client.scheduler_info().get("workers", {}))
+            except Exception as exc:  # noqa: BLE001 - no answer is no life
+                live, problem = 0, f"no answer from the scheduler ({exc.__class__.__name__})"
+            else:
+                problem = "no live worker"
+            if live:
+                self.dead_since = None
+                return None
+        now = time.monotonic()
+        if self.dead_since is None or problem != self.what:
+            self.dead_since, self.what = now, problem
+        return problem if now - self.dead_since >= self.timeout else None
 
 
 def _run_locked(spec: CampaignSpec, out: Path, *, workers: int | None, scheduler: str | None, client: Any,
                 processes: bool, progress: bool, on_chunk: Callable[[int], None] | None, retries: int,
-                force_resume: bool) -> CampaignSummary:
-    manifest = prepare_store(out, spec)
-    done = done_chunks(out, spec)
+                force_resume: bool, liveness_timeout: float = LIVENESS_TIMEOUT_S,
+                connect_timeout: float = CONNECT_TIMEOUT_S) -> CampaignSummary:
+    manifest, repairs = open_store(out, spec)
+    check = check_store(out, spec, manifest)
+    moved = quarantine(out, check.bad, manifest)
+    manifest.setdefault("chunks", {}).update({str(c): r for c, r in check.good.items()})
+    done = set(check.good)
     pending = [c for c in range(spec.n_chunks) if c not in done]
     current = versions()
     if done and pending and not force_resume:
@@ -1284,63 +1789,46 @@ def _run_locked(spec: CampaignSpec, out: Path, *, workers: int | None, scheduler
                                "scheduler": scheduler, "failures": {}}
     if force_resume:
         session["force_resume"] = True
+    if moved:
+        session["quarantined"] = [m["file"] for m in moved]
+    if check.adopted:
+        session["chunks_adopted"] = len(check.adopted)
+    if repairs:
+        session["repairs"] = repairs
     manifest.setdefault("sessions", []).append(session)
     _write_manifest(out, manifest)
-    kill_after = _kill_after_chunks()
     failed: dict[int, str] = session["failures"]
-    new_runs = 0
-    if pending:
-        own_cluster = None
-        if client is None:
-            from distributed import Client, LocalCluster
-
-            if scheduler is not None:
-                client = Client(scheduler)
-            else:
-                import logging
-
-                own_cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                                           processes=processes, dashboard_address=":0",
-                                           silence_logs=logging.ERROR)
-                client = Client(own_cluster)
-            own_client = client
-        else:
-            own_client = None
-        bar = None
-        try:
-            from distributed import as_completed
-
-            futures = client.map(run_chunk, [spec] * len(pending), pending, retries=retries, pure=False,
-                                 key=[f"wmr-ftc-{spec.hash[:12]}-chunk-{c}-{time.time_ns()}" for c in pending])
-            index = {f.key: c for f, c in zip(futures, pending)}
-            bar = _Progress(spec.runs, runs_done) if progress else None
-            for future in as_completed(futures):
-                chunk = index[future.key]
-                if future.status != "finished":
-                    exc = future.exception() if future.status == "error" else None
-                    failed[chunk] = repr(exc) if exc is not None else f"task {future.status}"
-                    continue
-                write_chunk(out, future.result())
-                future.release()
-                new_runs += len(spec.chunk_runs(chunk))
-                session["chunks_run"] += 1
-                if kill_after is not None and session["chunks_run"] >= kill_after:
-                    os.kill(os.getpid(), signal.SIGKILL)
-                if bar:
-                    bar.advance(len(spec.chunk_runs(chunk)))
-                if on_chunk is not None:
-                    on_chunk(chunk)
-        finally:
-            if bar:
-                bar.stop()
-            if own_client is not None:
-                own_client.close()
-            if own_cluster is not None:
-                own_cluster.close()
+    resume = resume_command(out, workers=workers, scheduler=scheduler)
+    counter = {"new_runs": 0}
+    try:
+        with _signals():
+            if pending:
+                _execute(spec, out, pending, manifest, session, failed, counter, runs_done=runs_done,
+                         workers=workers, scheduler=scheduler, client=client, processes=processes, progress=progress,
+                         on_chunk=on_chunk, retries=retries, liveness_timeout=liveness_timeout,
+                         connect_timeout=connect_timeout, resume=resume)
+    except KeyboardInterrupt as exc:
+        name = "SIGTERM" if isinstance(exc, _Terminated) else "SIGINT"
+        _close_session(out, manifest, session, started, f"interrupted ({name})")
+        raise CampaignInterrupted(
+            f"campaign {out}: interrupted ({name}) after {session['chunks_run']} chunks this session; the store is "
+            f"consistent ({len(done) + session['chunks_run']} of {spec.n_chunks} chunks); resume with: {resume}",
+            signal.SIGTERM if name == "SIGTERM" else signal.SIGINT) from None
+    except EnvironmentFailure as exc:
+        _close_session(out, manifest, session, started, f"stopped: {elide(str(exc), 200)}")
+        raise
+    except OSError as exc:
+        _close_session(out, manifest, session, started, f"stopped: {exc.__class__.__name__}")
+        raise EnvironmentFailure(f"{describe_os_error(exc)}; every chunk committed before is kept "
+                                 f"({len(done) + session['chunks_run']} of {spec.n_chunks}); fix that, then resume "
+                                 f"with: {resume}") from None
+    except BaseException:
+        _close_session(out, manifest, session, started, "stopped by an error")
+        raise
     wall = time.perf_counter() - started
     session["end_time"] = _now()
     session["wall_s"] = wall
-    complete = len(done_chunks(out, spec)) == spec.n_chunks
+    complete = len(done) + session["chunks_run"] == spec.n_chunks and not failed
     manifest["complete"] = complete
     if complete:
         manifest["end_time"] = session["end_time"]
@@ -1348,7 +1836,113 @@ def _run_locked(spec: CampaignSpec, out: Path, *, workers: int | None, scheduler
     return CampaignSummary(out=out, runs=spec.runs, rows=spec.runs * len(spec.controllers),
                            chunks_run=session["chunks_run"], chunks_skipped=len(done),
                            chunks_failed=sorted(failed), wall_s=wall, status_counts=_status_counts(out),
-                           new_runs=new_runs, failures=dict(sorted(failed.items())))
+                           new_runs=counter["new_runs"], failures=dict(sorted(failed.items())), quarantined=moved,
+                           repairs=repairs)
+
+
+def describe_os_error(exc: OSError) -> str:
+    """One line for an OSError: the path (elided), the reason and the errno's name."""
+    import errno as _errno
+
+    name = _errno.errorcode.get(exc.errno or 0, "")
+    where = exc.filename if exc.filename is not None else None
+    reason = exc.strerror or str(exc) or exc.__class__.__name__
+    text = f"`{elide(str(where))}`: " if where is not None else ""
+    return text + f"{reason} ({exc.__class__.__name__}{' ' + name if name else ''})"
+
+
+def _close_session(out: Path, manifest: dict[str, Any], session: dict[str, Any], started: float, ended: str) -> None:
+    """Record the session's end (best effort: the disk may be what failed)."""
+    session["end_time"] = _now()
+    session["wall_s"] = time.perf_counter() - started
+    session["ended"] = ended
+    manifest["complete"] = False
+    with contextlib.suppress(OSError):
+        _write_manifest(out, manifest)
+
+
+def _execute(spec: CampaignSpec, out: Path, pending: list[int], manifest: dict[str, Any], session: dict[str, Any],
+             failed: dict[int, str], counter: dict[str, int], *, runs_done: int, workers: int | None,
+             scheduler: str | None, client: Any, processes: bool, progress: bool,
+             on_chunk: Callable[[int], None] | None, retries: int, liveness_timeout: float, connect_timeout: float,
+             resume: str) -> None:
+    """Submit the pending chunks, commit each as it completes (chunk file, then its
+    checksum in the manifest), watch the cluster's liveness."""
+    from distributed import as_completed
+
+    signal_after = _test_signal_after_chunks()
+    own_cluster = own_client = None
+    if client is None:
+        client, own_cluster = _connect(scheduler, workers, processes, connect_timeout)
+        own_client = client
+    where = _cluster_name(scheduler, workers, client, own_cluster is not None)
+    bar = None
+    try:
+        futures = client.map(run_chunk, [spec] * len(pending), pending, retries=retries, pure=False,
+                             key=[f"wmr-ftc-{spec.hash[:12]}-chunk-{c}-{time.time_ns()}" for c in pending])
+        index = {f.key: c for f, c in zip(futures, pending)}
+        bar = _Progress(spec.runs, runs_done) if progress else None
+        watchdog = _Watchdog(client, liveness_timeout)
+        completed = as_completed(futures)
+        while not completed.is_empty():
+            batch = completed.next_batch(block=False) if completed.has_ready() else []
+            if not batch:
+                problem = watchdog.check()
+                if problem is not None:
+                    raise EnvironmentFailure(
+                        f"campaign {out}: {problem} for {liveness_timeout:g} s on {where}; "
+                        f"{len(pending) - len(index)} of {len(pending)} pending chunks done this session; "
+                        f"check the cluster, then resume with: {resume}")
+                time.sleep(POLL_S)
+                continue
+            for future in batch:
+                chunk = index.pop(future.key)
+                if future.status != "finished":
+                    if future.status == "cancelled" and str(getattr(client, "status", "running")) != "running":
+                        raise EnvironmentFailure(f"campaign {out}: lost {where} (task of chunk {chunk} cancelled); "
+                                                 f"check the scheduler, then resume with: {resume}")
+                    exc = future.exception() if future.status == "error" else None
+                    failed[chunk] = repr(exc) if exc is not None else f"task {future.status}"
+                    continue
+                result = future.result()
+                record = write_chunk(out, result)
+                future.release()
+                manifest.setdefault("chunks", {})[str(chunk)] = record
+                counter["new_runs"] += len(spec.chunk_runs(chunk))
+                session["chunks_run"] += 1
+                _write_manifest(out, manifest)
+                if signal_after is not None and session["chunks_run"] >= signal_after[0]:
+                    os.kill(os.getpid(), signal_after[1])
+                if bar:
+                    bar.advance(len(spec.chunk_runs(chunk)))
+                if on_chunk is not None:
+                    on_chunk(chunk)
+    finally:
+        if bar:
+            bar.stop()
+        with _quiet_dask():
+            if own_client is not None:
+                with contextlib.suppress(Exception):
+                    own_client.close(timeout=CLOSE_TIMEOUT_S)
+            if own_cluster is not None:
+                with contextlib.suppress(Exception):
+                    own_cluster.close(timeout=CLOSE_TIMEOUT_S)
+
+
+@contextlib.contextmanager
+def _quiet_dask() -> Iterator[None]:
+    """Closing a cluster after a fault or an interrupt: no log lines of Dask's own."""
+    import logging
+
+    loggers = [logging.getLogger(name) for name in ("distributed", "tornado", "asyncio")]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        for lg, level in zip(loggers, levels):
+            lg.setLevel(level)
 
 
 # ----------------------------------------------------------------------------- replay

@@ -20,13 +20,31 @@ class UnsupportedByEngine(ConfigError):
     """The chosen engine cannot represent part of the scenario."""
 
 
+class EnvironmentFailure(RuntimeError):
+    """The environment failed, not the input: a file system (full, read-only), a Dask
+    cluster without live workers, a lost scheduler, not enough memory. The command line
+    prints its one-line message and exits with status 1."""
+
+
+class CampaignInterrupted(KeyboardInterrupt):
+    """A campaign stopped by SIGINT (Ctrl-C) or SIGTERM after closing its session in the
+    manifest; ``message`` says how to resume, ``signum`` is the signal."""
+
+    def __init__(self, message: str, signum: int) -> None:
+        super().__init__(message)
+        self.message = message
+        self.signum = signum
+
+
 class SimulationError(RuntimeError):
     """A simulation did not complete (raised only with ``throw=True``)."""
 
 
 def field_error(field: str, expected: str, received: object, *, hint: str = "") -> ConfigError:
     """Build the house-style message: ```field`: expected ..., got ...``."""
-    message = f"`{field}`: expected {expected}, got {received!r}"
+    from ._io import elide
+
+    message = f"`{field}`: expected {expected}, got {elide(repr(received))}"
     if hint:
         message += f" ({hint})"
     return ConfigError(message)

@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import re
-import tomllib
 from functools import lru_cache
 from pathlib import Path
 from typing import Any, Callable
@@ -19,6 +18,7 @@ from typing import Any, Callable
 import tomli_w
 from pydantic import ConfigDict, TypeAdapter, ValidationError
 
+from ._io import elide, parse_toml, read_input_text
 from . import controllers, disturbances, envelopes, faults, plant, references, scenario
 from .controllers import Controller
 from .errors import ConfigError
@@ -118,7 +118,7 @@ def _describe(error: dict[str, Any]) -> str:
         return f"`{where}.kind`: expected one of {expected}, got {error.get('ctx', {}).get('tag')!r}"
     if kind == "union_tag_not_found":
         return f"`{where}.kind`: missing (every `{where}` section needs `kind = ...`)"
-    return f"`{where}`: {error.get('msg', 'invalid value').lower()}, got {received!r}"
+    return f"`{where}`: {error.get('msg', 'invalid value').lower()}, got {elide(repr(received))}"
 
 
 def scenario_from_dict(data: dict[str, Any]) -> Scenario:
@@ -140,11 +140,7 @@ def scenario_from_dict(data: dict[str, Any]) -> Scenario:
 
 def scenario_from_toml(text: str, *, source: str = "<string>") -> Scenario:
     """Parse and validate a TOML scenario document."""
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"`{source}`: not valid TOML ({exc})") from None
-    return scenario_from_dict(data)
+    return scenario_from_dict(parse_toml(text, source))
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -152,11 +148,7 @@ def load_scenario(path: str | Path) -> Scenario:
     path_str = str(path)
     if path_str in PRESETS and not Path(path_str).exists():
         return get_preset(path_str)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"`{path_str}`: cannot read the scenario file ({exc.__class__.__name__}: "
-                          f"{getattr(exc, 'strerror', None) or exc})") from None
+    text = read_input_text(path, "scenario file")
     return scenario_from_toml(text, source=path_str)
 
 
