@@ -82,6 +82,17 @@ def read_input_text(path: str | Path, what: str) -> str:
     return text[1:] if text.startswith(_BOM) else text
 
 
+def describe_os_error(exc: OSError) -> str:
+    """One line for an OSError: the path (elided), the reason and the errno's name."""
+    import errno as _errno
+
+    name = _errno.errorcode.get(exc.errno or 0, "")
+    where = exc.filename if exc.filename is not None else None
+    reason = exc.strerror or str(exc) or exc.__class__.__name__
+    text = f"`{elide(str(where))}`: " if where is not None else ""
+    return text + f"{reason} ({exc.__class__.__name__}{' ' + name if name else ''})"
+
+
 def _os_reason(exc: BaseException) -> str:
     return f"{exc.__class__.__name__}: {getattr(exc, 'strerror', None) or elide(str(exc))}"
 

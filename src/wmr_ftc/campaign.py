@@ -64,7 +64,7 @@ from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 
-from ._io import elide, parse_toml, read_input_text, write_json
+from ._io import describe_os_error, elide, parse_toml, read_input_text, write_json
 from ._validate import finite, integer
 from .controllers import LAWS
 from .errors import CampaignInterrupted, ConfigError, EnvironmentFailure, InfeasibleInitialState
@@ -79,6 +79,10 @@ TASK_RETRIES = 3
 SUB_BATCH = 8
 # without a terminal, a progress line at most this often (s)
 PLAIN_PROGRESS_EVERY_S = 15.0
+# size limits, checked before any work (each task and file costs the scheduler and the disk)
+MAX_RUNS = 10_000_000
+MAX_CHUNKS = 100_000
+MAX_GRID_VALUES = 100_000        # values of one grid key
 # at most this many values of a sampled key are tried when the spec is validated
 _VALIDATION_PROBES = 16
 # normal distributions whose bounds keep less probability than this are impossible
@@ -226,13 +230,18 @@ def parse_distribution(key: str, table: Any) -> Distribution:
                     raise ConfigError(f"`{where}`: a grid needs `values = [...]` or `start`, `stop` and `num`")
             start, stop = finite(f"{where}.start", table["start"]), finite(f"{where}.stop", table["stop"])
             num = integer(f"{where}.num", table["num"], 1)
+            if num > MAX_GRID_VALUES:
+                raise ConfigError(f"`{where}.num`: expected an integer <= {MAX_GRID_VALUES} (grid points of one "
+                                  f"key), got {num}")
             values: tuple[Any, ...] = tuple(float(v) for v in np.linspace(start, stop, num))
         else:
             if dist == "grid" and {"start", "stop", "num"} & set(table):
                 raise ConfigError(f"`{where}`: give either `values` or `start`/`stop`/`num`, not both")
             raw = table["values"]
             if not isinstance(raw, list) or not raw:
-                raise ConfigError(f"`{where}.values`: expected a non-empty list, got {raw!r}")
+                raise ConfigError(f"`{where}.values`: expected a non-empty list, got {elide(repr(raw))}")
+            if len(raw) > MAX_GRID_VALUES:
+                raise ConfigError(f"`{where}.values`: expected at most {MAX_GRID_VALUES} values, got {len(raw)}")
             kinds = {_value_kind(v) for v in raw}
             if None in kinds or len(kinds) > 1:
                 raise ConfigError(f"`{where}.values`: expected numbers, strings or booleans of one kind, got {raw!r}")
@@ -326,7 +335,8 @@ class CampaignSpec:
 
     def with_runs(self, runs: int) -> "CampaignSpec":
         """The same campaign with ``runs`` runs."""
-        return dataclasses.replace(self, runs=integer("runs", runs, 1))
+        check_size("runs", integer("runs", runs, 1), self.chunk_size)
+        return dataclasses.replace(self, runs=runs)
 
     def to_dict(self) -> dict[str, Any]:
         """The normalised spec (what the hash covers, with ``base_source`` left out of it)."""
@@ -346,6 +356,17 @@ class CampaignSpec:
         data.pop("base_source")
         text = json.dumps(data, sort_keys=True, allow_nan=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()
+
+
+def check_size(field_name: str, runs: int, chunk_size: int) -> None:
+    """Refuse, before any work, a campaign too large to schedule: more than MAX_RUNS runs
+    or more than MAX_CHUNKS chunks (Dask tasks and Parquet files)."""
+    if runs > MAX_RUNS:
+        raise ConfigError(f"`{field_name}`: expected at most {MAX_RUNS} runs, got {runs}")
+    chunks = -(-runs // chunk_size)
+    if chunks > MAX_CHUNKS:
+        raise ConfigError(f"`{field_name}`: {runs} runs in chunks of {chunk_size} make {chunks} chunks, expected "
+                          f"at most {MAX_CHUNKS}; raise `campaign.chunk_size` to at least {-(-runs // MAX_CHUNKS)}")
 
 
 def _drop_none(data: Any) -> Any:
@@ -448,8 +469,10 @@ def spec_from_dict(data: Mapping[str, Any], *, base_dir: str | Path = ".") -> Ca
                                   "not both")
         samples.append((key, dist))
 
-    grid_points = int(np.prod([len(d.params["values"]) for _, d in samples if d.dist == "grid"])) \
-        if any(d.dist == "grid" for _, d in samples) else 1
+    grid_points = math.prod(len(d.params["values"]) for _, d in samples if d.dist == "grid")
+    if grid_points > MAX_RUNS:
+        raise ConfigError(f"`sample`: the grid keys span {grid_points:.3g} points, expected at most {MAX_RUNS} "
+                          "(runs of one campaign)")
     if "runs" in camp:
         runs = integer("campaign.runs", camp["runs"], 1)
         if "repeats" in camp:
@@ -459,6 +482,7 @@ def spec_from_dict(data: Mapping[str, Any], *, base_dir: str | Path = ".") -> Ca
     else:
         raise ConfigError("`campaign.runs`: missing (the number of sampled runs)")
 
+    check_size("campaign.runs", runs, chunk_size)
     spec = CampaignSpec(name=name, base=base, base_source=base_source, overrides=overrides,
                         controllers=controllers, runs=runs, seed=seed, chunk_size=chunk_size, engine=engine,
                         trajectory_dt=float(traj), samples=tuple(samples))
@@ -1691,20 +1715,21 @@ def _signals() -> Iterator[None]:
 
 
 @contextlib.contextmanager
-def _sigint_ignored_in_children() -> Iterator[None]:
-    """Start processes with SIGINT ignored: a Ctrl-C of the terminal's process group then
-    reaches this process only (which closes the cluster), and the workers print nothing.
-    (A Python started with SIGINT ignored keeps it ignored.)"""
+def _sigint_blocked_in_children() -> Iterator[None]:
+    """Start the local cluster with SIGINT blocked: the processes and threads it starts
+    inherit the blocked mask, so a Ctrl-C of the terminal's process group reaches this
+    process's main thread only (which closes the cluster) and the workers print nothing.
+    A SIGINT that arrives meanwhile is delivered when the mask is restored."""
     import threading
 
-    if threading.current_thread() is not threading.main_thread():
+    if threading.current_thread() is not threading.main_thread() or not hasattr(signal, "pthread_sigmask"):
         yield
         return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
 def _connect(scheduler: str | None, workers: int | None, processes: bool, connect_timeout: float) -> tuple[Any, Any]:
@@ -1720,7 +1745,7 @@ def _connect(scheduler: str | None, workers: int | None, processes: bool, connec
             raise EnvironmentFailure(f"`--scheduler`: cannot reach the Dask scheduler at {elide(scheduler)} within "
                                      f"{connect_timeout:g} s ({exc.__class__.__name__}: {elide(str(exc), 120)})") \
                 from None
-    with _sigint_ignored_in_children():
+    with _sigint_blocked_in_children():
         cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=processes,
                                dashboard_address=":0", silence_logs=logging.ERROR)
         try:
@@ -1840,17 +1865,6 @@ def _run_locked(spec: CampaignSpec, out: Path, *, workers: int | None, scheduler
                            repairs=repairs)
 
 
-def describe_os_error(exc: OSError) -> str:
-    """One line for an OSError: the path (elided), the reason and the errno's name."""
-    import errno as _errno
-
-    name = _errno.errorcode.get(exc.errno or 0, "")
-    where = exc.filename if exc.filename is not None else None
-    reason = exc.strerror or str(exc) or exc.__class__.__name__
-    text = f"`{elide(str(where))}`: " if where is not None else ""
-    return text + f"{reason} ({exc.__class__.__name__}{' ' + name if name else ''})"
-
-
 def _close_session(out: Path, manifest: dict[str, Any], session: dict[str, Any], started: float, ended: str) -> None:
     """Record the session's end (best effort: the disk may be what failed)."""
     session["end_time"] = _now()
@@ -1934,7 +1948,8 @@ def _quiet_dask() -> Iterator[None]:
     """Closing a cluster after a fault or an interrupt: no log lines of Dask's own."""
     import logging
 
-    loggers = [logging.getLogger(name) for name in ("distributed", "tornado", "asyncio")]
+    names = [n for n in list(logging.root.manager.loggerDict) if n.split(".")[0] in ("distributed", "tornado")]
+    loggers = [logging.getLogger(name) for name in ("distributed", "tornado", "asyncio", *names)]
     levels = [lg.level for lg in loggers]
     for lg in loggers:
         lg.setLevel(logging.CRITICAL)

@@ -1,4 +1,4 @@
-"""``wmr-ftc campaign run | report | replay``: thin commands over :mod:`wmr_ftc.campaign`."""
+"""``wmr-ftc campaign run | report | replay | repair``: thin commands over :mod:`wmr_ftc.campaign`."""
 
 from __future__ import annotations
 
@@ -28,9 +28,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     spec = load_spec(Path(args.spec))
     if args.runs is not None:
         spec = spec.with_runs(args.runs)
+    timeouts = {name: getattr(args, name) for name in ("liveness_timeout", "connect_timeout")
+                if getattr(args, name) is not None}
     try:
         summary = run_campaign(spec, Path(args.out), workers=args.workers, scheduler=args.scheduler,
-                               progress=not args.quiet, force_resume=args.force_resume)
+                               progress=not args.quiet, force_resume=args.force_resume, **timeouts)
     except VersionMismatch as exc:
         raise ConfigError(f"{exc} (on the command line: --force-resume)") from None
     print(summary.text())
@@ -48,6 +50,22 @@ def _cmd_report(args: argparse.Namespace) -> int:
     report = write_report(Path(args.dir), worst=args.worst)
     print(report.headline)
     print(f"wrote {report.path}" + (f" and {len(report.figures)} figures" if report.figures else ""))
+    if report.unverified:
+        from .campaign import resume_command
+
+        print(f"wmr-ftc: {len(report.unverified)} chunks failed verification and were left out of the report; "
+              f"resume to quarantine and re-run them: {resume_command(Path(args.dir))}", file=sys.stderr)
+        return EXIT_FAILURE
+    return EXIT_OK
+
+
+def _cmd_repair(args: argparse.Namespace) -> int:
+    _require_extra()
+    from .campaign import load_spec, repair_store
+
+    spec = load_spec(Path(args.spec)) if args.spec else None
+    summary = repair_store(Path(args.dir), spec)
+    print(summary.text())
     return EXIT_OK
 
 
@@ -73,7 +91,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
 
 def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
-    from .cli import int_at_least, subgroup
+    from .cli import int_at_least, positive_float, subgroup
 
     grp = subgroup(sub, groups, "campaign", "Monte Carlo and sweep campaigns")
 
@@ -88,7 +106,17 @@ def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
     run.add_argument("--force-resume", action="store_true",
                      help="resume even though the store's earlier sessions ran other package versions")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--liveness-timeout", type=positive_float, default=None, metavar="S",
+                     help="stop (exit 1) after S seconds without a live worker or scheduler "
+                          "(default: wmr_ftc.campaign.LIVENESS_TIMEOUT_S, 60 s)")
+    run.add_argument("--connect-timeout", type=positive_float, default=None, metavar="S",
+                     help="seconds to reach --scheduler (default: wmr_ftc.campaign.CONNECT_TIMEOUT_S, 20 s)")
     run.set_defaults(func=_cmd_run)
+
+    fix = grp.add_parser("repair", help="verify a store; rebuild a lost manifest or spec.toml, quarantine bad chunks")
+    fix.add_argument("dir", help="campaign directory")
+    fix.add_argument("--spec", default=None, help="the campaign spec (needed when DIR/spec.toml is lost too)")
+    fix.set_defaults(func=_cmd_repair)
 
     rep = grp.add_parser("report", help="analyse a campaign store: DIR/report.md and figures")
     rep.add_argument("dir", help="campaign directory")

@@ -27,7 +27,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .campaign import STATUS_INFEASIBLE, STATUS_INVALID, read_manifest, read_store, stored_spec
+from .campaign import STATUS_INFEASIBLE, STATUS_INVALID, check_store, read_manifest, read_store, stored_spec
 
 CONFIDENCE = 0.95
 BOOTSTRAP_RESAMPLES = 2000
@@ -132,6 +132,7 @@ class CampaignReport:
     worst: dict[str, list[dict[str, Any]]]
     headline: str
     status_counts: dict[str, dict[str, int]] = field(default_factory=dict)
+    unverified: list[tuple[Path, str]] = field(default_factory=list)   # chunks left out: failed verification
 
 
 def _columns(table: Any) -> dict[str, np.ndarray]:
@@ -369,8 +370,12 @@ def write_report(out: str | Path, *, worst: int = 5) -> CampaignReport:
     out = Path(out)
     spec = stored_spec(out)
     manifest = read_manifest(out)
-    cols = _columns(read_store(out))
+    check = check_store(out, spec, manifest, deep=True)   # sha256 and page checksums of every chunk
+    cols = _columns(read_store(out, exclude=[p for p, _ in check.bad]))
     report = _analyse(out, spec, cols, worst)
+    report.unverified = check.bad
+    if check.bad:
+        report.headline += f" ({len(check.bad)} chunks failed verification and are left out)"
     controllers = list(spec.controller_names)
     figures: list[Path] = []
     with warnings.catch_warnings():
@@ -399,6 +404,7 @@ def write_report(out: str | Path, *, worst: int = 5) -> CampaignReport:
     ]
     if spec.samples:
         lines.append("- sampled: " + "; ".join(f"`{k}` {_describe(d)}" for k, d in spec.samples))
+    lines += _integrity_lines(check, manifest)
     lines += ["", "## Envelopes held", "",
               f"Fraction of the runs that could start whose envelopes held for the whole horizon "
               f"(status `success`), with the {int(CONFIDENCE * 100)} % Wilson interval. Samples whose initial "
@@ -441,6 +447,21 @@ def write_report(out: str | Path, *, worst: int = 5) -> CampaignReport:
         lines += [f"![{fig.stem}]({fig.name})", ""]
     report.path.write_text("\n".join(lines), encoding="utf-8")
     return report
+
+
+def _integrity_lines(check: Any, manifest: dict[str, Any]) -> list[str]:
+    """The store's verification: chunks verified, left out, quarantined earlier."""
+    lines = [f"- store: {len(check.good)} chunks verified (sha256 recorded in the manifest, Parquet page "
+             "checksums)" + (f", {len(check.adopted)} of them without a recorded checksum (verified by "
+                             "content)" if check.adopted else "")]
+    for path, reason in check.bad:
+        lines.append(f"- **left out, failed verification**: `runs/{path.name}`: {_md(reason)}; resume the "
+                     "campaign to quarantine and re-run it")
+    quarantined = manifest.get("quarantined", [])
+    if quarantined:
+        lines.append(f"- quarantined earlier and re-run: {len(quarantined)} files, e.g. " + "; ".join(
+            f"`{q.get('file')}` → `{q.get('moved_to')}` ({_md(str(q.get('reason')))})" for q in quarantined[:3]))
+    return lines
 
 
 def _all_statuses(report: CampaignReport) -> list[str]:

@@ -1,21 +1,32 @@
 """The ``wmr-ftc`` command: thin sub-commands over the library.
 
-Bad input (a :class:`~wmr_ftc.errors.ConfigError`, an unreadable file) prints one line
-on stderr and exits with status 2, without a traceback. Sub-command groups of other
+Bad input (a :class:`~wmr_ftc.errors.ConfigError`, an unreadable file, a path that cannot
+be one) prints one line on stderr and exits with status 2; a failure of the environment
+(a full or read-only disk, no live Dask worker, a lost scheduler, not enough memory, a
+closed output pipe) prints one line and exits with status 1; an interrupted campaign
+prints how to resume it and exits with 130 (SIGINT) or 143 (SIGTERM). Never a traceback. Sub-command groups of other
 modules register themselves through ``register_cli(subparsers)`` (see ``_GROUPS``).
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
+import os
 import sys
 from pathlib import Path
 from typing import Callable, Sequence
 
-from .errors import ConfigError
+from ._io import describe_os_error, elide
+from .errors import CampaignInterrupted, ConfigError, EnvironmentFailure
 
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
+# an OSError with one of these errnos is a path that cannot be (bad input, exit 2); any
+# other is the environment's (exit 1)
+BAD_PATH_ERRNOS = frozenset({errno.ENOENT, errno.ENOTDIR, errno.ENAMETOOLONG, errno.EISDIR, errno.EEXIST, errno.ELOOP,
+                             errno.EINVAL})
+MAX_MESSAGE_CHARS = 2000         # one error line at most (long values inside it are elided)
 
 # modules that add their own sub-commands with ``register_cli(sub, groups)``
 _GROUPS = ("campaign_cli", "stress_cli", "rate_cli")
@@ -142,17 +153,57 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+def _one_line(message: str) -> str:
+    """The error message as one line of bounded length: every long word elided."""
+    words = [elide(w, 200) if len(w) > 200 else w for w in str(message).replace("\n", " ").split(" ")]
+    return elide(" ".join(words), MAX_MESSAGE_CHARS)
+
+
+def _error(message: str) -> None:
     try:
+        print(f"wmr-ftc: error: {_one_line(message)}", file=sys.stderr)
+    except (OSError, ValueError):
+        pass  # stderr itself is gone
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    try:
+        parser = build_parser()
         args = parser.parse_args(argv)
-        return int(args.func(args))
+        code = int(args.func(args))
+        sys.stdout.flush()   # a closed pipe shows up here, inside the handlers below
+        return code
     except ConfigError as exc:
-        print(f"wmr-ftc: error: {exc}", file=sys.stderr)
+        _error(str(exc))
         return EXIT_USAGE
+    except CampaignInterrupted as exc:
+        _error(exc.message)
+        return 128 + int(exc.signum)
     except KeyboardInterrupt:
-        print("wmr-ftc: interrupted", file=sys.stderr)
+        _error("interrupted")
         return 130
+    except BrokenPipeError:
+        # the reader of stdout went away (``| head``): stop writing, say so on stderr
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+        except (OSError, ValueError):
+            pass
+        _error("the output pipe was closed before all output was written (BrokenPipeError)")
+        return EXIT_FAILURE
+    except EnvironmentFailure as exc:
+        _error(str(exc))
+        return EXIT_FAILURE
+    except OSError as exc:
+        _error(describe_os_error(exc))
+        return EXIT_USAGE if exc.errno in BAD_PATH_ERRNOS else EXIT_FAILURE
+    except MemoryError:
+        _error("out of memory (MemoryError); use a smaller input (a shorter horizon, a coarser "
+               "`solver.output_dt`, fewer runs per chunk)")
+        return EXIT_FAILURE
+    except RecursionError:
+        _error("an input nested too deeply to process (RecursionError)")
+        return EXIT_USAGE
 
 
 if __name__ == "__main__":  # pragma: no cover
