@@ -100,6 +100,7 @@ TRAJ_DIR = "trajectories"
 LOCK_FILE = ".lock"              # held (flock) by the run writing the store
 QUARANTINE_DIR = "quarantine"    # corrupt or foreign files, moved aside (never deleted)
 CHECKSUM = "sha256"              # of every chunk file, recorded in the manifest
+CONTENT_KEY = b"wmr_ftc.content_sha256"   # a chunk's own hash of its values, in its Parquet metadata
 _TMP_MARK = ".tmp-"              # temporary files: .<name>.tmp-<pid of the writer>
 # besides wmr_ftc itself, the packages whose versions a session records (a resume with
 # other versions is refused unless forced)
@@ -930,6 +931,19 @@ def _sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
+def _content_hash(table: Any) -> str:
+    """sha256 of the table's values and schema (its Arrow IPC stream, metadata left out):
+    stored in the chunk's own metadata, so that a chunk proves its contents even without
+    the manifest (the Parquet page checksums do not cover the footer)."""
+    import pyarrow as pa
+
+    table = table.replace_schema_metadata(None).combine_chunks()
+    sink = pa.BufferOutputStream()
+    with pa.ipc.new_stream(sink, table.schema) as writer:
+        writer.write_table(table)
+    return hashlib.sha256(sink.getvalue().to_pybytes()).hexdigest()
+
+
 def _write_parquet(path: Path, table: Any) -> dict[str, Any]:
     """Write ``table`` through :func:`_atomic_write` with Parquet page checksums (CRC32 of
     every page, verified on read); returns the file's record for the manifest (sha256 of
@@ -937,6 +951,8 @@ def _write_parquet(path: Path, table: Any) -> dict[str, Any]:
     import pyarrow.parquet as pq
 
     record: dict[str, Any] = {}
+    meta = {**(table.schema.metadata or {}), CONTENT_KEY: _content_hash(table).encode()}
+    table = table.replace_schema_metadata(meta)
 
     def write(tmp: Path) -> None:
         pq.write_table(table, tmp, write_page_checksum=True)
@@ -1141,10 +1157,16 @@ def _checksum_problem(path: Path, record: Mapping[str, Any]) -> str | None:
 
 
 def _read_verified(path: Path, columns: Sequence[str] | None = None) -> Any:
-    """The Parquet file with every page's checksum verified (raises on any damage)."""
+    """The Parquet file with every page's checksum verified and, when all columns are
+    read, its content hash (:func:`_content_hash`) checked; raises on any damage."""
     import pyarrow.parquet as pq
 
-    return pq.read_table(path, columns=list(columns) if columns else None, page_checksum_verification=True)
+    table = pq.read_table(path, columns=list(columns) if columns else None, page_checksum_verification=True)
+    stored = (table.schema.metadata or {}).get(CONTENT_KEY)
+    if not columns and stored is not None and stored.decode(errors="replace") != _content_hash(table):
+        raise ValueError(f"content sha256 {_content_hash(table)[:12]} differs from the one stored in the file "
+                         f"({stored[:12].decode(errors='replace')})")
+    return table
 
 
 def _readable_problem(path: Path) -> str | None:
@@ -1157,6 +1179,13 @@ def _readable_problem(path: Path) -> str | None:
 
 def _content_problem(path: Path, spec: CampaignSpec, chunk: int, *, samples: bool) -> str | None:
     """Why the runs file ``path`` is not chunk ``chunk`` of ``spec`` (None: it is)."""
+    try:
+        return _content_problem_of(path, spec, chunk, samples=samples)
+    except Exception as exc:  # noqa: BLE001 - damage can break the reading at any point
+        return f"unreadable ({exc.__class__.__name__}: {elide(str(exc), 100)})"
+
+
+def _content_problem_of(path: Path, spec: CampaignSpec, chunk: int, *, samples: bool) -> str | None:
     try:
         table = _read_verified(path)
     except Exception as exc:  # noqa: BLE001 - any failure to read is damage
@@ -1840,7 +1869,7 @@ def _run_locked(spec: CampaignSpec, out: Path, *, workers: int | None, scheduler
             f"consistent ({len(done) + session['chunks_run']} of {spec.n_chunks} chunks); resume with: {resume}",
             signal.SIGTERM if name == "SIGTERM" else signal.SIGINT) from None
     except EnvironmentFailure as exc:
-        _close_session(out, manifest, session, started, f"stopped: {elide(str(exc), 200)}")
+        _close_session(out, manifest, session, started, f"stopped: {elide(str(exc), 1000)}")
         raise
     except OSError as exc:
         _close_session(out, manifest, session, started, f"stopped: {exc.__class__.__name__}")
