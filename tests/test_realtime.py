@@ -16,8 +16,9 @@ import pytest
 import wmr_ftc
 from wmr_ftc import laws, paper_scenario
 from wmr_ftc.errors import ConfigError
-from wmr_ftc.realtime import (DIAG_NAMES, FLAG_CLAMP_E, FLAG_CLAMP_Z2, FLAG_CLAMP_Z3, FLAG_HELD, FLAG_LIMITED,
-                              FLAG_MALFORMED, FLAG_NONFINITE, RealTimeController, SafetyPolicy)
+from wmr_ftc.realtime import (DIAG_NAMES, FLAG_BAD_OUTPUT, FLAG_CLAMP_E, FLAG_CLAMP_Z2, FLAG_CLAMP_Z3, FLAG_HELD,
+                              FLAG_LIMITED, FLAG_MALFORMED, FLAG_NONFINITE, FLAG_OUT_OF_RANGE, RealTimeController,
+                              SafetyPolicy)
 
 X0, Y0, TH0 = 4.1355, 3.9355, 0.7584
 ROOT = Path(__file__).resolve().parents[1]
@@ -84,7 +85,13 @@ BAD = [
     ("inf heading, -inf speed", 0.1, (X0, Y0, math.inf), (0.0, -math.inf), FLAG_NONFINITE),
     ("NaN time", math.nan, (X0, Y0, TH0), (0.0, 0.0), FLAG_NONFINITE),
     ("all NaN", math.nan, (math.nan,) * 3, (math.nan,) * 2, FLAG_NONFINITE),
-    ("huge finite", 0.1, (1e300, -1e300, 1e300), (1e300, -1e300), FLAG_CLAMP_E),
+    ("huge finite", 0.1, (1e300, -1e300, 1e300), (1e300, -1e300), FLAG_OUT_OF_RANGE),
+    ("far but plausible", 0.1, (1e5, -1e5, 3.0), (0.0, 0.0), FLAG_CLAMP_E),
+    ("absurd heading", 0.1, (X0, Y0, 1e300), (0.0, 0.0), FLAG_OUT_OF_RANGE),
+    ("absurd time", 1e30, (X0, Y0, TH0), (0.0, 0.0), FLAG_OUT_OF_RANGE),
+    ("time before the reset", -5.0, (X0, Y0, TH0), (0.0, 0.0), FLAG_OUT_OF_RANGE),
+    ("boolean", 0.1, (X0, Y0, TH0), (0.0, True), FLAG_MALFORMED),
+    ("string", "0.1", (X0, Y0, TH0), (0.0, 0.0), FLAG_MALFORMED),
     ("malformed", 0.1, None, (0.0, 0.0), FLAG_MALFORMED),
     ("wrong length", 0.1, (1.0, 2.0), (0.0, 0.0, 0.0), FLAG_MALFORMED),
 ]
@@ -106,6 +113,8 @@ def test_unusable_measurement_gives_finite_flagged_output(case, policy):
         assert d["margin_e"] < 0 and d["e"] / d["k"] == pytest.approx(1 - policy.epsilon, abs=1e-9)
     if flag & (FLAG_NONFINITE | FLAG_MALFORMED):
         assert d["n_nonfinite"] == 1
+    if flag & FLAG_OUT_OF_RANGE:
+        assert d["n_out_of_range"] == 1 and d["margin_e"] > 0   # the last good measurement was used
     if policy.u_max < math.inf:
         assert max(abs(v) for v in u) <= policy.u_max
     # the next good measurement is used normally again
@@ -157,10 +166,77 @@ def test_clamped_law_projects_onto_the_shrunk_envelopes():
             assert min(raw) < eps
 
 
-def test_integer_and_float32_measurements_are_converted():
+def test_integer_and_float32_measurements_are_converted_booleans_refused():
     ctrl = RealTimeController(paper_scenario())
-    u = ctrl.step(0, (np.float32(4.0), 4, 0.7), (0, True))
+    u = ctrl.step(0, (np.float32(4.0), 4, 0.7), (0, np.int64(1)))
     assert all(isinstance(v, float) and math.isfinite(v) for v in u)
+    assert ctrl.diagnostics["flag_bits"] == 0
+    for flagged in (ctrl.step(0, (4.0, 4.0, 0.7), (0, True)), ctrl.step_arrays(0.0, 4.0, 4.0, np.bool_(True), 0, 0)):
+        assert all(math.isfinite(v) for v in flagged) and ctrl.diagnostics["flag_bits"] & FLAG_MALFORMED
+
+
+class _Exploding:
+    def __iter__(self):
+        raise RuntimeError("sensor driver bug")
+
+    def __repr__(self):
+        raise RuntimeError("cannot even print")
+
+
+def test_step_never_raises():
+    """Whatever the arguments: a finite output, flagged (issue 14: a pose whose __iter__
+    raises, a string time, a huge integer, None)."""
+    ctrl = RealTimeController(paper_scenario())
+    good = ctrl.step(0.0, (X0, Y0, TH0), (0.0, 0.0))
+    for args in [(0.1, _Exploding(), (0.0, 0.0)), (0.1, (X0, Y0, TH0), _Exploding()), (None, None, None),
+                 (10**400, (X0, Y0, TH0), (0.0, 0.0)), (0.1, (X0, Y0, 10**400), (0.0, 0.0)),
+                 (0.1, "abc", "de"), (0.1, {"x": 1}, [0.0, 0.0]), (b"1", (X0, Y0, TH0), (0.0, 0.0))]:
+        u = ctrl.step(*args)
+        assert all(isinstance(v, float) and math.isfinite(v) for v in u), args
+        assert ctrl.diagnostics["flag_bits"] & (FLAG_MALFORMED | FLAG_OUT_OF_RANGE | FLAG_NONFINITE), args
+    for args in [("0.1", X0, Y0, TH0, 0.0, 0.0), (0.1, None, Y0, TH0, 0.0, 0.0), (0.1, X0, Y0, TH0, 0.0, 10**400)]:
+        u = ctrl.step_arrays(*args)
+        assert all(math.isfinite(v) for v in u) and ctrl.diagnostics["flag_bits"], args
+    assert ctrl.step(0.0, (X0, Y0, TH0), (0.0, 0.0)) == good
+
+
+def test_step_survives_a_failing_kernel(monkeypatch):
+    import wmr_ftc.realtime as rt
+
+    ctrl = RealTimeController(paper_scenario())
+    good = ctrl.step(0.0, (X0, Y0, TH0), (0.0, 0.0))
+
+    def broken(*args):
+        raise ZeroDivisionError("kernel bug")
+
+    ctrl._kernel = broken
+    monkeypatch.setattr(rt, "rt_step_malformed", broken)
+    assert ctrl.step(0.1, (X0, Y0, TH0), (0.0, 0.0)) == good
+    assert ctrl.diagnostics["flag_bits"] == FLAG_MALFORMED | FLAG_BAD_OUTPUT
+
+
+def test_absurd_time_without_u_max_is_flagged_not_a_huge_torque():
+    ctrl = RealTimeController(paper_scenario())
+    normal = ctrl.step(1.0, (X0, Y0, TH0), (0.0, 0.0))
+    absurd = ctrl.step(1e30, (X0, Y0, TH0), (0.0, 0.0))
+    assert absurd == normal and ctrl.diagnostics["flag_bits"] & FLAG_OUT_OF_RANGE
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"t0": True}, r"`t0`: expected a finite number, got True"),
+    ({"t0": "0"}, r"`t0`: expected a finite number, got '0'"),
+    ({"t0": 10**400}, r"`t0`: expected a finite number"),
+    ({"pose": ("a", "b", "c")}, r"`pose.x`: expected a finite number, got 'a'"),
+    ({"pose": (1.0, 2.0)}, r"`pose`: expected 3 numbers \(x, y, theta\)"),
+    ({"pose": _Exploding()}, r"`pose`: expected 3 numbers .*cannot be printed"),
+    ({"pose": (1.0, 2.0, math.nan)}, r"`pose.theta`: expected a finite number, got nan"),
+    ({"wheel_speeds": (0.0, True)}, r"`wheel_speeds.v2`: expected a finite number, got True"),
+    ({"wheel_speeds": 3.0}, r"`wheel_speeds`: expected 2 numbers"),
+])
+def test_reset_raises_config_error_only(kwargs, match):
+    ctrl = RealTimeController(paper_scenario())
+    with pytest.raises(ConfigError, match=match):
+        ctrl.reset(**kwargs)
 
 
 def test_step_allocates_nothing_that_stays():
@@ -180,7 +256,8 @@ def test_step_allocates_nothing_that_stays():
 @pytest.mark.parametrize("kwargs, match", [
     ({"epsilon": 0.0}, "policy.epsilon"), ({"epsilon": 1.0}, "policy.epsilon"),
     ({"on_envelope": "ignore"}, "policy.on_envelope"), ({"on_nonfinite": "raise"}, "policy.on_nonfinite"),
-    ({"u_max": -1.0}, "policy.u_max"),
+    ({"u_max": -1.0}, "policy.u_max"), ({"max_time": 0.0}, "policy.max_time"),
+    ({"max_abs_state": True}, "policy.max_abs_state"),
 ])
 def test_policy_validation(kwargs, match):
     with pytest.raises(ConfigError, match=match):

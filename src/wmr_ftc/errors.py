@@ -44,7 +44,11 @@ def field_error(field: str, expected: str, received: object, *, hint: str = "") 
     """Build the house-style message: ```field`: expected ..., got ...``."""
     from ._io import elide
 
-    message = f"`{field}`: expected {expected}, got {elide(repr(received))}"
+    try:
+        shown = elide(repr(received))
+    except Exception:  # noqa: BLE001 - a value whose repr raises is still named
+        shown = f"<a {type(received).__name__} that cannot be printed>"
+    message = f"`{field}`: expected {expected}, got {shown}"
     if hint:
         message += f" ({hint})"
     return ConfigError(message)

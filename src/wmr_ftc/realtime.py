@@ -33,6 +33,14 @@ NaN/inf for any measurement value:
   :data:`FLAG_CLAMP_E`, :data:`FLAG_CLAMP_Z2`, :data:`FLAG_CLAMP_Z3`, :data:`FLAG_CLAMP_Z4`.
   Near an envelope the law's gains grow like 1/epsilon: pair a small epsilon with
   ``u_max``.
+* **out-of-range measurement** (finite but absurd: a time t - t0 outside [0, ``max_time``],
+  or |x|, |y| (m), |theta| (rad), |v1|, |v2| (rad/s) above ``max_abs_state``): treated as a
+  non-finite component (replaced by its last good value, or ``"hold"``); flag
+  :data:`FLAG_OUT_OF_RANGE`. Without it, t = 1e30 gives a torque of ~4e4 N·m unflagged.
+* **anything else** (an argument whose iteration raises, a string, a boolean, which is
+  refused as a number): ``step`` and ``step_arrays`` never raise; the measurement is
+  treated as malformed (flag :data:`FLAG_MALFORMED`) and, should even that fail, the
+  previous output is returned with :data:`FLAG_BAD_OUTPUT`.
 * **torque limit**: each |u_i| is clipped at ``u_max`` (N·m, default inf); flag
   :data:`FLAG_LIMITED`.
 * a computed output that is still not finite (it cannot happen with finite inputs, but the
@@ -52,7 +60,7 @@ import numpy as np
 
 from . import laws
 from ._jit import jit
-from ._validate import finite, in_range, limit
+from ._validate import finite, in_range, limit, positive
 from .controllers import Controller
 from .errors import ConfigError, field_error
 from .scenario import Scenario
@@ -72,14 +80,19 @@ FLAG_LIMITED = 32
 FLAG_HELD = 64
 FLAG_BAD_OUTPUT = 128
 FLAG_MALFORMED = 256
+FLAG_OUT_OF_RANGE = 512
 FLAG_NAMES = {FLAG_CLAMP_E: "clamp_e", FLAG_CLAMP_Z2: "clamp_z2", FLAG_CLAMP_Z3: "clamp_z3",
               FLAG_CLAMP_Z4: "clamp_z4", FLAG_NONFINITE: "nonfinite", FLAG_LIMITED: "limited",
-              FLAG_HELD: "held", FLAG_BAD_OUTPUT: "bad_output", FLAG_MALFORMED: "malformed"}
+              FLAG_HELD: "held", FLAG_BAD_OUTPUT: "bad_output", FLAG_MALFORMED: "malformed",
+              FLAG_OUT_OF_RANGE: "out_of_range"}
+# plausibility of a measurement (SafetyPolicy defaults)
+DEFAULT_MAX_TIME = 1e7          # s since reset (116 days)
+DEFAULT_MAX_ABS_STATE = 1e6     # m, rad, rad/s: beyond it a pose or speed is a sensor fault
 _CLAMP_ANY = FLAG_CLAMP_E | FLAG_CLAMP_Z2 | FLAG_CLAMP_Z3 | FLAG_CLAMP_Z4
 
-# ---- configuration vector (float64): epsilon, policies, torque limit
-CFG_EPS, CFG_ON_ENVELOPE, CFG_ON_NONFINITE, CFG_U_MAX, CFG_T0 = range(5)
-CFG_SIZE = 5
+# ---- configuration vector (float64): epsilon, policies, torque limit, time origin, plausibility
+CFG_EPS, CFG_ON_ENVELOPE, CFG_ON_NONFINITE, CFG_U_MAX, CFG_T0, CFG_MAX_TIME, CFG_MAX_ABS = range(7)
+CFG_SIZE = 7
 
 # ---- memory vector: the last good measurement, the last output, then the diagnostics
 M_T, M_X, M_Y, M_THETA, M_V1, M_V2, M_OUT1, M_OUT2 = range(8)
@@ -92,6 +105,7 @@ DIAG_NAMES = (
     "u1", "u2",                                           # the output (after hold / limit)
     "margin_e", "margin_z2", "margin_z3", "margin_z4",   # 1 - |z_i|/k_i of the raw measurement
     "flags", "steps", "n_clamped", "n_nonfinite", "n_limited", "n_held", "n_bad_output", "n_malformed",
+    "n_out_of_range",
 )
 _D = {name: DIAG0 + i for i, name in enumerate(DIAG_NAMES)}
 MEM_SIZE = DIAG0 + len(DIAG_NAMES)
@@ -103,6 +117,7 @@ _DME = _D["margin_e"]
 _DFLAGS, _DSTEPS = _D["flags"], _D["steps"]
 _DNCL, _DNNF, _DNLIM, _DNHELD, _DNBAD, _DNMAL = (_D["n_clamped"], _D["n_nonfinite"], _D["n_limited"],
                                                  _D["n_held"], _D["n_bad_output"], _D["n_malformed"])
+_DNOOR = _D["n_out_of_range"]
 
 
 @dataclass(frozen=True)
@@ -115,12 +130,18 @@ class SafetyPolicy:
     on_nonfinite : ``"last_good"`` (replace each NaN/inf component by its last finite value,
         default) or ``"hold"`` (repeat the previous output).
     u_max : float > 0 — clip each output |u_i| at u_max, N·m (default inf: no limit).
+    max_time : float > 0 — a measurement time more than this after the reset (or before
+        it) is out of range, s (default DEFAULT_MAX_TIME).
+    max_abs_state : float > 0 — a |x|, |y| (m), |theta| (rad) or wheel speed (rad/s) above
+        it is out of range (default DEFAULT_MAX_ABS_STATE).
     """
 
     epsilon: float = DEFAULT_EPSILON
     on_envelope: str = "clamp"
     on_nonfinite: str = "last_good"
     u_max: float = math.inf
+    max_time: float = DEFAULT_MAX_TIME
+    max_abs_state: float = DEFAULT_MAX_ABS_STATE
 
     def __post_init__(self) -> None:
         eps = in_range("policy.epsilon", self.epsilon, 0.0, 1.0, low_open=True)
@@ -131,10 +152,12 @@ class SafetyPolicy:
         if self.on_nonfinite not in ON_NONFINITE:
             raise field_error("policy.on_nonfinite", f"one of {sorted(ON_NONFINITE)}", self.on_nonfinite)
         limit("policy.u_max", self.u_max)
+        positive("policy.max_time", self.max_time)
+        positive("policy.max_abs_state", self.max_abs_state)
 
     def encode(self, t0: float = 0.0) -> np.ndarray:
         return np.array([self.epsilon, ON_ENVELOPE[self.on_envelope], ON_NONFINITE[self.on_nonfinite],
-                         self.u_max, t0], dtype=float)
+                         self.u_max, t0, self.max_time, self.max_abs_state], dtype=float)
 
 
 # ------------------------------------------------------------------ the compiled kernel
@@ -160,24 +183,36 @@ def rt_step(params: np.ndarray, cfg: np.ndarray, mem: np.ndarray, t: float, x: f
     """
     flags = extra_flags
     held_nf = False
-    # 1. non-finite measurement components
+    # 1. non-finite, then out-of-range (finite but absurd) measurement components
     bad = not (math.isfinite(t) and math.isfinite(x) and math.isfinite(y) and math.isfinite(theta)
                and math.isfinite(v1) and math.isfinite(v2))
+    big = cfg[CFG_MAX_ABS]
+    t_rel = t - cfg[CFG_T0]
+    bad_t = not (t_rel >= 0.0 and t_rel <= cfg[CFG_MAX_TIME])
+    bad_x = not abs(x) <= big
+    bad_y = not abs(y) <= big
+    bad_th = not abs(theta) <= big
+    bad_v1 = not abs(v1) <= big
+    bad_v2 = not abs(v2) <= big
     if bad or extra_flags != 0:
         flags |= FLAG_NONFINITE
+    if (math.isfinite(t) and bad_t) or (math.isfinite(x) and bad_x) or (math.isfinite(y) and bad_y) or \
+            (math.isfinite(theta) and bad_th) or (math.isfinite(v1) and bad_v1) or (math.isfinite(v2) and bad_v2):
+        flags |= FLAG_OUT_OF_RANGE
+    if flags & (FLAG_NONFINITE | FLAG_OUT_OF_RANGE):
         if cfg[CFG_ON_NONFINITE] == 1.0:
             held_nf = True
-        if not math.isfinite(t):
+        if bad_t:
             t = mem[M_T] + cfg[CFG_T0]
-        if not math.isfinite(x):
+        if bad_x:
             x = mem[M_X]
-        if not math.isfinite(y):
+        if bad_y:
             y = mem[M_Y]
-        if not math.isfinite(theta):
+        if bad_th:
             theta = mem[M_THETA]
-        if not math.isfinite(v1):
+        if bad_v1:
             v1 = mem[M_V1]
-        if not math.isfinite(v2):
+        if bad_v2:
             v2 = mem[M_V2]
     tl = t - cfg[CFG_T0]
     mem[M_T] = tl
@@ -247,6 +282,8 @@ def rt_step(params: np.ndarray, cfg: np.ndarray, mem: np.ndarray, t: float, x: f
         mem[_DNBAD] += 1.0
     if flags & FLAG_MALFORMED:
         mem[_DNMAL] += 1.0
+    if flags & FLAG_OUT_OF_RANGE:
+        mem[_DNOOR] += 1.0
     return u1, u2
 
 
@@ -279,6 +316,32 @@ def typed_step_kernel():
     if _typed_step is None:
         _typed_step = jit(rt_step_buffer.py_func, signature=_STEP_SIGNATURE)
     return _typed_step
+
+
+_BOOL_TYPES = (bool, np.bool_)
+
+
+def _number(name: str, value: Any) -> float:
+    """A finite real number (int, float, numpy scalar; not a boolean, not a string) as float."""
+    if isinstance(value, _BOOL_TYPES) or isinstance(value, (str, bytes)):
+        raise field_error(name, "a finite number", value)
+    try:
+        number = float(value)
+    except (TypeError, ValueError, OverflowError):
+        raise field_error(name, "a finite number", value) from None
+    if not math.isfinite(number):
+        raise field_error(name, "a finite number", value)
+    return number
+
+
+def _numbers(name: str, values: Any, parts: tuple[str, ...]) -> tuple[float, ...]:
+    try:
+        items = list(values)
+    except Exception:  # noqa: BLE001 - any failure to iterate is bad input
+        raise field_error(name, f"{len(parts)} numbers ({', '.join(parts)})", values) from None
+    if len(items) != len(parts):
+        raise field_error(name, f"{len(parts)} numbers ({', '.join(parts)})", values)
+    return tuple(_number(f"{name}.{part}", item) for part, item in zip(parts, items))
 
 
 def _as_scenario(config: Any) -> Scenario:
@@ -334,18 +397,18 @@ class RealTimeController:
         """Start a run: ``t0`` is the caller's clock at the scenario's t = 0 (the law is
         evaluated at ``t - t0``); ``pose`` (x, y, theta) and ``wheel_speeds`` (v1, v2)
         seed the last good measurement (default: the scenario's initial state). Clears
-        the diagnostics and the counters; the previous output becomes u = 0."""
-        self._cfg[CFG_T0] = finite("t0", t0)
+        the diagnostics and the counters; the previous output becomes u = 0. Bad
+        arguments (not numbers, booleans, non-finite, wrong length) raise ConfigError only."""
+        t0 = _number("t0", t0)
         init = self.scenario.initial
-        x, y, theta = (init.x, init.y, init.theta) if pose is None else (float(p) for p in pose)
-        v1, v2 = (init.v1, init.v2) if wheel_speeds is None else (float(w) for w in wheel_speeds)
-        for name, value in (("pose.x", x), ("pose.y", y), ("pose.theta", theta),
-                            ("wheel_speeds.v1", v1), ("wheel_speeds.v2", v2)):
-            finite(name, value)
+        x, y, theta = (init.x, init.y, init.theta) if pose is None else _numbers("pose", pose, ("x", "y", "theta"))
+        v1, v2 = (init.v1, init.v2) if wheel_speeds is None else _numbers("wheel_speeds", wheel_speeds, ("v1", "v2"))
+        self._cfg[CFG_T0] = t0
         rt_reset(self._mem, x, y, theta, v1, v2)
 
     def step(self, t: float, pose: Sequence[float], wheel_speeds: Sequence[float]) -> tuple[float, float]:
-        """One control sample.
+        """One control sample. Never raises and never returns NaN or inf: an unusable
+        measurement gives a flagged safe output (see the safety policy).
 
         Parameters
         ----------
@@ -361,13 +424,36 @@ class RealTimeController:
         try:
             x, y, theta = pose
             v1, v2 = wheel_speeds
+            if (isinstance(t, _BOOL_TYPES) or isinstance(x, _BOOL_TYPES) or isinstance(y, _BOOL_TYPES)
+                    or isinstance(theta, _BOOL_TYPES) or isinstance(v1, _BOOL_TYPES) or isinstance(v2, _BOOL_TYPES)):
+                return self._malformed()
             return self._kernel(self._buf, t, x, y, theta, v1, v2)
-        except (TypeError, ValueError):  # not 3 + 2 numbers: treat as a non-finite measurement
-            return rt_step_malformed(self._buf)
+        except Exception:  # noqa: BLE001 - not 3 + 2 numbers, or anything else: a flagged safe output
+            return self._malformed()
 
     def step_arrays(self, t: float, x: float, y: float, theta: float, v1: float, v2: float) -> tuple[float, float]:
         """:meth:`step` with the measurement as six scalars (skips the unpacking)."""
-        return self._kernel(self._buf, t, x, y, theta, v1, v2)
+        try:
+            if (isinstance(t, _BOOL_TYPES) or isinstance(x, _BOOL_TYPES) or isinstance(y, _BOOL_TYPES)
+                    or isinstance(theta, _BOOL_TYPES) or isinstance(v1, _BOOL_TYPES) or isinstance(v2, _BOOL_TYPES)):
+                return self._malformed()
+            return self._kernel(self._buf, t, x, y, theta, v1, v2)
+        except Exception:  # noqa: BLE001
+            return self._malformed()
+
+    def _malformed(self) -> tuple[float, float]:
+        """The output for a measurement that is not 3 + 2 numbers (all of it replaced); if
+        even that fails, the previous output, flagged."""
+        try:
+            return rt_step_malformed(self._buf)
+        except Exception:  # noqa: BLE001 - the last guard: never raise from step
+            mem = self._mem
+            mem[_DFLAGS] = FLAG_MALFORMED | FLAG_BAD_OUTPUT
+            mem[_DSTEPS] += 1.0
+            mem[_DNMAL] += 1.0
+            mem[_DNBAD] += 1.0
+            u1, u2 = float(mem[M_OUT1]), float(mem[M_OUT2])
+            return (u1, u2) if math.isfinite(u1) and math.isfinite(u2) else (0.0, 0.0)
 
     @property
     def diagnostics(self) -> dict[str, Any]:
