@@ -79,3 +79,71 @@ def test_cli_bad_arguments_exit_2(argv, match, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert match in err and "Traceback" not in err
+
+
+# ----------------------------------------------------------------------------- limits (issue 14)
+def test_input_file_limits(tmp_path, capsys):
+    deep = tmp_path / "deep.toml"
+    deep.write_text("a = " + "[" * 500 + "]" * 500 + "\n")
+    with pytest.raises(ConfigError, match=r"nested 500 levels deep, expected at most 32"):
+        load_scenario(deep)
+    assert main(["scenario", "check", str(deep)]) == 2
+    with pytest.raises(ConfigError, match=r"`/dev/zero`: cannot read the scenario file: expected a regular file, "
+                                          r"got a device"):
+        load_scenario("/dev/zero")
+    with pytest.raises(ConfigError, match=r"expected a regular file, got a directory"):
+        load_scenario(tmp_path)
+    big = tmp_path / "big.toml"
+    big.write_bytes(b"#" * (5 * 1024 * 1024))
+    with pytest.raises(ConfigError, match=r"has 5242880 bytes, expected at most 4194304"):
+        load_scenario(big)
+    bom = tmp_path / "bom.toml"
+    bom.write_bytes(b"\xef\xbb\xbf" + PAPER.encode())
+    assert load_scenario(bom).name == "paper"          # a UTF-8 byte-order mark is accepted
+    capsys.readouterr()
+
+
+def test_long_values_are_elided_in_messages(capsys, tmp_path):
+    huge = "z" * 1_000_000
+    with pytest.raises(ConfigError, match=r"`name`: expected a string of at most 4096 characters, got 1000000 "
+                                          r"characters") as info:
+        scenario_from_toml(_sub('name = "paper"', f'name = "{huge}"'))
+    assert len(str(info.value)) < 300
+    with pytest.raises(ConfigError, match=r"…z+' \(1002 characters\)") as info:
+        scenario_from_toml(_sub('method = "auto"', f'method = "{"z" * 1000}"'))
+    assert len(str(info.value)) < 300
+    path = tmp_path / "long.toml"
+    path.write_text(_sub('method = "auto"', f'method = "{"z" * 4000}"'))
+    assert main(["scenario", "check", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and len(err) < 500
+
+
+def test_tolerance_and_memory_guards(monkeypatch):
+    import dataclasses
+    import importlib
+
+    import wmr_ftc
+
+    simulate_module = importlib.import_module("wmr_ftc.simulate")   # the module, not the function
+
+    scn = get_preset("paper")
+    for kwargs, match in [({"rtol": 1e10}, r"`rtol`: expected a number in \[1e-14, 0.001\], got 10000000000.0"),
+                          ({"atol": 1e300}, r"`atol`: expected a number in \[1e-20, 0.001\], got 1e\+300"),
+                          ({"rtol": True}, r"`rtol`: expected a number, got True")]:
+        with pytest.raises(ConfigError, match=match):
+            wmr_ftc.simulate(scn, **kwargs)
+    long = dataclasses.replace(scn, horizon=50_000.0)
+    assert simulate_module.estimate_memory(long) == pytest.approx(5e7 * simulate_module.BYTES_PER_OUTPUT_SAMPLE,
+                                                                 rel=1e-6)
+    with pytest.raises(ConfigError, match=r"`horizon`: a run of 50000 s at `solver.output_dt` = 0.001 s needs about "
+                                          r"20 GB, more than 80% of the 1 GB of memory available"):
+        monkeypatch.setattr(simulate_module, "available_memory_bytes", lambda: 10**9)
+        wmr_ftc.simulate(long)
+
+
+def test_available_memory_is_a_positive_number_or_unknown():
+    from wmr_ftc._io import available_memory_bytes
+
+    value = available_memory_bytes()
+    assert value is None or value > 0

@@ -166,3 +166,41 @@ def _check_limits(value: Any, where: str, source: str, depth: int = 0) -> None:
     elif isinstance(value, list):
         for item in value:
             _check_limits(item, where, source, depth + 1)
+
+
+# ----------------------------------------------------------------------------- the machine
+def available_memory_bytes() -> int | None:
+    """Memory this process can still allocate: the least of the system's available memory
+    (/proc/meminfo MemAvailable), the cgroup's limit less its use, and the address-space
+    limit (``ulimit -v``) less this process's size; None where none of them is known."""
+    import resource
+
+    candidates: list[int] = []
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    candidates.append(int(line.split()[1]) * 1024)
+                    break
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        limit_text = Path("/sys/fs/cgroup/memory.max").read_text().strip()
+        if limit_text != "max":
+            used = int(Path("/sys/fs/cgroup/memory.current").read_text().strip())
+            candidates.append(max(int(limit_text) - used, 0))
+    except (OSError, ValueError):
+        pass
+    try:
+        soft, _hard = resource.getrlimit(resource.RLIMIT_AS)
+        if soft != resource.RLIM_INFINITY:
+            size = 0
+            with open("/proc/self/status", encoding="ascii") as fh:
+                for line in fh:
+                    if line.startswith("VmSize:"):
+                        size = int(line.split()[1]) * 1024
+                        break
+            candidates.append(max(soft - size, 0))
+    except (OSError, ValueError, IndexError):
+        pass
+    return min(candidates) if candidates else None

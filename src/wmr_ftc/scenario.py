@@ -35,6 +35,24 @@ DEFAULT_MAX_STEPS = 2_000_000
 DEFAULT_SAMPLED_MAX_STEP = 1e-3
 # output grid cap: 5e7 samples of 33 float64 signals is already 13 GB
 MAX_OUTPUT_SAMPLES = 50_000_000
+# solver tolerances that mean something: below RTOL_MIN the step control asks for less than
+# the float64 resolution of the states (eps = 2.2e-16, with the error estimate's own
+# rounding); above RTOL_MAX the integration error can be as large as the envelopes' margins
+# it is meant to resolve (an artefact then reads as a controller failure). atol likewise,
+# in the states' units (m, rad, rad/s).
+RTOL_MIN, RTOL_MAX = 1e-14, 1e-3
+ATOL_MIN, ATOL_MAX = 1e-20, 1e-3
+
+
+def check_tolerances(rtol: Any, atol: Any, where: str = "solver") -> tuple[float, float]:
+    """``rtol`` and ``atol`` as floats within [RTOL_MIN, RTOL_MAX] and [ATOL_MIN, ATOL_MAX]."""
+    for name, value, low, high in (("rtol", rtol, RTOL_MIN, RTOL_MAX), ("atol", atol, ATOL_MIN, ATOL_MAX)):
+        field = f"{where}.{name}" if where else name
+        finite(field, value)
+        if not low <= value <= high:
+            raise field_error(field, f"a number in [{low:g}, {high:g}]", value,
+                              hint="tighter is below float64 resolution, looser cannot resolve the envelopes")
+    return float(rtol), float(atol)
 
 
 def encode_law_blocks(params: np.ndarray, reference: Reference, envelopes: Envelopes, controller: Controller,
@@ -110,8 +128,7 @@ class Solver:
     method: str = "auto"
 
     def __post_init__(self) -> None:
-        positive("solver.rtol", self.rtol)
-        positive("solver.atol", self.atol)
+        check_tolerances(self.rtol, self.atol)
         positive("solver.output_dt", self.output_dt)
         integer("solver.max_steps", self.max_steps, 1)
         if self.method not in ("auto", "RK45", "DOP853", "LSODA", "Radau", "BDF"):
