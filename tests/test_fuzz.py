@@ -103,3 +103,58 @@ def test_fuzz_scenario_check_subprocess(tmp_path):
         assert proc.returncode in (0, 2)
         if proc.returncode == 2:
             assert proc.stderr.strip().startswith("wmr-ftc: error:")
+
+
+# ----------------------------------------------------------------------------- campaign specs (issue 14)
+CAMPAIGNS = ROOT / "examples" / "campaigns"
+N_SPECS = 150
+
+
+def test_fuzz_campaign_specs_in_process():
+    """Mutated campaign specs: each loads or is one ConfigError line of bounded length."""
+    pytest = __import__("pytest")
+    pytest.importorskip("pyarrow")
+    from wmr_ftc.campaign import spec_from_toml
+    from wmr_ftc.errors import ConfigError
+
+    seeds = [p.read_text() for p in sorted(CAMPAIGNS.glob("*.toml"))]
+    rng = random.Random(20261214)
+    crashes, rejected = [], 0
+    for i in range(N_SPECS):
+        text = mutate(rng.choice(seeds), rng)
+        try:
+            spec_from_toml(text, base_dir=CAMPAIGNS, source=f"mutant-{i}.toml")
+        except ConfigError as exc:
+            rejected += 1
+            message = str(exc)
+            if len(message) > 2000:
+                crashes.append((i, f"message of {len(message)} characters", text))
+        except Exception as exc:  # noqa: BLE001 - anything else escaping is a crash
+            crashes.append((i, repr(exc), text))
+    assert not crashes, "\n\n".join(f"case {i}: {e}\n{t}" for i, e, t in crashes[:3])
+    assert rejected > N_SPECS // 3
+
+
+# ----------------------------------------------------------------------------- the real-time controller
+def test_fuzz_realtime_step_never_raises():
+    """Arbitrary Python objects as the measurement: step and step_arrays return two finite
+    floats and never raise (hypothesis, seeded, 300 cases)."""
+    from hypothesis import HealthCheck, given, seed, settings
+    from hypothesis import strategies as st
+
+    import wmr_ftc
+
+    ctrl = wmr_ftc.RealTimeController(wmr_ftc.paper_scenario())
+    scalar = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(min_value=-10**400,
+                       max_value=10**400), st.booleans(), st.none(), st.text(max_size=5), st.just(0.1))
+    container = st.one_of(st.lists(scalar, max_size=4), st.tuples(scalar, scalar, scalar), st.tuples(scalar, scalar),
+                          scalar)
+
+    @seed(14)
+    @settings(max_examples=300, deadline=None, suppress_health_check=list(HealthCheck), database=None)
+    @given(t=scalar, pose=container, speeds=container, six=st.tuples(*[scalar] * 6))
+    def check(t, pose, speeds, six):
+        for u in (ctrl.step(t, pose, speeds), ctrl.step_arrays(*six)):
+            assert len(u) == 2 and all(isinstance(v, float) and math.isfinite(v) for v in u)
+
+    check()

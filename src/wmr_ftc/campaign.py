@@ -191,7 +191,7 @@ def parse_distribution(key: str, table: Any) -> Distribution:
     if not isinstance(table, dict):
         raise ConfigError(f"`{where}`: expected a table with `dist = ...`, got {table!r}")
     dist = table.get("dist")
-    if dist not in _DIST_KEYS:
+    if not isinstance(dist, str) or dist not in _DIST_KEYS:
         raise ConfigError(f"`{where}.dist`: expected one of {', '.join(sorted(_DIST_KEYS))}, got {dist!r}")
     required, optional = _DIST_KEYS[dist]
     for name in table:
@@ -504,7 +504,7 @@ def _parse_controllers(raw: Any, scenario_data: dict[str, Any]) -> tuple[Control
         if not isinstance(item, dict):
             raise ConfigError(f"`{where}`: expected a law name or a table, got {item!r}")
         law = item.get("law", item.get("name"))
-        if law not in LAWS:
+        if not isinstance(law, str) or law not in LAWS:
             raise ConfigError(f"`{where}.law`: expected one of {', '.join(sorted(LAWS))}, got {law!r}")
         label = item.get("name", law)
         if not isinstance(label, str) or not label or not re.fullmatch(r"[A-Za-z0-9_.+-]+", label):
