@@ -424,3 +424,19 @@ def test_signals_restored(tmp_path):
     run_campaign(load_spec(write_spec(tmp_path, runs=2)), tmp_path / "s", **FAST)
     assert signal.getsignal(signal.SIGTERM) is before
     assert signal.SIGINT not in signal.pthread_sigmask(signal.SIG_BLOCK, [])
+
+
+def test_damaged_manifest_is_detected_by_its_checksum(store, clean):
+    text = (store / "manifest.json").read_text()
+    assert '"checksum"' in text
+    (store / "manifest.json").write_text(text.replace('"chunks_run": 3', '"chunks_run": 4', 1))
+    with pytest.raises(ConfigError, match=r"unreadable manifest \(its checksum \w+ does not match its content"):
+        read_manifest(store)
+    summary = run_campaign(load_spec(clean[1]), store, **FAST)
+    assert summary.chunks_run == 0 and summary.complete and "unreadable" in summary.repairs[0]
+    # a manifest whose spec hash is not that of its own spec.toml is damaged too, not another campaign
+    manifest = read_manifest(store)
+    manifest["spec_hash"] = "0" * 64
+    (store / "manifest.json").write_text(json.dumps(manifest))
+    summary = run_campaign(load_spec(clean[1]), store, **FAST)
+    assert summary.complete and "spec_hash" in read_manifest(store)["quarantined"][-1]["reason"]

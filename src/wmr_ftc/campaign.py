@@ -997,9 +997,22 @@ def read_manifest(out: str | Path) -> dict[str, Any]:
         raise ManifestUnreadable(f"`{elide(str(path))}`: unreadable manifest ({exc.__class__.__name__}: "
                                  f"{elide(str(exc), 100)}); {repair}") from None
     problem = _manifest_problem(manifest)
+    if problem is None and "checksum" in manifest:
+        recorded = manifest.pop("checksum")
+        if recorded != _manifest_checksum(manifest):
+            problem = f"its checksum {str(recorded)[:12]} does not match its content {_manifest_checksum(manifest)[:12]}"
     if problem:
         raise ManifestUnreadable(f"`{elide(str(path))}`: unreadable manifest ({problem}); {repair}")
     return manifest
+
+
+def _manifest_checksum(manifest: Mapping[str, Any]) -> str:
+    """sha256 of the manifest as written (strict JSON, keys sorted), its checksum left out."""
+    from ._io import _finite
+
+    data = {k: v for k, v in manifest.items() if k != "checksum"}
+    text = json.dumps(_finite(data), sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def _manifest_problem(manifest: Any) -> str | None:
@@ -1016,7 +1029,11 @@ def _manifest_problem(manifest: Any) -> str | None:
 
 
 def _write_manifest(out: Path, manifest: dict[str, Any]) -> None:
-    _atomic_write(out / MANIFEST, lambda tmp: write_json(tmp, manifest))
+    """Atomically, with the sha256 of its content (``checksum``: a damaged manifest is
+    detected, moved aside and rebuilt)."""
+    data = {k: v for k, v in manifest.items() if k != "checksum"}
+    data["checksum"] = _manifest_checksum(data)
+    _atomic_write(out / MANIFEST, lambda tmp: write_json(tmp, data))
 
 
 def _quote(path: Any) -> str:
@@ -1432,7 +1449,11 @@ def open_store(out: str | Path, spec: CampaignSpec | None = None) -> tuple[dict[
                               f"`wmr-ftc campaign repair {_quote(out)} --spec SPEC.toml`")
         spec = stored
     if manifest is not None and manifest.get("spec_hash") != spec.hash:
-        _refuse_other_spec(out, manifest["spec_hash"], stored, spec)
+        if stored is not None and stored.hash == spec.hash:   # the manifest disagrees with its own spec.toml
+            broken_manifest = f"its spec_hash {manifest['spec_hash'][:12]} is not that of {SPEC_COPY}"
+            manifest = None
+        else:
+            _refuse_other_spec(out, manifest["spec_hash"], stored, spec)
     if manifest is None and stored is not None and stored.hash != spec.hash:
         _refuse_other_spec(out, stored.hash, stored, spec)
     if manifest is None:
