@@ -40,7 +40,7 @@ high = 0.8
 [sample."faults.right.offset"]
 dist = "uniform"
 low = 0.3
-high = 1.0
+high = 0.85
 """
 
 
