@@ -423,7 +423,7 @@ def test_signals_restored(tmp_path):
     before = signal.getsignal(signal.SIGTERM)
     run_campaign(load_spec(write_spec(tmp_path, runs=2)), tmp_path / "s", **FAST)
     assert signal.getsignal(signal.SIGTERM) is before
-    assert signal.SIGINT not in signal.pthread_sigmask(signal.SIG_BLOCK, [])
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
 def test_damaged_manifest_is_detected_by_its_checksum(store, clean):

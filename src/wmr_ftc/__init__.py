@@ -6,7 +6,8 @@ from __future__ import annotations
 from .controllers import COMPARED, Controller, get_controller
 from .disturbances import BandLimitedNoise, ConstantDisturbance, NoDisturbance, SinusoidDisturbance
 from .envelopes import Envelope, Envelopes
-from .errors import ConfigError, InfeasibleInitialState, SimulationError, UnsupportedByEngine
+from .errors import (CampaignInterrupted, ConfigError, EnvironmentFailure, InfeasibleInitialState, SimulationError,
+                     UnsupportedByEngine)
 from .faults import Bias, Constant, Dropout, Healthy, Ramp, Sinusoid, Step, Stuck, paper_faults
 from .plant import RobotParams
 from .realtime import RealTimeController
@@ -23,7 +24,8 @@ __all__ = [
     "COMPARED", "Controller", "get_controller",
     "BandLimitedNoise", "ConstantDisturbance", "NoDisturbance", "SinusoidDisturbance",
     "Envelope", "Envelopes",
-    "ConfigError", "InfeasibleInitialState", "SimulationError", "UnsupportedByEngine",
+    "CampaignInterrupted", "ConfigError", "EnvironmentFailure", "InfeasibleInitialState", "SimulationError",
+    "UnsupportedByEngine",
     "Bias", "Constant", "Dropout", "Healthy", "Ramp", "Sinusoid", "Step", "Stuck", "paper_faults",
     "RobotParams", "RealTimeController", "Circle", "FigureEight", "Line",
     "SimulationResult", "Faults", "InitialState", "SampledData", "Scenario", "Solver",

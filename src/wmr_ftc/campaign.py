@@ -113,6 +113,7 @@ LIVENESS_TIMEOUT_S = 60.0
 CONNECT_TIMEOUT_S = 20.0         # to reach a --scheduler (s)
 CLOSE_TIMEOUT_S = 10.0           # to close the client and the local cluster (s)
 POLL_S = 0.1                     # how often the runner looks at the futures and the watchdog (s)
+MANIFEST_EVERY_S = 2.0           # the manifest is rewritten (with the new chunks' checksums) at most this often
 
 # columns excluded when two stores are compared (measured time, not results)
 NONDETERMINISTIC_COLUMNS = ("wall_time_s",)
@@ -1765,21 +1766,29 @@ def _signals() -> Iterator[None]:
 
 
 @contextlib.contextmanager
-def _sigint_blocked_in_children() -> Iterator[None]:
-    """Start the local cluster with SIGINT blocked: the processes and threads it starts
-    inherit the blocked mask, so a Ctrl-C of the terminal's process group reaches this
-    process's main thread only (which closes the cluster) and the workers print nothing.
-    A SIGINT that arrives meanwhile is delivered when the mask is restored."""
+def _cluster_start_window() -> Iterator[None]:
+    """Start the local cluster with SIGINT ignored and SIGTERM deferred.
+
+    A process started with SIGINT ignored keeps it ignored (Python too), whichever thread
+    starts it: a Ctrl-C of the terminal's process group then reaches this process only,
+    which closes the cluster, and the workers print nothing. A SIGTERM that arrives while
+    the cluster is half built is raised once it is complete (so that it can be closed).
+    A Ctrl-C during the start itself (a few seconds) is lost: press it again."""
     import threading
 
-    if threading.current_thread() is not threading.main_thread() or not hasattr(signal, "pthread_sigmask"):
+    if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    pending: list[int] = []
+    previous_int = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    previous_term = signal.signal(signal.SIGTERM, lambda signum, frame: pending.append(signum))
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+        signal.signal(signal.SIGINT, previous_int)
+        signal.signal(signal.SIGTERM, previous_term)
+    if pending:
+        raise _Terminated()
 
 
 def _connect(scheduler: str | None, workers: int | None, processes: bool, connect_timeout: float) -> tuple[Any, Any]:
@@ -1795,14 +1804,19 @@ def _connect(scheduler: str | None, workers: int | None, processes: bool, connec
             raise EnvironmentFailure(f"`--scheduler`: cannot reach the Dask scheduler at {elide(scheduler)} within "
                                      f"{connect_timeout:g} s ({exc.__class__.__name__}: {elide(str(exc), 120)})") \
                 from None
-    with _sigint_blocked_in_children():
-        cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=processes,
-                               dashboard_address=":0", silence_logs=logging.ERROR)
-        try:
+    cluster = client = None
+    try:
+        with _cluster_start_window():
+            cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                                   processes=processes, dashboard_address=":0", silence_logs=logging.ERROR)
             client = Client(cluster, timeout=connect_timeout)
-        except BaseException:
-            cluster.close()
-            raise
+    except BaseException:
+        with _quiet_dask():
+            for thing in (client, cluster):
+                if thing is not None:
+                    with contextlib.suppress(Exception):
+                        thing.close()
+        raise
     return client, cluster
 
 
@@ -1947,6 +1961,7 @@ def _execute(spec: CampaignSpec, out: Path, pending: list[int], manifest: dict[s
         index = {f.key: c for f, c in zip(futures, pending)}
         bar = _Progress(spec.runs, runs_done) if progress else None
         watchdog = _Watchdog(client, liveness_timeout)
+        last_manifest = time.monotonic()
         completed = as_completed(futures)
         while not completed.is_empty():
             batch = completed.next_batch(block=False) if completed.has_ready() else []
@@ -1974,7 +1989,10 @@ def _execute(spec: CampaignSpec, out: Path, pending: list[int], manifest: dict[s
                 manifest.setdefault("chunks", {})[str(chunk)] = record
                 counter["new_runs"] += len(spec.chunk_runs(chunk))
                 session["chunks_run"] += 1
-                _write_manifest(out, manifest)
+                if time.monotonic() - last_manifest >= MANIFEST_EVERY_S:
+                    # (a chunk committed since is verified by its content on resume: no loss)
+                    _write_manifest(out, manifest)
+                    last_manifest = time.monotonic()
                 if signal_after is not None and session["chunks_run"] >= signal_after[0]:
                     os.kill(os.getpid(), signal_after[1])
                 if bar:

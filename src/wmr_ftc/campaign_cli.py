@@ -27,7 +27,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     spec = load_spec(Path(args.spec))
     if args.runs is not None:
-        spec = spec.with_runs(args.runs)
+        try:
+            spec = spec.with_runs(args.runs)
+        except ConfigError as exc:
+            raise ConfigError(str(exc).replace("`runs`", "`--runs`", 1)) from None
     timeouts = {name: getattr(args, name) for name in ("liveness_timeout", "connect_timeout")
                 if getattr(args, name) is not None}
     try:
