@@ -440,3 +440,10 @@ def test_damaged_manifest_is_detected_by_its_checksum(store, clean):
     (store / "manifest.json").write_text(json.dumps(manifest))
     summary = run_campaign(load_spec(clean[1]), store, **FAST)
     assert summary.complete and "spec_hash" in read_manifest(store)["quarantined"][-1]["reason"]
+
+
+def test_replay_of_a_damaged_chunk_is_one_line(store, capsys):
+    os.truncate(chunk(store, 1), 700)
+    assert main(["campaign", "replay", str(store), "--run", "2", "--controller", "mixed_gain"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "unreadable chunk" in err and "resume the campaign" in err

@@ -2055,7 +2055,6 @@ def replay(out: str | Path, run: int, controller: str, *, engine: str = "referen
            rtol: float = REPLAY_RTOL, atol: float = REPLAY_ATOL) -> ReplayReport:
     """Re-simulate one stored run as a single scenario and compare its metrics with the store's."""
     import pyarrow.compute as pc
-    import pyarrow.parquet as pq
 
     from .simulate import simulate
 
@@ -2070,8 +2069,13 @@ def replay(out: str | Path, run: int, controller: str, *, engine: str = "referen
     if not path.exists():
         raise ConfigError(f"`run`: run {run} is not in {out} yet (its chunk {path.name} is missing); "
                           "resume the campaign")
-    table = pq.read_table(path)
-    table = table.filter(pc.and_(pc.equal(table["run"], run), pc.equal(table["controller"], controller)))
+    try:
+        table = _read_verified(path)
+        table = table.filter(pc.and_(pc.equal(table["run"], run), pc.equal(table["controller"], controller)))
+    except Exception as exc:  # noqa: BLE001 - any failure to read is damage
+        raise ConfigError(f"`{elide(str(path))}`: unreadable chunk ({exc.__class__.__name__}: "
+                          f"{elide(str(exc), 100)}); resume the campaign to quarantine and re-run it: "
+                          f"{resume_command(out)}") from None
     if table.num_rows != 1:
         raise ConfigError(f"`run`: no run {run} for controller {controller} in {out} ({path.name} holds "
                           f"{table.num_rows} such rows)")
