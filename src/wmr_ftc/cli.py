@@ -34,7 +34,7 @@ BAD_PATH_ERRNOS = frozenset({errno.ENOENT, errno.ENOTDIR, errno.ENAMETOOLONG, er
 MAX_MESSAGE_CHARS = 2000         # one error line at most (long values inside it are elided)
 
 # modules that add their own sub-commands with ``register_cli(sub, groups)``
-_GROUPS = ("compare", "campaign_cli", "stress_cli", "rate_cli", "export", "report_cli")
+_GROUPS = ("compare", "campaign_cli", "stress_cli", "rate_cli", "export", "report_cli", "tune_cli")
 
 
 class _HelpFormatter(argparse.HelpFormatter):
