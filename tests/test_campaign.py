@@ -255,9 +255,12 @@ def test_store_layout_manifest_and_refusal(baseline, tmp_path):
     again = run_campaign(load_spec(spec_path), out, workers=1, processes=False, progress=False)
     assert again.chunks_run == 0 and again.chunks_skipped == 3
     assert main(["campaign", "run", str(out / "spec.toml"), "--out", str(out), "--quiet"]) == 0
-    # a different spec: refused, naming what differs
-    other = write_spec(tmp_path, runs=7)
-    with pytest.raises(ConfigError, match=r"holds a different campaign .*`runs`: stored 6, given 7"):
+    # a different spec: refused, naming what differs (another number of runs alone grows the
+    # store instead: tests/test_campaign_grow.py)
+    other = tmp_path / "other.toml"
+    other.write_text(write_spec(tmp_path, runs=7).read_text().replace("seed = 11", "seed = 12"))
+    with pytest.raises(ConfigError, match=r"holds a different campaign .*`runs`: stored 6, given 7; `seed`: "
+                                          r"stored 11, given 12"):
         run_campaign(load_spec(other), out, workers=1, processes=False, progress=False)
     assert main(["campaign", "run", str(other), "--out", str(out), "--quiet"]) == 2
 

@@ -1418,6 +1418,52 @@ def _move_aside(out: Path, name: str, reason: str, manifest: dict[str, Any]) -> 
                                                    "reason": reason, "time": _now()})
 
 
+def resize_store(out: str | Path, spec: CampaignSpec) -> tuple[CampaignSpec, str | None]:
+    """The spec to run into ``out`` when its stored campaign differs from ``spec`` in the
+    number of runs only (call it holding :func:`store_lock`); returns (spec, note).
+
+    * more runs: the store grows. Every run keeps its seed stream (:func:`run_seed_sequence`
+      depends on the seed, the run and the key only), so the stored runs stay valid and
+      only the new ones are simulated; a last chunk that held fewer runs than a chunk holds
+      is moved to ``quarantine/`` (never deleted) and re-run with its new runs. The
+      manifest is rewritten first, then ``spec.toml``: a kill in between is healed by
+      :func:`open_store`.
+    * fewer runs: the store is left as it is and its own spec returned: a finished store
+      reports itself complete, an unfinished one resumes.
+
+    Anything else (no store, a damaged one, another campaign) is left to :func:`open_store`."""
+    out = Path(out)
+    if not (out / MANIFEST).exists():
+        return spec, None
+    try:
+        manifest = read_manifest(out)
+    except ManifestUnreadable:
+        return spec, None
+    stored, _ = _stored_spec_text(out)
+    if (stored is None or manifest.get("spec_hash") != stored.hash or stored.runs == spec.runs
+            or stored.with_runs(spec.runs).hash != spec.hash):
+        return spec, None
+    if spec.runs < stored.runs:
+        return stored, (f"the store holds {stored.runs} runs, more than the {spec.runs} asked: kept as it is "
+                        f"(its first {spec.runs} runs are the ones asked for)")
+    last = stored.n_chunks - 1
+    held = len(stored.chunk_runs(last))
+    if held < stored.chunk_size and held < len(spec.chunk_runs(last)):
+        path = out / RUNS_DIR / chunk_name(last)
+        if path.exists():
+            quarantine(out, [(path, f"superseded: the campaign grew from {stored.runs} to {spec.runs} runs and "
+                                    f"chunk {last} now holds {len(spec.chunk_runs(last))} runs, not {held}")],
+                       manifest)
+        manifest.get("chunks", {}).pop(str(last), None)
+    manifest.setdefault("resized", []).append({"time": _now(), "from_runs": stored.runs, "to_runs": spec.runs})
+    manifest.update({"spec_hash": spec.hash, "runs": spec.runs, "n_chunks": spec.n_chunks, "complete": False,
+                     "end_time": None})
+    _write_manifest(out, manifest)
+    _write_spec_copy(out, spec)
+    return spec, (f"grown from {stored.runs} to {spec.runs} runs (runs 0-{stored.runs - 1} kept, "
+                  f"{spec.runs - stored.runs} new)")
+
+
 def open_store(out: str | Path, spec: CampaignSpec | None = None) -> tuple[dict[str, Any], list[str]]:
     """The manifest of the store ``out`` for ``spec``, creating, checking or healing it;
     returns it with a list of what was repaired. Call it holding :func:`store_lock`.
@@ -1583,6 +1629,7 @@ class CampaignSummary:
     failures: dict[int, str] = field(default_factory=dict)   # chunk -> repr of its exception
     quarantined: list[dict[str, str]] = field(default_factory=list)   # files moved aside this session
     repairs: list[str] = field(default_factory=list)                   # what open_store healed
+    notes: list[str] = field(default_factory=list)                     # e.g. the store grew (resize_store)
 
     @property
     def runs_per_s(self) -> float:
@@ -1600,6 +1647,8 @@ class CampaignSummary:
                                                   if self.wall_s > 0 and self.new_runs else ""))
         for chunk, error in list(self.failures.items())[:10]:
             lines.append(f"  chunk {chunk} failed: {error}")
+        for text in self.notes:
+            lines.append(f"  note: {text}")
         for text in self.repairs:
             lines.append(f"  repaired: {text}")
         for q in self.quarantined[:10]:
@@ -1862,6 +1911,8 @@ def _run_locked(spec: CampaignSpec, out: Path, *, workers: int | None, scheduler
                 processes: bool, progress: bool, on_chunk: Callable[[int], None] | None, retries: int,
                 force_resume: bool, liveness_timeout: float = LIVENESS_TIMEOUT_S,
                 connect_timeout: float = CONNECT_TIMEOUT_S) -> CampaignSummary:
+    spec, resized = resize_store(out, spec)
+    notes = [resized] if resized else []
     manifest, repairs = open_store(out, spec)
     check = check_store(out, spec, manifest)
     moved = quarantine(out, check.bad, manifest)
@@ -1884,6 +1935,8 @@ def _run_locked(spec: CampaignSpec, out: Path, *, workers: int | None, scheduler
         session["chunks_adopted"] = len(check.adopted)
     if repairs:
         session["repairs"] = repairs
+    if notes:
+        session["notes"] = notes
     manifest.setdefault("sessions", []).append(session)
     _write_manifest(out, manifest)
     failed: dict[int, str] = session["failures"]
@@ -1926,7 +1979,7 @@ def _run_locked(spec: CampaignSpec, out: Path, *, workers: int | None, scheduler
                            chunks_run=session["chunks_run"], chunks_skipped=len(done),
                            chunks_failed=sorted(failed), wall_s=wall, status_counts=_status_counts(out),
                            new_runs=counter["new_runs"], failures=dict(sorted(failed.items())), quarantined=moved,
-                           repairs=repairs)
+                           repairs=repairs, notes=notes)
 
 
 def _close_session(out: Path, manifest: dict[str, Any], session: dict[str, Any], started: float, ended: str) -> None:

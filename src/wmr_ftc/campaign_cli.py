@@ -105,7 +105,8 @@ def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
     where.add_argument("--workers", type=int_at_least(1), default=None,
                        help="worker processes of a local Dask cluster (default: one per CPU)")
     where.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler (tcp://host:8786)")
-    run.add_argument("--runs", type=int_at_least(1), default=None, help="override the spec's number of runs")
+    run.add_argument("--runs", type=int_at_least(1), default=None,
+                     help="override the spec's number of runs; more than a finished store holds adds the missing runs")
     run.add_argument("--force-resume", action="store_true",
                      help="resume even though the store's earlier sessions ran other package versions")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
