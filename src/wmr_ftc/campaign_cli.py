@@ -131,6 +131,7 @@ def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
     rpl.add_argument("dir", help="campaign directory")
     rpl.add_argument("--run", type=int_at_least(0), required=True, help="run index")
     rpl.add_argument("--controller", required=True, help="controller name as in the spec")
-    rpl.add_argument("--engine", default="reference", choices=("reference", "compiled"))
+    rpl.add_argument("--engine", default="reference", choices=("reference", "compiled"),
+                     help="engine of the replay (the stored row used the spec's)")
     rpl.add_argument("--scenario-out", default=None, help="also write the run's scenario as a TOML file")
     rpl.set_defaults(func=_cmd_replay)
