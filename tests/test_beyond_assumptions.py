@@ -22,7 +22,7 @@ def test_beyond_assumption_fault_runs_and_ends_cleanly(name):
     text = scenario_to_toml(scn)
     assert scenario_from_toml(text) == scn
     r = wmr_ftc.simulate(scn, engine="compiled")
-    assert r.status in ("success", "envelope_violation", "step_budget"), r.message
+    assert r.status in ("success", "envelope_violation", "barrier_stall", "step_budget"), r.message
     assert np.isfinite(r.signals).all() and np.isfinite(r.states).all()
     if r.status == "envelope_violation":
         assert r.violated_constraint in laws.CONSTRAINT_NAMES
@@ -31,9 +31,15 @@ def test_beyond_assumption_fault_runs_and_ends_cleanly(name):
 
 
 def test_total_loss_breaks_an_envelope_with_time_and_constraint():
+    """With p1 = 0 from t = 20 s only the left wheel acts (on v1 through the coupling of M^-1):
+    the run stops after the onset at a barrier of the wheel-speed loop (18). Measured: the step
+    size collapses at margin 4e-12 of |z3| < k3 with |u| = 1.5e15 N·m and no accepted state
+    outside, so it is a barrier stall (undecided in float64), not a bracketed crossing."""
     scn = dataclasses.replace(paper_scenario(horizon=40.0), faults=FAULTS["total_loss"])
     r = wmr_ftc.simulate(scn, engine="compiled")
-    assert r.status == "envelope_violation" and r.violation_time > 20.0
+    assert r.status in ("envelope_violation", "barrier_stall"), r.message
+    stall = r.provenance.get("barrier_stall") or {"time": r.violation_time, "constraint": r.violated_constraint}
+    assert stall["time"] > 20.0 and stall["constraint"] in laws.CONSTRAINT_NAMES[2:]
 
 
 def test_beyond_assumption_levels_need_the_flag():

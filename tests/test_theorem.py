@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 
 import wmr_ftc
 from wmr_ftc import laws, stress
-from wmr_ftc.results import STATUSES, STEP_BUDGET
+from wmr_ftc.results import BARRIER_STALL, ENVELOPE_VIOLATION, STATUSES, STEP_BUDGET, SUCCESS
 from wmr_ftc.scenarios import load_scenario, paper_scenario
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "scenarios"
@@ -34,9 +34,17 @@ def _broken(outcomes):
     for o in outcomes:
         # whatever happens, the outcome is data: a known status, a message, a time and constraint if broken
         assert o.status in STATUSES and o.message
-        if not o.holds and not o.inconclusive:
+        assert o.verdict in stress.VERDICTS
+        if o.status == ENVELOPE_VIOLATION:
             assert o.violated_constraint in laws.CONSTRAINT_NAMES and o.violation_time is not None
+        if o.stalled:  # a stall is not a violation: its record says where the integrator stopped
+            assert o.violated_constraint is None and o.stall["constraint"] in laws.CONSTRAINT_NAMES
+            assert 0.0 < o.stall["margin"] < 1e-2 and "rtol" in o.message
     return [o for o in outcomes if not o.holds and not o.inconclusive]
+
+
+def _stall_time(o):
+    return o.violation_time if o.violation_time is not None else o.stall["time"]
 
 
 def _report(broken):
@@ -46,8 +54,9 @@ def _report(broken):
 
 def _assert_transient_only(outcomes):
     broken = _broken(outcomes)
-    assert all(o.violation_time < TRANSIENT for o in broken), "an envelope broken after the transient:\n" + \
-        _report([o for o in broken if o.violation_time >= TRANSIENT])
+    late = [o for o in broken + [o for o in outcomes if o.stalled] if _stall_time(o) is None
+            or _stall_time(o) >= TRANSIENT]
+    assert not late, "an envelope broken or approached after the transient:\n" + _report(late)
     return broken
 
 
@@ -67,12 +76,14 @@ def test_theorem1_on_admissible_scenarios(seed):
     assert sum(o.inconclusive for o in outcomes) <= MAX_INCONCLUSIVE_FRACTION * len(outcomes)
 
 
-@pytest.mark.xfail(strict=True, reason="finding (issue 5): Theorem 1 is broken numerically on a few cases of "
-                   "the CI space (here admissible-5985-2: |z2| reaches k2 at t = 0.447 s, the tight re-check "
-                   "at rtol 1e-10 cannot pass it either); strict: this test fails the suite the day it holds")
 def test_theorem1_strictly():
-    broken = _broken(stress.check_theorem(stress.sample_admissible(5985, BATCH, space="ci")))
+    """Issue 15: seed 5985's case 2 (``theorem1-near-barrier-ci-5985-2.toml``), reported as a
+    violation before, is a barrier stall (or a step budget) next to |z2| < k2 at t = 0.447 s: no
+    confirmed crossing in the batch."""
+    outcomes = stress.check_theorem(stress.sample_admissible(5985, BATCH, space="ci"))
+    broken = _broken(outcomes)
     assert not broken, "Theorem 1 broken:\n" + _report(broken)
+    assert outcomes[2].verdict in (stress.STALLED, stress.UNDECIDED_BUDGET) and not outcomes[2].finding
 
 
 @settings(max_examples=20, derandomize=True, deadline=None, database=None,
@@ -109,15 +120,50 @@ def test_seeded_sampler_is_reproducible():
     assert [wmr_ftc.scenario_to_toml(x) for x in a] == [wmr_ftc.scenario_to_toml(x) for x in b]
 
 
-def test_known_counterexample_survives_tight_tolerance():
-    """A finding kept as a scenario: Theorem 1's |z2| < k2 breaks at t = 0.2494 s on an admissible
-    scenario, at rtol 1e-7 and 1e-10 alike (reported, not hidden)."""
-    scn = load_scenario(EXAMPLES / "theorem1-counterexample-2.toml")
+@pytest.mark.parametrize("engine", ["reference", "compiled"])
+def test_kept_near_barrier_case_is_a_stall_not_a_crossing(engine):
+    """Issue 15: the case once kept as a counterexample stops because the step size collapses
+    next to |z2| < k2 at t = 0.2494 s, at rtol 1e-7 and 1e-10 alike, with no accepted state or
+    event outside the envelope: status ``barrier_stall``, not ``envelope_violation``. The
+    stall's time does not depend on the tolerance (measured: equal to 1e-9 s); its margin
+    (2e-11 at both tolerances) is far below anything float64 can decide."""
+    scn = load_scenario(EXAMPLES / "theorem1-near-barrier-2.toml")
+    times = []
     for rtol in (1e-7, stress.TIGHT_RTOL):
-        r = wmr_ftc.simulate(scn, engine="compiled", rtol=rtol, atol=rtol * 1e-2)
-        assert r.status == "envelope_violation"
-        assert r.violated_constraint == laws.CONSTRAINT_NAMES[1]
-        assert r.violation_time == pytest.approx(0.2494, abs=1e-3)
+        r = wmr_ftc.simulate(scn, engine=engine, rtol=rtol, atol=rtol * 1e-2)
+        assert r.status == BARRIER_STALL and not r.success
+        assert r.violated_constraint is None and r.violation_time is None
+        stall = r.provenance["barrier_stall"]
+        assert stall["constraint"] == laws.CONSTRAINT_NAMES[1]
+        assert 0.0 < stall["margin"] < 1e-8 and stall["u_peak"] > 1e5 and stall["rtol"] == rtol
+        assert f"rtol {rtol:g}" in r.message and "stalled at the barrier of |z2| < k2 (11)" in r.message
+        assert r.t[-1] < stall["time"] and np.isfinite(r.signals).all()
+        times.append(stall["time"])
+    assert times[0] == pytest.approx(0.2494, abs=1e-3) and times[1] == pytest.approx(times[0], abs=1e-6)
+
+
+def _outcome(status, tight=None):
+    return stress.CaseOutcome(scenario=paper_scenario(horizon=1.0), status=status, message="m",
+                              violated_constraint=None, violation_time=None, max_ratios=(0.5,) * 4,
+                              tight_status=tight)
+
+
+@pytest.mark.parametrize("status, tight, verdict", [
+    (SUCCESS, None, stress.HELD),
+    (STEP_BUDGET, None, stress.UNDECIDED_BUDGET),
+    (STEP_BUDGET, ENVELOPE_VIOLATION, stress.UNDECIDED_BUDGET),
+    (BARRIER_STALL, None, stress.STALLED),
+    (BARRIER_STALL, ENVELOPE_VIOLATION, stress.STALLED),
+    (ENVELOPE_VIOLATION, ENVELOPE_VIOLATION, stress.BROKEN),
+    (ENVELOPE_VIOLATION, SUCCESS, stress.ARTEFACT),
+    (ENVELOPE_VIOLATION, BARRIER_STALL, stress.STALLED),
+    (ENVELOPE_VIOLATION, STEP_BUDGET, stress.UNDECIDED_BUDGET),
+])
+def test_only_a_confirmed_crossing_is_a_finding(status, tight, verdict):
+    o = _outcome(status, tight)
+    assert o.verdict == verdict
+    assert o.finding == (verdict == stress.BROKEN)
+    assert o.inconclusive == (verdict in (stress.STALLED, stress.UNDECIDED_BUDGET))
 
 
 # ------------------------------------------------------------------ numerical robustness
@@ -187,7 +233,7 @@ def test_stiff_gains_end_with_a_clear_status():
     assert r.status in STATUSES and r.message
     assert np.isfinite(r.signals).all()
     if not r.success:
-        assert r.status in ("step_budget", "envelope_violation", "integration_failure")
+        assert r.status in ("step_budget", "envelope_violation", "barrier_stall", "integration_failure")
 
 
 def test_not_strongly_controllable_preset_loses_strong_controllability():

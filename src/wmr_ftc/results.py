@@ -25,7 +25,10 @@ SUCCESS = "success"
 ENVELOPE_VIOLATION = "envelope_violation"
 STEP_BUDGET = "step_budget"
 INTEGRATION_FAILURE = "integration_failure"
-STATUSES = (SUCCESS, ENVELOPE_VIOLATION, STEP_BUDGET, INTEGRATION_FAILURE)
+# the step size collapsed next to an envelope without any accepted state crossing it: undecided
+# in float64 (see wmr_ftc.engines._outcome); not a violation
+BARRIER_STALL = "barrier_stall"
+STATUSES = (SUCCESS, ENVELOPE_VIOLATION, BARRIER_STALL, STEP_BUDGET, INTEGRATION_FAILURE)
 
 
 def package_version() -> str:
@@ -47,7 +50,8 @@ class SimulationResult:
     states : ndarray, shape (n, 5) — x, y (m), theta (rad), v1, v2 (rad/s).
     signals : ndarray, shape (n, len(laws.SIGNAL_NAMES)) — every controller signal
         (eqs 4–24), p, tau and the strong-controllability margin (Remark 1).
-    status : one of ``success``, ``envelope_violation``, ``step_budget``, ``integration_failure``.
+    status : one of ``success``, ``envelope_violation``, ``barrier_stall``, ``step_budget``,
+        ``integration_failure`` (the rule: :mod:`wmr_ftc.engines._outcome`).
     message : human-readable account of the outcome.
     violation_time : s, or None; violated_constraint : one of ``laws.CONSTRAINT_NAMES`` or None.
     scenario : the scenario simulated; provenance : engine, tolerances, RHS evaluations,

@@ -18,38 +18,44 @@ def _cmd_theorem(args: argparse.Namespace) -> int:
 
     started = time.perf_counter()
     counts: collections.Counter = collections.Counter()
-    findings, artefacts = [], []
+    by_verdict: dict[str, list] = collections.defaultdict(list)
     out = Path(args.out) if args.out else None
     done = 0
     while done < args.cases:
         n = min(args.batch, args.cases - done)
         scns = stress.sample_admissible(args.seed, n, start=done, space=args.space, horizon=args.horizon)
+        if args.tau_max is not None:
+            scns = [stress.with_tau_max(s, args.tau_max) for s in scns]
         for o in stress.check_theorem(scns, engine=args.engine, workers=args.workers):
-            if o.holds:
-                counts["held"] += 1
-            elif o.inconclusive:
-                counts["inconclusive (step budget)"] += 1
-            elif o.finding:
-                counts["broken (confirmed at rtol 1e-10)"] += 1
-                findings.append(o)
-            else:
-                counts["broken at rtol 1e-7 only (numerical artefact)"] += 1
-                artefacts.append(o)
+            counts[stress.VERDICT_LABELS[o.verdict]] += 1
+            by_verdict[o.verdict].append(o)
         done += n
         print(f"{done}/{args.cases} cases: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())), flush=True)
+    findings, stalls = by_verdict[stress.BROKEN], by_verdict[stress.STALLED]
     for o in findings:
         print(f"FINDING {o.scenario.name}: {o.message}")
+    for o in stalls:
+        print(f"STALL {o.scenario.name}: {o.message}")
     if out:
         out.mkdir(parents=True, exist_ok=True)
         for o in findings:
             (out / f"{o.scenario.name}.toml").write_text(scenario_to_toml(o.scenario), encoding="utf-8")
+        if stalls:
+            (out / "near-barrier").mkdir(exist_ok=True)
+        for o in stalls:
+            (out / "near-barrier" / f"{o.scenario.name}.toml").write_text(scenario_to_toml(o.scenario),
+                                                                          encoding="utf-8")
         write_json(out / "theorem.json", {
             "cases": args.cases, "seed": args.seed, "space": args.space, "horizon": args.horizon,
-            "counts": dict(counts), "wall_time_s": time.perf_counter() - started,
+            "tau_max": args.tau_max, "counts": dict(counts),
+            "verdicts": {v: len(by_verdict[v]) for v in stress.VERDICTS},
+            "wall_time_s": time.perf_counter() - started,
             "findings": [{"name": o.scenario.name, "message": o.message, "constraint": o.violated_constraint,
                           "time": o.violation_time} for o in findings],
-            "artefacts": [{"name": o.scenario.name, "message": o.message} for o in artefacts]})
-        print(f"wrote {out}/theorem.json" + (f" and {len(findings)} counterexample TOML files" if findings else ""))
+            "barrier_stalls": [{"name": o.scenario.name, "message": o.message, **(o.stall or {})} for o in stalls],
+            "artefacts": [{"name": o.scenario.name, "message": o.message} for o in by_verdict[stress.ARTEFACT]]})
+        print(f"wrote {out}/theorem.json" + (f", {len(findings)} counterexample TOML files" if findings else "")
+              + (f", {len(stalls)} near-barrier TOML files in near-barrier/" if stalls else ""))
     print(f"{args.cases} admissible cases in {time.perf_counter() - started:.1f} s")
     return EXIT_FAILURE if findings else EXIT_OK
 
@@ -94,7 +100,10 @@ def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
     th.add_argument("--batch", type=int_at_least(1), default=200)
     th.add_argument("--engine", choices=("reference", "compiled"), default=None)
     th.add_argument("--workers", type=int_at_least(1), default=None)
-    th.add_argument("--out", default=None, help="directory for theorem.json and counterexample TOML files")
+    th.add_argument("--tau-max", type=positive_float, default=None, dest="tau_max",
+                    help="saturate every actuator at |tau| <= TAU_MAX N·m (default: unsaturated, as in Theorem 1)")
+    th.add_argument("--out", default=None,
+                    help="directory for theorem.json, counterexample and near-barrier TOML files")
     th.set_defaults(func=_cmd_theorem)
 
     bd = grp.add_parser("breakdown", help="bisect the most severe fault level each controller survives")

@@ -29,11 +29,11 @@ order norm), the same SAFETY, MIN_FACTOR and MAX_FACTOR, and the same smallest s
 Envelopes. A state outside an envelope makes the RHS NaN. A step whose stages (including
 the first-same-as-last stage at the new state) are not all finite is rejected and shrunk
 by MIN_FACTOR, so every accepted step ends strictly inside every envelope. A genuine
-violation (a finite-time escape through an envelope) therefore shows as a collapse of the
-step size; when it collapses at a normalised margin below
-:data:`wmr_ftc.engines.reference.COLLAPSE_MARGIN` the run ends with status
-``envelope_violation`` naming the nearest envelope, exactly the reference engine's rule;
-a collapse away from every envelope is an ``integration_failure``. A dense-output sample
+approach to an envelope shows as a collapse of the step size, and so would a crossing; the
+kernel returns its stop code and the last accepted state, and the engines' one rule,
+:func:`wmr_ftc.engines._outcome.decide`, names it (``barrier_stall`` within
+:data:`wmr_ftc.engines._outcome.STALL_MARGIN` of an envelope, ``integration_failure``
+farther away, ``envelope_violation`` for an accepted state outside). A dense-output sample
 that strays outside an envelope between two accepted steps is caught by
 :func:`wmr_ftc.results.build_result` (non-finite signals), which then reports the violation.
 """
@@ -53,10 +53,9 @@ from scipy.integrate._ivp.rk import RK45 as _RK45
 from .. import laws
 from .._jit import jit
 from ..errors import UnsupportedByEngine
-from ..results import (ENVELOPE_VIOLATION, INTEGRATION_FAILURE, STEP_BUDGET, SUCCESS, SimulationResult,
-                       build_result, violation_message)
+from ..results import SUCCESS, SimulationResult, build_result
 from ..scenario import Scenario
-from .reference import COLLAPSE_MARGIN
+from . import _outcome as _stop
 
 DEFAULT_METHOD = "DOP853"
 METHODS = ("RK45", "DOP853")
@@ -481,28 +480,16 @@ def integrator_for(rhs: Callable) -> Callable:
 _CUSTOM_KERNELS: dict[tuple, Callable] = {}
 
 
-def _outcome(scenario: Scenario, params: np.ndarray, info: np.ndarray, y_last: np.ndarray,
-             method: str) -> tuple[str, str, float | None, str | None]:
-    code = int(info[I_STATUS])
-    t_end = float(info[I_T_END])
-    if code == _OK:
-        return SUCCESS, "the run completed; every envelope held", None, None
-    if code == _BUDGET:
-        a, b = info[I_SEG_A], info[I_SEG_B]
-        return (STEP_BUDGET, f"step budget of {scenario.solver.max_steps} steps exceeded in [{a:g}, {b:g}] s "
-                             f"(at t = {t_end:.6g} s); raise `solver.max_steps` or loosen the tolerances", None, None)
-    margins = np.array(laws.constraint_margins(params, t_end, y_last))
-    i = int(np.nanargmin(margins)) if np.isfinite(margins).any() else 0
-    if code == _BAD_START or (code == _COLLAPSE and margins[i] < COLLAPSE_MARGIN):
-        violated = laws.CONSTRAINT_NAMES[i]
-        detail = (f"the step size collapsed at margin {margins[i]:.2e}" if code == _COLLAPSE
-                  else "the state left the envelope at a breakpoint")
-        return ENVELOPE_VIOLATION, violation_message(violated, t_end) + f" ({detail})", t_end, violated
-    if code == _FIXED_NONFINITE:
-        return (INTEGRATION_FAILURE, f"compiled {method} fixed step produced a non-finite state at "
-                                     f"t = {t_end:.6g} s (smallest margin {margins[i]:.2e})", None, None)
-    return (INTEGRATION_FAILURE, f"compiled {method} failed at t = {t_end:.6g} s: the step size collapsed "
-                                 f"(smallest margin {margins[i]:.2e}, far from every envelope)", None, None)
+_REASONS = {_OK: _stop.STOP_COMPLETED, _COLLAPSE: _stop.STOP_COLLAPSE, _BUDGET: _stop.STOP_BUDGET,
+            _BAD_START: _stop.STOP_BAD_START, _FIXED_NONFINITE: _stop.STOP_FIXED_NONFINITE}
+
+
+def _outcome(scenario: Scenario, params: np.ndarray, info: np.ndarray, y_last: np.ndarray, method: str,
+             rtol: float) -> _stop.Outcome:
+    """The kernel's stop code, classified by the engines' one rule (:func:`wmr_ftc.engines._outcome.decide`)."""
+    return _stop.decide(params, _REASONS[int(info[I_STATUS])], float(info[I_T_END]), y_last, engine="compiled",
+                        method=method, rtol=rtol, max_steps=scenario.solver.max_steps,
+                        segment=(float(info[I_SEG_A]), float(info[I_SEG_B])))
 
 
 def run(scenario: Scenario, *, rtol: float, atol: float, method: str | None = None) -> SimulationResult:
@@ -535,13 +522,15 @@ def run(scenario: Scenario, *, rtol: float, atol: float, method: str | None = No
                            method=tab.name, max_steps=scenario.solver.max_steps)
     wall = time.perf_counter() - started
     y_last = info[N_INFO:]
-    status, message, violation_time, violated = _outcome(scenario, params, info, y_last, tab.name)
+    outcome = _outcome(scenario, params, info, y_last, tab.name, rtol)
+    status, message = outcome.status, outcome.message
+    violation_time, violated = outcome.violation_time, outcome.violated_constraint
     if status != SUCCESS:
         keep = t < float(info[I_T_END])  # the state on the envelope itself is not data
         t, y = t[keep], y[keep]
     provenance: dict[str, Any] = {"engine": "compiled", "method": tab.name, "rtol": rtol, "atol": atol,
                                   "nfev": int(info[I_NFEV]), "n_steps": int(info[I_NACC]),
                                   "n_rejected": int(info[I_NREJ]), "wall_time_s": wall,
-                                  "breakpoints": [float(b) for b in edges[1:-1]]}
+                                  "breakpoints": [float(b) for b in edges[1:-1]], **outcome.provenance()}
     return build_result(scenario, t, y, status=status, message=message, provenance=provenance,
                         violation_time=violation_time, violated_constraint=violated)

@@ -11,6 +11,8 @@ The horizon is split at the fault breakpoints (onsets, ramp ends), which are int
 end points rather than discontinuities for the step control to discover. The four
 envelope margins are terminal events; a state outside an envelope makes the RHS return
 NaN, which scipy's error control rejects, so no accepted step ever leaves an envelope.
+What a stop means (violation, barrier stall, budget, failure) is decided by the engines'
+one rule, :func:`wmr_ftc.engines._outcome.decide`.
 """
 
 from __future__ import annotations
@@ -21,14 +23,11 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from .. import laws
-from ..results import (ENVELOPE_VIOLATION, INTEGRATION_FAILURE, STEP_BUDGET, SUCCESS, SimulationResult,
-                       build_result, violation_message)
+from ..results import SUCCESS, SimulationResult, build_result
 from ..scenario import Scenario
+from . import _outcome
 
 DEFAULT_METHOD = "DOP853"
-# A step-size collapse this close (normalised margin) to an envelope is a finite-time
-# escape through it, reported as the violation of that envelope.
-COLLAPSE_MARGIN = 1e-2
 # RHS evaluations per step of each method (for the step budget)
 _EVALS_PER_STEP = {"DOP853": 12, "RK45": 6, "LSODA": 2, "Radau": 4, "BDF": 2}
 
@@ -69,32 +68,40 @@ def run(scenario: Scenario, *, rtol: float, atol: float, method: str | None = No
     ts, ys = [], []
     status, message = SUCCESS, "the run completed; every envelope held"
     violation_time = violated = None
+    extra: dict = {}
     started = time.perf_counter()
     for k, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
         last = k == len(edges) - 2
         sol = solve_ivp(rhs, (a, b), y0, method=method, rtol=rtol, atol=atol, events=events, dense_output=True)
         t_end = float(sol.t[-1])
         finite = np.isfinite(sol.y).all(axis=0)
+        outcome = None
         if nfev > budget:
-            status = STEP_BUDGET
-            message = (f"step budget of {scenario.solver.max_steps} steps ({budget} RHS evaluations) exceeded "
-                       f"in [{a:g}, {b:g}] s (at t = {t_end:.6g} s); raise `solver.max_steps` or loosen the tolerances")
+            outcome = _outcome.decide(params, _outcome.STOP_BUDGET, t_end, sol.y[:, -1], engine="scipy",
+                                      method=method, rtol=rtol, detail=f"{budget} RHS evaluations",
+                                      max_steps=scenario.solver.max_steps, segment=(a, b))
         elif not finite.all():
             # LSODA, Radau and BDF may accept a step outside an envelope (a NaN RHS does not
             # fail their error test as it does for the explicit Runge-Kutta methods)
-            last = max(int(np.argmin(finite)) - 1, 0)
-            t_end = float(sol.t[last])
-            status, message, violation_time, violated = _stopped(
-                params, t_end, sol.y[:, last], method,
-                f"{method} accepted a step to a non-finite state; DOP853 or RK45 reject such steps")
-        elif sol.status == 1:  # a terminal event: an envelope reached
+            j = max(int(np.argmin(finite)) - 1, 0)
+            t_end = float(sol.t[j])
+            outcome = _outcome.decide(params, _outcome.STOP_NONFINITE_ACCEPTED, t_end, sol.y[:, j], engine="scipy",
+                                      method=method, rtol=rtol, y_next=sol.y[:, j + 1],
+                                      detail=f"{method} accepted a step to a non-finite state; DOP853 or RK45 "
+                                             "reject such steps")
+        elif sol.status == 1:  # a terminal event: a margin changed sign between two accepted steps
             hit = [i for i in range(4) if len(sol.t_events[i])]
             i = min(hit, key=lambda j: sol.t_events[j][0])
-            violation_time = t_end = float(sol.t_events[i][0])
-            violated = laws.CONSTRAINT_NAMES[i]
-            status, message = ENVELOPE_VIOLATION, violation_message(violated, violation_time)
+            t_end = float(sol.t_events[i][0])
+            outcome = _outcome.decide(params, _outcome.STOP_EVENT, t_end, sol.y[:, -1], engine="scipy",
+                                      method=method, rtol=rtol, t_event=t_end, event=i)
         elif sol.status != 0:
-            status, message, violation_time, violated = _stopped(params, t_end, sol.y[:, -1], method, sol.message)
+            outcome = _outcome.decide(params, _outcome.STOP_COLLAPSE, t_end, sol.y[:, -1], engine="scipy",
+                                      method=method, rtol=rtol, detail=sol.message)
+        if outcome is not None:
+            status, message = outcome.status, outcome.message
+            violation_time, violated = outcome.violation_time, outcome.violated_constraint
+            extra = outcome.provenance()
         if status != SUCCESS:
             inside = grid < t_end  # the state on the envelope itself is not data
         elif not last:
@@ -113,19 +120,7 @@ def run(scenario: Scenario, *, rtol: float, atol: float, method: str | None = No
     t = np.concatenate(ts) if ts else np.empty(0)
     y = np.concatenate(ys) if ys else np.empty((0, 5))
     provenance = {"engine": "reference", "method": method, "rtol": rtol, "atol": atol, "nfev": nfev,
-                  "wall_time_s": wall, "breakpoints": list(edges[1:-1])}
+                  "wall_time_s": wall, "breakpoints": list(edges[1:-1]), **extra}
     return build_result(scenario, t, y, status=status, message=message, provenance=provenance,
                         violation_time=violation_time, violated_constraint=violated)
 
-
-def _stopped(params: np.ndarray, t_end: float, y_last: np.ndarray, method: str, detail: str
-             ) -> tuple[str, str, float | None, str | None]:
-    """Classify a run the integrator could not continue: next to (or past) an envelope it
-    is that envelope's violation, elsewhere an integration failure."""
-    margins = np.array(laws.constraint_margins(params, t_end, y_last))
-    i = int(np.nanargmin(margins)) if np.isfinite(margins).any() else 0
-    if not np.isfinite(margins[i]) or margins[i] < COLLAPSE_MARGIN:
-        violated = laws.CONSTRAINT_NAMES[i]
-        return (ENVELOPE_VIOLATION, violation_message(violated, t_end)
-                + f" (the integrator stopped at margin {margins[i]:.2e}: {detail})", t_end, violated)
-    return INTEGRATION_FAILURE, f"scipy {method} failed at t = {t_end:.6g} s: {detail}", None, None

@@ -1,0 +1,196 @@
+"""The one stop rule of every engine: what it means when the integrator ends a run.
+
+An engine says *why* it stopped (one of the ``STOP_*`` reasons below) and hands over the
+last accepted state; :func:`decide` turns that into the result's status, message,
+violation time and constraint. The reference (scipy) and the compiled (numba) engine
+both call it, so the two classify the same run the same way.
+
+The statuses (:mod:`wmr_ftc.results`):
+
+``envelope_violation``
+    A crossing: the normalised margin ``1 - |z_i| / k_i`` of a constraint (eqs (6), (11),
+    (18); :func:`wmr_ftc.laws.constraint_margins`) changes sign between two accepted
+    states, which is what the event location brackets (reason :data:`STOP_EVENT`), or an
+    accepted state lies outside an envelope (implicit methods, breakpoints), or — where
+    the explicit methods stop because every step into the envelope's outside is rejected —
+    the margin changes sign between the last accepted state and its continuation
+    ``y + h f(t, y)`` over :data:`BRACKET_STEPS` smallest steps (h = BRACKET_STEPS x 10
+    spacings of floating-point numbers at t): the state leaves the envelope faster than
+    any step float64 can take. Measured: the printed sign of (24) goes from margin 1.5e-5
+    to -1.4e-5 within 10 smallest steps; the near-barrier stalls of
+    ``examples/scenarios/theorem1-near-barrier*`` change their margin by less than 10 %
+    over 1000 smallest steps, so the rule separates the two by a factor of 100 or more.
+``barrier_stall``
+    The step size collapsed (below 10 spacings of floating-point numbers at t; scipy's
+    "Required step size is less than spacing between numbers") while the last accepted
+    state lies inside every envelope but within :data:`STALL_MARGIN` of one. No accepted
+    state and no event left the envelope. Near the logarithmic barriers (13), (20) the
+    restoring term grows only like ln(1/margin) while the coupling gain rho of (21) grows
+    like 1/margin, so the loop stiffens without bound and a float64 integrator can
+    approach an envelope to within its resolution without crossing it: the run is
+    undecided in double precision. ``provenance["barrier_stall"]`` records the smallest
+    margin reached (the margin of the last accepted state), its constraint, the time and
+    the peak |u| there; :mod:`wmr_ftc.precision` decides such a case in extended
+    precision.
+``step_budget``
+    The budget of steps ran out (the smallest margin is stated in the message).
+``integration_failure``
+    The step size collapsed far from every envelope, or a fixed step produced a non-finite
+    state.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .. import laws
+from ..results import (BARRIER_STALL, ENVELOPE_VIOLATION, INTEGRATION_FAILURE, STEP_BUDGET, SUCCESS,
+                       violation_message)
+
+# A step-size collapse with the last accepted state closer than this (normalised margin)
+# to an envelope is a stall at that envelope's barrier; farther away it is an integration
+# failure. The stalls measured on the kept scenarios end at margins 1e-6 ... 1e-11.
+STALL_MARGIN = 1e-2
+# smallest step of both engines' step control: this many spacings of floating-point numbers at t
+MIN_STEP_ULPS = 10.0
+# a collapse is a crossing if the margin's linear continuation changes sign within this many smallest steps
+BRACKET_STEPS = 10.0
+
+# why an engine stopped
+STOP_COMPLETED = "completed"            # the horizon was reached
+STOP_EVENT = "event"                    # an event located a sign change of a margin between accepted states
+STOP_BUDGET = "budget"                  # the step budget ran out
+STOP_COLLAPSE = "collapse"              # the step size collapsed (explicit methods: NaN stages rejected)
+STOP_NONFINITE_ACCEPTED = "nonfinite"   # an implicit method accepted a non-finite state
+STOP_BAD_START = "bad_start"            # the closed loop is not finite at a segment's start
+STOP_FIXED_NONFINITE = "fixed_nonfinite"  # a fixed step produced a non-finite state
+REASONS = (STOP_COMPLETED, STOP_EVENT, STOP_BUDGET, STOP_COLLAPSE, STOP_NONFINITE_ACCEPTED, STOP_BAD_START,
+           STOP_FIXED_NONFINITE)
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What a stopped run means: the fields an engine passes to ``build_result``, and for a
+    barrier stall its record (``stall``: constraint, time, margin, u_peak, rtol)."""
+
+    status: str
+    message: str
+    violation_time: float | None = None
+    violated_constraint: str | None = None
+    stall: dict[str, Any] | None = field(default=None)
+
+    def provenance(self) -> dict[str, Any]:
+        """The entries this outcome adds to a result's provenance."""
+        return {"barrier_stall": self.stall} if self.stall is not None else {}
+
+
+def _margins(params: np.ndarray, t: float, y: np.ndarray | None) -> np.ndarray:
+    if y is None or not np.all(np.isfinite(y)):
+        return np.full(4, np.nan)
+    return np.array(laws.constraint_margins(params, t, np.ascontiguousarray(y, dtype=np.float64)))
+
+
+def _nearest(margins: np.ndarray) -> int:
+    return int(np.nanargmin(margins)) if np.isfinite(margins).any() else 0
+
+
+def _u_peak(params: np.ndarray, t: float, y: np.ndarray) -> float:
+    s = laws.control_law(params, t, y[0], y[1], y[2], y[3], y[4])
+    return float(max(abs(s[21]), abs(s[22])))
+
+
+def _bracket(params: np.ndarray, t: float, y: np.ndarray, i: int, m0: float) -> tuple[float, float] | None:
+    """(time of the sign change, margin after) if margin ``i`` crosses zero along
+    y + h f(t, y) within BRACKET_STEPS smallest steps, else None."""
+    f = laws.closed_loop_rhs(params, t, np.ascontiguousarray(y))
+    if not np.all(np.isfinite(f)):
+        return None
+    h = BRACKET_STEPS * MIN_STEP_ULPS * abs(np.nextafter(t, np.inf) - t)
+    m1 = float(laws.constraint_margins(params, t + h, y + h * f)[i])
+    if not m1 <= 0.0:
+        return None
+    return t + h * m0 / (m0 - m1), m1
+
+
+def _solver(engine: str, method: str, rtol: float) -> str:
+    return f"{engine} {method}, rtol {rtol:g}"
+
+
+def decide(params: np.ndarray, reason: str, t_end: float, y_last: np.ndarray | None, *, engine: str,
+           method: str, rtol: float, detail: str = "", t_event: float | None = None, event: int | None = None,
+           y_next: np.ndarray | None = None, max_steps: int | None = None,
+           segment: tuple[float, float] | None = None) -> Outcome:
+    """Classify the end of a run (the rule is in the module docstring).
+
+    Parameters
+    ----------
+    params : ndarray, shape (laws.N_PARAMS,) — the encoded scenario.
+    reason : one of :data:`REASONS`.
+    t_end : s, the time of the last accepted state ``y_last`` (shape (5,)).
+    engine, method, rtol : named in the message (a verdict depends on the tolerance).
+    detail : the integrator's own account (scipy's message, the budget in RHS evaluations).
+    t_event, event : for :data:`STOP_EVENT`, the located time and the index of the margin.
+    y_next : for :data:`STOP_NONFINITE_ACCEPTED`, the accepted state after ``y_last``.
+    max_steps, segment : for :data:`STOP_BUDGET`, the budget and the segment [a, b] (s).
+    """
+    if reason not in REASONS:  # pragma: no cover - an engine's bug
+        raise ValueError(f"`reason`: expected one of {REASONS}, got {reason!r}")
+    solver = _solver(engine, method, rtol)
+    if reason == STOP_COMPLETED:
+        return Outcome(SUCCESS, "the run completed; every envelope held")
+    if reason == STOP_EVENT:
+        name = laws.CONSTRAINT_NAMES[int(event or 0)]
+        t = float(t_end if t_event is None else t_event)
+        return Outcome(ENVELOPE_VIOLATION, violation_message(name, t) + f" (the margin changed sign between two "
+                       f"accepted steps, located by the event; {solver})", t, name)
+    margins = _margins(params, t_end, y_last)
+    i = _nearest(margins)
+    name = laws.CONSTRAINT_NAMES[i]
+    if reason == STOP_BUDGET:
+        a, b = segment if segment is not None else (float("nan"), float("nan"))
+        note = f" ({detail})" if detail else ""
+        return Outcome(STEP_BUDGET, f"step budget of {max_steps} steps{note} exceeded in [{a:g}, {b:g}] s (at "
+                       f"t = {t_end:.6g} s, smallest margin {margins[i]:.2e}, {name}; {solver}); raise "
+                       "`solver.max_steps` or loosen the tolerances")
+    if reason == STOP_NONFINITE_ACCEPTED:
+        after = _margins(params, t_end, y_next)
+        if np.isfinite(after).any() and np.nanmin(after) <= 0.0:
+            j = _nearest(after)
+            return Outcome(ENVELOPE_VIOLATION, violation_message(laws.CONSTRAINT_NAMES[j], t_end)
+                           + f" (an accepted step left the envelope: margin {margins[j]:.2e} -> {after[j]:.2e}; "
+                           f"{solver})", t_end, laws.CONSTRAINT_NAMES[j])
+        detail = detail or "an accepted step to a non-finite state"
+    if not np.isfinite(margins[i]) or margins[i] <= 0.0:
+        # an accepted state on or outside an envelope: the sign change is between accepted states
+        how = "at a breakpoint" if reason == STOP_BAD_START else "at an accepted state"
+        return Outcome(ENVELOPE_VIOLATION, violation_message(name, t_end) + f" (the state left the envelope {how}: "
+                       f"margin {margins[i]:.2e}; {solver})", t_end, name)
+    if reason == STOP_FIXED_NONFINITE:
+        return Outcome(INTEGRATION_FAILURE, f"{engine} {method} fixed step produced a non-finite state at "
+                       f"t = {t_end:.6g} s (smallest margin {margins[i]:.2e})")
+    if reason == STOP_BAD_START:
+        return Outcome(INTEGRATION_FAILURE, f"{engine} {method}: the closed loop is not finite at the start of a "
+                       f"segment, t = {t_end:.6g} s, inside every envelope (smallest margin {margins[i]:.2e})")
+    if margins[i] < STALL_MARGIN and reason == STOP_COLLAPSE:
+        crossing = _bracket(params, t_end, np.asarray(y_last, dtype=float), i, margins[i])
+        if crossing is not None:
+            t_cross, after = crossing
+            return Outcome(ENVELOPE_VIOLATION, violation_message(name, t_cross) + f" (the margin goes from "
+                           f"{margins[i]:.2e} at the last accepted state to {after:.2e} within "
+                           f"{BRACKET_STEPS:g} smallest steps; {solver})", t_cross, name)
+    if margins[i] < STALL_MARGIN:
+        u_peak = _u_peak(params, t_end, np.asarray(y_last, dtype=float))
+        stall = {"constraint": name, "time": float(t_end), "margin": float(margins[i]), "u_peak": u_peak,
+                 "rtol": float(rtol), "margins": [float(m) for m in margins]}
+        why = f": {detail}" if detail else ""
+        return Outcome(BARRIER_STALL, f"stalled at the barrier of {name} at t = {t_end:.6g} s: the step size "
+                       f"collapsed{why}, with the last accepted state inside every envelope at margin "
+                       f"{margins[i]:.2e} and |u| = {u_peak:.3g} N·m there ({solver}); no accepted state or event "
+                       "crossed the envelope, so float64 cannot tell an approach from a crossing (decide it with "
+                       "wmr_ftc.precision)", stall=stall)
+    why = detail or "the step size collapsed"
+    return Outcome(INTEGRATION_FAILURE, f"{engine} {method} failed at t = {t_end:.6g} s: {why} (smallest margin "
+                   f"{margins[i]:.2e}, far from every envelope)")
