@@ -37,14 +37,14 @@ def _broken(outcomes):
         assert o.verdict in stress.VERDICTS
         if o.status == ENVELOPE_VIOLATION:
             assert o.violated_constraint in laws.CONSTRAINT_NAMES and o.violation_time is not None
-        if o.stalled:  # a stall is not a violation: its record says where the integrator stopped
+        if o.status == BARRIER_STALL:  # a stall is not a violation: its record says where the integrator stopped
             assert o.violated_constraint is None and o.stall["constraint"] in laws.CONSTRAINT_NAMES
             assert 0.0 < o.stall["margin"] < 1e-2 and "rtol" in o.message
     return [o for o in outcomes if not o.holds and not o.inconclusive]
 
 
 def _stall_time(o):
-    return o.violation_time if o.violation_time is not None else o.stall["time"]
+    return o.violation_time if o.violation_time is not None else (o.stall or {}).get("time")
 
 
 def _report(broken):
@@ -247,3 +247,28 @@ def test_not_strongly_controllable_preset_loses_strong_controllability():
     assert wmr_ftc.scenario_to_toml(toml) == wmr_ftc.scenario_to_toml(stress.not_strongly_controllable())
     for p in (toml.faults.right, toml.faults.left):  # inside Assumption 1
         assert p.assumption1(toml.horizon).holds
+
+
+# ------------------------------------------------------------------ saturated actuators (issue 15)
+SATURATED_CASES = 40
+
+
+@pytest.mark.parametrize("tau_max", [20.0, 50.0, 100.0])
+def test_theorem1_with_saturated_actuators(tau_max, record_property):
+    """How often the guarantee survives a real actuator. Theorem 1 needs unbounded torque
+    (u ~ 1/margin near a barrier, eqs (21)-(23)); with |tau_i| <= tau_max it is not promised.
+    Asserted is the mathematics of the saturation (|tau| <= tau_max in every sample, exactly:
+    laws.actuator_torque clamps), that every outcome is data, and that the guarantee does not
+    survive in general: measured on 200 CI-space cases (seed 0, `wmr-ftc stress theorem
+    --space ci --tau-max X`), 46 / 71 / 94 held at 20 / 50 / 100 N·m against 185 unsaturated
+    (the rest: step budget), 142 / 116 / 88 crossings confirmed at rtol 1e-10."""
+    scns = [stress.with_tau_max(s, tau_max) for s in stress.sample_admissible(0, SATURATED_CASES, space="ci")]
+    for r in stress.simulate_many(scns):
+        if len(r.t):
+            assert np.max(np.abs(r["tau1"])) <= tau_max and np.max(np.abs(r["tau2"])) <= tau_max
+    outcomes = stress.check_theorem(scns)
+    _broken(outcomes)
+    held = sum(o.holds for o in outcomes)
+    record_property(f"held_at_tau_max_{tau_max:g}", f"{held}/{len(outcomes)}")
+    assert any(o.finding for o in outcomes), "every case held with saturated actuators"
+    assert held < len(outcomes)

@@ -28,6 +28,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from .campaign import STATUS_INFEASIBLE, STATUS_INVALID, read_manifest, read_store, stored_spec
+from .results import BARRIER_STALL
 
 CONFIDENCE = 0.95
 BOOTSTRAP_RESAMPLES = 2000
@@ -216,6 +217,9 @@ def _analyse(out: Path, spec: Any, cols: dict[str, np.ndarray], worst: int) -> C
     parts = [f"{h.controller} {h.held}/{h.started} held ({_pct(h.fraction)}, {int(CONFIDENCE * 100)}% CI "
              f"{_pct(h.interval[0])}–{_pct(h.interval[1])})" for h in held_rows]
     headline = f"{spec.name}: {spec.runs} runs; " + "; ".join(parts)
+    stalls = {name: c.get(BARRIER_STALL, 0) for name, c in counts.items() if c.get(BARRIER_STALL, 0)}
+    if stalls:  # not held, and not violations either: undecided in float64
+        headline += "; barrier stalls (undecided, not violations): " + ", ".join(f"{k} {v}" for k, v in stalls.items())
     return CampaignReport(out / "report.md", [], held_rows, paired, worst_rows, headline, counts)
 
 
@@ -408,7 +412,9 @@ def write_report(out: str | Path, *, worst: int = 5) -> CampaignReport:
     for h in report.held:
         lines.append(f"| {h.controller} | {h.held} / {h.started} | {_pct(h.fraction)} | {_pct(h.interval[0])} – "
                      f"{_pct(h.interval[1])} | {h.not_started} | {_g(h.min_margin)} | {_g(h.median_margin)} |")
-    lines += ["", "Outcomes:", "", "| controller | " + " | ".join(_all_statuses(report)) + " |",
+    lines += ["", "Outcomes (`barrier_stall`: the step size collapsed next to an envelope with no state outside it, "
+              "undecided in float64 and counted apart from `envelope_violation`, a bracketed crossing):", "",
+              "| controller | " + " | ".join(_all_statuses(report)) + " |",
               "|---|" + "---|" * len(_all_statuses(report))]
     for name in controllers:
         lines.append(f"| {name} | " + " | ".join(str(report.status_counts[name].get(s, 0))

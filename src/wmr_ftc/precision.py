@@ -32,7 +32,10 @@ estimate exceeds the tolerance is rejected and shortened. Fault breakpoints are 
 points.
 
 A crossing is decided when an accepted state lies on or outside an envelope (the margin
-changes sign between two accepted states), or when the step collapses (below
+changes sign between two accepted states), or when, after a rejected step at a margin
+below ``BRACKET_MARGIN``, the continuation y + h f over h = ``BRACKET_STEP`` = 1e-27 s lies
+outside (the state leaves faster than any time float64 can resolve: the rule of the
+float64 engines, at a resolution eleven orders finer), or when the step collapses (below
 ``10^-(dps - 10)`` of t) with the margin still falling at that precision's resolution; otherwise the integration passes the critical moment and the run
 is decided *held* over the window.
 
@@ -56,6 +59,8 @@ SAFETY = 0.8                # step-size control (as scipy's SAFETY, on the conse
 MIN_FACTOR, MAX_FACTOR = 0.2, 4.0
 REJECT_FACTOR = 0.25        # shrink after a step that left an envelope (NaN evaluations)
 COLLAPSE_DIGITS = 10        # a step below 10^-(dps - COLLAPSE_DIGITS) max(1, |t|) has collapsed
+BRACKET_MARGIN = 1e-6       # below this margin a rejected step tests the continuation over BRACKET_STEP
+BRACKET_STEP = 1e-27        # s: far below float64's resolution of t (1e-16 t), above 40 digits' (1e-30 t)
 
 
 def _import_mpmath():
@@ -354,6 +359,7 @@ def _integrate(scenario, t0, t1, y0, mp, dps, tol, columns, max_steps, h0) -> De
     message = ""
     prev_min = min(margins)
     J = None
+    last_rejected = 0
     while True:
         t = Y[0]
         target = next((b for b in stops if b > t + land * max(1, abs(t))), None)
@@ -364,6 +370,16 @@ def _integrate(scenario, t0, t1, y0, mp, dps, tol, columns, max_steps, h0) -> De
         if steps >= max_steps:
             message = f"step budget of {max_steps} steps exhausted at t = {float(t):.12g} s"
             break
+        if rejected > last_rejected and min(margins) < BRACKET_MARGIN:
+            # after a rejection near an envelope: does the state leave within BRACKET_STEP?
+            after = loop.margins(t + BRACKET_STEP, [Y[i + 1] + BRACKET_STEP * F0[i + 1] for i in range(5)])
+            if min(after) <= 0:
+                crossed = True
+                i = min(range(4), key=lambda j: after[j])
+                message = (f"the margin of {laws.CONSTRAINT_NAMES[i]} changes sign within {BRACKET_STEP:g} s of "
+                           f"t = {float(t):.15g} s (margin {float(margins[i]):.3e} -> {float(after[i]):.3e})")
+                break
+        last_rejected = rejected
         step, landing = H, False
         if t + H * 1.2 >= target:  # land on the breakpoint or the end
             step, landing = target - t, True

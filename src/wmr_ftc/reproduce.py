@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import time
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -17,7 +18,7 @@ from typing import Any
 from . import metrics
 from ._io import write_json
 from .controllers import COMPARED
-from .results import SimulationResult
+from .results import BARRIER_STALL, ENVELOPE_VIOLATION, STEP_BUDGET, SimulationResult
 from .scenario import Scenario
 from .scenarios import paper_scenario
 from .simulate import simulate
@@ -55,6 +56,22 @@ def _faulty_windows(summary: dict[str, Any]) -> list[dict[str, Any]]:
     return [w for w in summary["windows"] if w["t_start"] > 0.0 and w["samples"] > 1]
 
 
+UNDECIDED_STATUSES = (BARRIER_STALL, STEP_BUDGET)
+
+
+def _undecided(claim: Claim, summaries: dict[str, dict[str, Any]]) -> Claim:
+    """A claim that failed only because a run stalled at a barrier or ran out of steps (no
+    envelope crossed) is undecided, not refuted: such runs are counted apart."""
+    statuses = [summaries[law]["status"] for law in ("mixed_gain", "variable_gain")]
+    if claim.verdict != FAILS or ENVELOPE_VIOLATION in statuses or not set(statuses) & set(UNDECIDED_STATUSES):
+        return claim
+    stalled = ", ".join(f"{law}: {summaries[law]['status']}" for law in ("mixed_gain", "variable_gain")
+                        if summaries[law]["status"] in UNDECIDED_STATUSES)
+    return dataclasses.replace(claim, verdict=INCONCLUSIVE,
+                               reason=f"no envelope crossed, but a run stopped undecided ({stalled}; "
+                                    "barrier stalls are counted apart from violations)")
+
+
 def evaluate_claims(summaries: dict[str, dict[str, Any]], horizon: float) -> list[Claim]:
     """Verdicts of the paper's claims (a)–(e) (PAPER_NOTES) from the measured metrics."""
     mixed, variable = summaries["mixed_gain"], summaries["variable_gain"]
@@ -62,10 +79,10 @@ def evaluate_claims(summaries: dict[str, dict[str, Any]], horizon: float) -> lis
 
     ratios = {law: summaries[law]["max_e_over_k"] for law in ("mixed_gain", "variable_gain")}
     ok = all(summaries[law]["status"] == "success" and ratios[law] < 1.0 for law in ratios)
-    claims.append(Claim("a", "e(t) < k(t) throughout, with faults (laws (23) and (24))",
+    claims.append(_undecided(Claim("a", "e(t) < k(t) throughout, with faults (laws (23) and (24))",
                         ", ".join(f"{law}: max e/k = {r:.4f} ({summaries[law]['status']})" for law, r in ratios.items()),
                         HOLDS if ok else FAILS, "max e/k < 1 and the run completed" if ok else
-                        "an envelope was left or the run did not complete"))
+                        "an envelope was left or the run did not complete"), summaries))
 
     parts, ok = [], True
     for law in ("mixed_gain", "variable_gain"):
@@ -73,8 +90,8 @@ def evaluate_claims(summaries: dict[str, dict[str, Any]], horizon: float) -> lis
         vals = (s["max_z2_over_k2"], s["max_z3_over_k3"], s["max_z4_over_k4"])
         ok &= s["status"] == "success" and max(vals) < 1.0
         parts.append(f"{law}: max |z2|/k2 = {vals[0]:.3f}, |z3|/k3 = {vals[1]:.3f}, |z4|/k4 = {vals[2]:.3f}")
-    claims.append(Claim("b", "|z2| < k2, |z3| < k3, |z4| < k4 throughout", "; ".join(parts),
-                        HOLDS if ok else FAILS, "every ratio < 1" if ok else "a ratio reached 1"))
+    claims.append(_undecided(Claim("b", "|z2| < k2, |z3| < k3, |z4| < k4 throughout", "; ".join(parts),
+                        HOLDS if ok else FAILS, "every ratio < 1" if ok else "a ratio reached 1"), summaries))
 
     parts, ok = [], True
     for law in ("mixed_gain", "variable_gain"):

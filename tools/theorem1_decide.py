@@ -1,0 +1,165 @@
+"""Decide the kept Theorem 1 cases of ``examples/scenarios/`` in extended precision.
+
+For every kept scenario (``examples/scenarios/theorem1-*.toml`` and
+``examples/scenarios/theorem1-*/*.toml``):
+
+1. the float64 run (compiled engine, the scenario's tolerances): status, time, margin;
+2. :func:`wmr_ftc.precision.decide` from t = 0 (the exact initial state) through the
+   critical moment and WINDOW seconds past it, at ``--dps`` digits and ``--tol``: the
+   smallest margin per constraint, whether a margin changes sign, peak |u| and |tau|;
+3. the same scenario with the actuators saturated at tau_max = 20, 50, 100 N·m (float64):
+   does every envelope hold?
+
+Writes ``--out`` (JSON, one entry per case, with the traces for the figure) and prints the
+markdown table of ``docs/theorem1.md``. Run from the repository root::
+
+    python tools/theorem1_decide.py --out docs/theorem1-decisions.json
+    python tools/theorem1_decide.py --figure docs/theorem1-decisions.json --case theorem1-near-barrier-2
+
+Needs the ``test`` extra (mpmath). A case takes 0.5-5 minutes on one core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import wmr_ftc
+from wmr_ftc import laws, precision, stress
+from wmr_ftc.scenarios import load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+WINDOW = 0.25          # s integrated past the float64 stall
+TAU_MAX = (20.0, 50.0, 100.0)
+SHORT = {name: short for name, short in zip(laws.CONSTRAINT_NAMES, ("e", "z2", "z3", "z4"))}
+
+
+def kept_cases() -> list[Path]:
+    base = ROOT / "examples" / "scenarios"
+    return sorted(base.glob("theorem1-*.toml")) + sorted(base.glob("theorem1-*/*.toml"))
+
+
+def decide_case(path: Path, dps: int, tol: float, max_steps: int) -> dict:
+    scn = load_scenario(path)
+    started = time.perf_counter()
+    r = wmr_ftc.simulate(scn, engine="compiled")
+    stall = r.provenance.get("barrier_stall") or {}
+    t_crit = stall.get("time") or r.violation_time or (float(r.t[-1]) if len(r.t) else 0.0)
+    t1 = min(scn.horizon, t_crit + WINDOW)
+    d = precision.decide(scn, 0.0, t1, dps=dps, tol=tol, max_steps=max_steps)
+    saturated = {}
+    for tau_max in TAU_MAX:
+        rs = wmr_ftc.simulate(stress.with_tau_max(scn, tau_max), engine="compiled")
+        saturated[f"{tau_max:g}"] = {"status": rs.status, "held": rs.success, "message": rs.message}
+    return {"file": str(path.relative_to(ROOT)), "float64": {"status": r.status, "message": r.message,
+                                                         "t_end": float(r.t[-1]) if len(r.t) else 0.0, **stall},
+            "precision": d.row(), "saturated": saturated, "wall_s": time.perf_counter() - started,
+            "trace": d.trace}
+
+
+def _decide_job(job: tuple) -> dict:
+    return decide_case(*job)
+
+
+def table(entries: list[dict]) -> str:
+    lines = ["| case | float64 (rtol 1e-7) | min margin (constraint, t) | crossing | peak abs(u) (t) | peak abs(τ) | "
+             "held at τ_max = 20 / 50 / 100 N·m |", "|---|---|---|---|---|---|---|"]
+    for e in entries:
+        p = e["precision"]
+        c = p["constraint"]
+        m = p["min_margin"][c]
+        decided = "yes" if p["crossed"] else ("no" if p["completed"] else f"undecided ({p['message']})")
+        sat = " / ".join("yes" if e["saturated"][f"{x:g}"]["held"] else e["saturated"][f"{x:g}"]["status"]
+                         for x in TAU_MAX)
+        name = Path(e["file"]).stem
+        fl = e["float64"]
+        fl_text = fl["status"] + (f" at {fl['margin']:.1e}" if "margin" in fl else "")
+        lines.append(f"| `{name}` | {fl_text} | 10^{math.log10(m):.1f} ({SHORT[c]}, t = {p['min_margin_time'][c]:.6f} s) "
+                     f"| {decided} | {p['u_peak']:.2e} N·m ({p['u_peak_time']:.6f} s) | {p['tau_peak']:.2e} N·m | {sat} |")
+    return "\n".join(lines) + "\n"
+
+
+def figure(entry: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    tr = entry["trace"]
+    t = np.array([row[0] for row in tr])
+    m = np.array([row[1] for row in tr])
+    u = np.array([row[2] for row in tr])
+    i = int(np.argmin(m.min(axis=1)))
+    t_star = t[i]
+    dt = t - t_star
+    fig = Figure(figsize=(9, 6.5))
+    ax1, ax2 = fig.subplots(2, 1, sharex=True)
+    for j, name in enumerate(laws.CONSTRAINT_NAMES):
+        ax1.plot(dt, np.maximum(m[:, j], 1e-40), label=name, lw=1.2)
+    ax1.set_yscale("log")
+    ax1.set_ylabel("margin 1 − |z_i|/k_i")
+    ax1.axhline(2.2e-16, color="k", ls=":", lw=0.8)
+    ax1.text(dt[0], 4e-16, "float64 resolution", fontsize=8, va="bottom")
+    ax1.legend(fontsize=8, loc="lower left")
+    ax2.plot(dt, u, color="C3", lw=1.2)
+    ax2.set_yscale("log")
+    ax2.set_ylabel("max(|u1|, |u2|), N·m")
+    ax2.set_xscale("symlog", linthresh=1e-18)
+    ax2.set_xlabel(f"t − t*, s (symmetric log scale; t* = {t_star:.12f} s, the smallest margin)")
+    fig.suptitle(f"{Path(entry['file']).stem}: through the critical moment in {entry['precision']['dps']} digits "
+                 f"(tol {entry['precision']['tol']:g})", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "theorem1-decisions.json")
+    ap.add_argument("--case", action="append", help="only cases whose file stem is this (repeatable)")
+    ap.add_argument("--dps", type=int, default=precision.DEFAULT_DPS)
+    ap.add_argument("--tol", type=float, default=precision.DEFAULT_TOL)
+    ap.add_argument("--max-steps", type=int, default=50_000)
+    ap.add_argument("--figure", type=Path, help="draw the mechanism figure of --case from this JSON to --png")
+    ap.add_argument("--png", type=Path, default=ROOT / "docs" / "img" / "theorem1_mechanism.png")
+    ap.add_argument("--table", type=Path, help="print the table of this JSON")
+    ap.add_argument("--jobs", type=int, default=1, help="cases decided in parallel processes")
+    args = ap.parse_args(argv)
+    if args.figure or args.table:
+        entries = json.loads((args.figure or args.table).read_text())
+        if args.table:
+            print(table(entries))
+            return 0
+        entry = next(e for e in entries if Path(e["file"]).stem in (args.case or [Path(entries[0]["file"]).stem]))
+        figure(entry, args.png)
+        print(f"wrote {args.png}")
+        return 0
+    entries = json.loads(args.out.read_text()) if args.out.exists() else []
+    paths = [p for p in kept_cases() if not args.case or p.stem in args.case]
+    jobs = [(p, args.dps, args.tol, args.max_steps) for p in paths]
+    if args.jobs > 1:
+        from multiprocessing import Pool
+
+        pool = Pool(args.jobs)
+        done = pool.imap_unordered(_decide_job, jobs)
+    else:
+        done = map(_decide_job, jobs)
+    for entry in done:
+        path = ROOT / entry["file"]
+        entries = [e for e in entries if e["file"] != entry["file"]] + [entry]
+        entries.sort(key=lambda e: e["file"])
+        args.out.write_text(json.dumps(entries, indent=1) + "\n")
+        p = entry["precision"]
+        print(f"{path.stem}: {p['message']}; min margin {min(p['min_margin'].values()):.2e}, "
+              f"peak |u| {p['u_peak']:.2e}; {entry['wall_s']:.0f} s", flush=True)
+    print(table(entries))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
