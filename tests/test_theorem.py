@@ -1,4 +1,4 @@
-"""Theorem 1 as a property test, the known counterexamples, and numerical robustness."""
+"""Theorem 1 as a property test, the kept near-barrier cases, saturated actuators, and numerical robustness."""
 
 from __future__ import annotations
 

@@ -14,7 +14,7 @@ Writes ``--out`` (JSON, one entry per case, with the traces for the figure) and 
 markdown table of ``docs/theorem1.md``. Run from the repository root::
 
     python tools/theorem1_decide.py --out docs/theorem1-decisions.json
-    python tools/theorem1_decide.py --figure docs/theorem1-decisions.json --case theorem1-near-barrier-2
+    python tools/theorem1_decide.py --figure --case theorem1-near-barrier-2
 
 Needs the ``test`` extra (mpmath). A case takes 0.5-5 minutes on one core.
 """
@@ -85,35 +85,59 @@ def table(entries: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def figure(entry: dict, path: Path) -> None:
+def float_trace(scn, rtol: float = 1e-10) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """(t, margins (n, 4), max |u_i|, stall time) at every accepted step of a float64 DOP853 run
+    (scipy, the same laws) up to where its step size collapses."""
+    from scipy.integrate import solve_ivp
+
+    params = scn.encode()
+    sol = solve_ivp(lambda t, y: laws.closed_loop_rhs(params, t, y), (0.0, scn.horizon), scn.initial.as_array(),
+                    method="DOP853", rtol=rtol, atol=rtol * 1e-2)
+    sig = laws.closed_loop_signals(params, sol.t, np.ascontiguousarray(sol.y.T))
+    col = {name: sig[:, i] for i, name in enumerate(laws.SIGNAL_NAMES)}
+    m = np.column_stack([1 - np.abs(2 * col["e"] / col["k"] - 1)]
+                        + [1 - np.abs(col[z]) / col[k] for z, k in (("z2", "k2"), ("z3", "k3"), ("z4", "k4"))])
+    return sol.t, m, np.maximum(np.abs(col["u1"]), np.abs(col["u2"])), float(sol.t[-1])
+
+
+def figure(scn, entry: dict | None, path: Path) -> None:
+    """Margins and |u| on log scales against the time left to the float64 stall: the float64
+    run (rtol 1e-10, 1 µs grid) and, where decided, the extended-precision run through it."""
     import matplotlib
 
     matplotlib.use("Agg")
     from matplotlib.figure import Figure
 
-    tr = entry["trace"]
-    t = np.array([row[0] for row in tr])
-    m = np.array([row[1] for row in tr])
-    u = np.array([row[2] for row in tr])
-    i = int(np.argmin(m.min(axis=1)))
-    t_star = t[i]
-    dt = t - t_star
+    t, m, u, t_star = float_trace(scn)
     fig = Figure(figsize=(9, 6.5))
     ax1, ax2 = fig.subplots(2, 1, sharex=True)
+    left = t_star - t
+    keep = left > 0
     for j, name in enumerate(laws.CONSTRAINT_NAMES):
-        ax1.plot(dt, np.maximum(m[:, j], 1e-40), label=name, lw=1.2)
-    ax1.set_yscale("log")
+        ax1.plot(left[keep], np.maximum(m[keep, j], 1e-30), color=f"C{j}", lw=1.2, label=f"{name} (float64)")
+    ax2.plot(left[keep], u[keep], color="C3", lw=1.2, label="float64 DOP853, rtol 1e-10, accepted steps")
+    if entry is not None and entry.get("trace"):
+        tr = entry["trace"]
+        tm = np.array([row[0] for row in tr])
+        mm = np.array([row[1] for row in tr])
+        um = np.array([row[2] for row in tr])
+        lm = t_star - tm
+        ok = lm > 0
+        for j in range(4):
+            ax1.plot(lm[ok], np.maximum(mm[ok, j], 1e-30), color=f"C{j}", ls="--", lw=1.0)
+        ax2.plot(lm[ok], um[ok], color="k", ls="--", lw=1.0, label=f"mpmath {entry['precision']['dps']} digits")
+    ax1.axhline(2.2e-16, color="k", ls=":", lw=0.8, label="float64 resolution (2.2e-16)")
+    ax1.set_ylim(1e-17, 2.0)
+    for ax in (ax1, ax2):
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.invert_xaxis()
     ax1.set_ylabel("margin 1 − |z_i|/k_i")
-    ax1.axhline(2.2e-16, color="k", ls=":", lw=0.8)
-    ax1.text(dt[0], 4e-16, "float64 resolution", fontsize=8, va="bottom")
-    ax1.legend(fontsize=8, loc="lower left")
-    ax2.plot(dt, u, color="C3", lw=1.2)
-    ax2.set_yscale("log")
+    ax1.legend(fontsize=7, loc="lower left")
     ax2.set_ylabel("max(|u1|, |u2|), N·m")
-    ax2.set_xscale("symlog", linthresh=1e-18)
-    ax2.set_xlabel(f"t − t*, s (symmetric log scale; t* = {t_star:.12f} s, the smallest margin)")
-    fig.suptitle(f"{Path(entry['file']).stem}: through the critical moment in {entry['precision']['dps']} digits "
-                 f"(tol {entry['precision']['tol']:g})", fontsize=10)
+    ax2.set_xlabel(f"time left to the float64 stall t* = {t_star:.6f} s (s, log scale)")
+    ax2.legend(fontsize=8)
+    fig.suptitle(f"{scn.name}: the approach to the barrier (dashed: extended precision)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
@@ -125,18 +149,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dps", type=int, default=precision.DEFAULT_DPS)
     ap.add_argument("--tol", type=float, default=precision.DEFAULT_TOL)
     ap.add_argument("--max-steps", type=int, default=50_000)
-    ap.add_argument("--figure", type=Path, help="draw the mechanism figure of --case from this JSON to --png")
+    ap.add_argument("--figure", action="store_true", help="draw the mechanism figure of --case to --png "
+                    "(with the extended-precision trace from --out where it has one)")
     ap.add_argument("--png", type=Path, default=ROOT / "docs" / "img" / "theorem1_mechanism.png")
     ap.add_argument("--table", type=Path, help="print the table of this JSON")
     ap.add_argument("--jobs", type=int, default=1, help="cases decided in parallel processes")
     args = ap.parse_args(argv)
-    if args.figure or args.table:
-        entries = json.loads((args.figure or args.table).read_text())
-        if args.table:
-            print(table(entries))
-            return 0
-        entry = next(e for e in entries if Path(e["file"]).stem in (args.case or [Path(entries[0]["file"]).stem]))
-        figure(entry, args.png)
+    if args.table:
+        print(table(json.loads(args.table.read_text())))
+        return 0
+    if args.figure:
+        stem = (args.case or ["theorem1-near-barrier-2"])[0]
+        path = next(p for p in kept_cases() if p.stem == stem)
+        entries = json.loads(args.out.read_text()) if args.out.exists() else []
+        entry = next((e for e in entries if Path(e["file"]).stem == stem), None)
+        figure(load_scenario(path), entry, args.png)
         print(f"wrote {args.png}")
         return 0
     entries = json.loads(args.out.read_text()) if args.out.exists() else []
