@@ -22,7 +22,8 @@ method: measured, explicit Gragg–Bulirsch–Stoer extrapolation in mpmath need
 help: the number of explicit steps is the integral of the stiffness over physical time).
 The integrator is therefore the linearly implicit Euler extrapolation method (Deuflhard;
 SEULEX in Hairer & Wanner, *Solving ODEs II*, IV.9): on the autonomous system
-(t, x)' = (1, f(t, x)) with the Jacobian J by central differences in mpmath, each of the
+(t, x)' = (1, f(t, x)) with the Jacobian J by central differences in mpmath (the
+difference step shrunk until it stays inside the envelopes and converges), each of the
 step numbers n_j = j, j = 1..``columns``, solves (I - h J) Δ = h F n_j times, and the
 results are extrapolated in h by Aitken–Neville (order ``columns``; its coefficients are
 exact rationals, so the order holds at any precision). The error estimate is the
@@ -196,18 +197,36 @@ class _Loop:
             return None
         return [self.mp.mpf(1)] + out
 
-    def jacobian(self, Y, eps) -> list | None:
-        """dF/dY by central differences, steps eps * max(1, |Y_j|)."""
+    def jacobian(self, Y, eps, floor) -> list | None:
+        """dF/dY by central differences. Near a barrier the loop is so nonlinear (the gain
+        grows like 1/margin^2) that a fixed difference step leaves the envelope or samples
+        the curvature: the step starts at eps max(1, |Y_j|) and shrinks by 1e-3 (down to
+        ``floor``) until both samples are inside and the difference agrees with the one at
+        a thousandth of the step to 1e-8."""
         cols = []
         for j in range(len(Y)):
             h = eps * max(1, abs(Y[j]))
-            up, down = list(Y), list(Y)
-            up[j] += h
-            down[j] -= h
-            fu, fd = self.rhs(up), self.rhs(down)
-            if fu is None or fd is None:
+            prev = None
+            col = None
+            while h > floor * max(1, abs(Y[j])):
+                up, down = list(Y), list(Y)
+                up[j] += h
+                down[j] -= h
+                fu, fd = self.rhs(up), self.rhs(down)
+                h /= 1000
+                if fu is None or fd is None:
+                    continue
+                here = [(fu[i] - fd[i]) / (2 * h * 1000) for i in range(len(Y))]
+                if prev is not None and all(abs(here[i] - prev[i]) <= 1e-8 * (abs(here[i]) + 1e-30)
+                                            for i in range(len(Y))):
+                    col = prev
+                    break
+                prev = here
+            if col is None:
+                col = prev
+            if col is None:
                 return None
-            cols.append([(fu[i] - fd[i]) / (2 * h) for i in range(len(Y))])
+            cols.append(col)
         return [[cols[j][i] for j in range(len(Y))] for i in range(len(Y))]
 
     def torques(self, t, s):
@@ -273,7 +292,8 @@ def _step(loop: _Loop, Y, F0, J, H, columns: int):
 
 def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: Sequence[float] | None = None,
            dps: int = DEFAULT_DPS, tol: float = DEFAULT_TOL, columns: int = DEFAULT_COLUMNS,
-           max_steps: int = 100_000, h0: float = 1e-4) -> Decision:
+           max_steps: int = 100_000, h0: float = 1e-4,
+           progress: Callable[[str], None] | None = None) -> Decision:
     """Integrate ``scenario``'s closed loop in multiple precision over ``[t0, t1]`` and decide
     whether an envelope is crossed (see the module docstring for the method and the rule).
 
@@ -302,7 +322,7 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
     try:
         return _integrate(scenario, t0, scenario.horizon if t1 is None else t1,
                           scenario.initial.as_array() if y0 is None else y0, mpmath.mp, dps, tol, columns,
-                          max_steps, h0)
+                          max_steps, h0, progress)
     finally:
         mpmath.mp.dps = old_dps
 
@@ -335,7 +355,7 @@ class _Tracker:
         return margins
 
 
-def _integrate(scenario, t0, t1, y0, mp, dps, tol, columns, max_steps, h0) -> Decision:
+def _integrate(scenario, t0, t1, y0, mp, dps, tol, columns, max_steps, h0, progress) -> Decision:
     loop = _Loop(scenario, mp)
     t_stop = mp.mpf(float(t1))
     Y = [mp.mpf(float(t0))] + [mp.mpf(float(v)) for v in y0]
@@ -351,6 +371,7 @@ def _integrate(scenario, t0, t1, y0, mp, dps, tol, columns, max_steps, h0) -> De
     tol_mp = mp.mpf(tol)
     exponent = mp.mpf(1) / columns
     eps = mp.mpf(10) ** (-(2 * dps) // 5)  # central differences: truncation eps^2, rounding 10^-dps / eps
+    jac_floor = mp.mpf(10) ** (12 - dps)
     land = mp.mpf(10) ** (COLLAPSE_DIGITS - dps)
     H = mp.mpf(h0)
     steps = rejected = 0
@@ -380,12 +401,15 @@ def _integrate(scenario, t0, t1, y0, mp, dps, tol, columns, max_steps, h0) -> De
                            f"t = {float(t):.15g} s (margin {float(margins[i]):.3e} -> {float(after[i]):.3e})")
                 break
         last_rejected = rejected
+        if progress is not None and steps % 200 == 0:
+            progress(f"step {steps}: t = {float(t):.15g} s, margin {float(min(margins)):.3e}, "
+                     f"h = {float(H):.2e} s, peak |u| {track.u_peak:.3e}")
         step, landing = H, False
         if t + H * 1.2 >= target:  # land on the breakpoint or the end
             step, landing = target - t, True
         steps += 1
         if J is None:
-            J = loop.jacobian(Y, eps)
+            J = loop.jacobian(Y, eps, jac_floor)
         trial = None if J is None else _step(loop, Y, F0, J, step, columns)
         if trial is None:
             rejected += 1
