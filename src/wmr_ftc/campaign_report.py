@@ -27,14 +27,18 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .campaign import STATUS_INFEASIBLE, STATUS_INVALID, read_manifest, read_store, stored_spec
+from .campaign import STATUS_INFEASIBLE, STATUS_INVALID, check_store, read_manifest, read_store, stored_spec
 from .results import BARRIER_STALL
+from .scenario_reference import key_label
 
 CONFIDENCE = 0.95
 BOOTSTRAP_RESAMPLES = 2000
 BOOTSTRAP_SEED = 20240611
 _BOOTSTRAP_BLOCK = 200           # resamples per block (bounds the memory of large campaigns)
 HIST_BINS = 30
+HIST_COLUMNS = 3                 # panels per row of the histogram grid
+LONG_TAIL_RATIO = 10.0           # max / median above which a positive metric is drawn on log axes
+COLORBAR_WRAP = 28               # characters per line of a colour-bar label
 FIGURE_DPI = 110
 NOT_STARTED = (STATUS_INFEASIBLE, STATUS_INVALID)
 
@@ -50,35 +54,36 @@ HIST_METRICS = PAIRED_METRICS + (("envelope_margin", "envelope margin 1 − max 
 
 # ----------------------------------------------------------------------------- statistics
 def wilson_interval(successes: int, n: int, confidence: float = CONFIDENCE) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion (nan, nan for n = 0)."""
+    """Wilson score interval of a binomial proportion (nan, nan for n = 0): scipy's
+    ``binomtest(successes, n).proportion_ci(method="wilson")``."""
     if n <= 0:
         return (math.nan, math.nan)
-    from scipy.stats import norm
+    from scipy.stats import binomtest
 
-    z = float(norm.ppf(0.5 + confidence / 2))
-    p = successes / n
-    denom = 1 + z * z / n
-    center = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    low = 0.0 if successes == 0 else max(0.0, center - half)
-    high = 1.0 if successes == n else min(1.0, center + half)   # exact bounds, not rounded ones
-    return (low, high)
+    ci = binomtest(int(successes), int(n)).proportion_ci(confidence_level=confidence, method="wilson")
+    return (float(ci.low), float(ci.high))
 
 
 def bootstrap_median_ci(d: np.ndarray, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = BOOTSTRAP_SEED,
                         confidence: float = CONFIDENCE) -> tuple[float, float]:
-    """Percentile-bootstrap interval of the median of ``d`` (seeded: reproducible)."""
+    """Percentile-bootstrap interval of the median of ``d`` (seeded: reproducible):
+    :func:`scipy.stats.bootstrap` with ``method="percentile"``, resampled in blocks of
+    ``_BOOTSTRAP_BLOCK`` (bounds the memory of large campaigns)."""
+    import inspect
+
+    from scipy.stats import bootstrap
+
     d = np.asarray(d, dtype=float)
     if len(d) == 0:
         return (math.nan, math.nan)
+    if len(d) == 1 or np.all(d == d[0]):
+        return (float(d[0]), float(d[0]))      # one value: every resample's median is that value
     rng = np.random.default_rng(seed)
-    medians = []
-    for start in range(0, resamples, _BOOTSTRAP_BLOCK):
-        block = min(_BOOTSTRAP_BLOCK, resamples - start)
-        medians.append(np.median(d[rng.integers(0, len(d), size=(block, len(d)))], axis=1))
-    m = np.concatenate(medians)
-    alpha = (1 - confidence) / 2
-    return (float(np.quantile(m, alpha)), float(np.quantile(m, 1 - alpha)))
+    seeding = {"rng": rng} if "rng" in inspect.signature(bootstrap).parameters else {"random_state": rng}
+    res = bootstrap((d,), np.median, n_resamples=resamples, batch=_BOOTSTRAP_BLOCK, method="percentile",
+                    confidence_level=confidence, vectorized=True, axis=-1, **seeding)
+    ci = res.confidence_interval
+    return (float(ci.low), float(ci.high))
 
 
 def wilcoxon_p(d: np.ndarray) -> float:
@@ -133,6 +138,7 @@ class CampaignReport:
     worst: dict[str, list[dict[str, Any]]]
     headline: str
     status_counts: dict[str, dict[str, int]] = field(default_factory=dict)
+    unverified: list[tuple[Path, str]] = field(default_factory=list)   # chunks left out: failed verification
 
 
 def _columns(table: Any) -> dict[str, np.ndarray]:
@@ -246,32 +252,55 @@ def _g(x: Any, digits: int = 4) -> str:
 
 # ----------------------------------------------------------------------------- figures
 def _save(fig: Any, path: Path) -> Path:
+    """``path`` (PNG, linked from report.md) and the same figure as PDF beside it (for papers)."""
     fig.savefig(path, dpi=FIGURE_DPI)
+    fig.savefig(path.with_suffix(".pdf"))
     return path
 
 
+def long_tailed(values: np.ndarray) -> bool:
+    """Positive values spanning more than a decade above their median: draw on log axes."""
+    values = np.asarray(values, dtype=float)
+    values = values[np.isfinite(values)]
+    return bool(len(values) > 1 and np.all(values > 0)
+                and float(values.max()) > LONG_TAIL_RATIO * float(np.median(values)))
+
+
 def histogram_figure(cols: dict[str, np.ndarray], controllers: Sequence[str]) -> Any:
-    """One panel per metric, one histogram per controller (completed runs)."""
+    """A grid of panels (:data:`HIST_COLUMNS` across), one per metric, one step histogram
+    per controller (completed runs), a legend in every panel; long-tailed metrics
+    (:func:`long_tailed`) on a log x axis with logarithmic bins, counts on a log y axis."""
     from matplotlib.figure import Figure
 
     metrics = [m for m in HIST_METRICS if m[0] in cols]
-    fig = Figure(figsize=(4.2 * len(metrics), 3.4), layout="constrained")
-    axes = fig.subplots(1, len(metrics), squeeze=False)[0]
+    ncols = min(HIST_COLUMNS, max(len(metrics), 1))
+    nrows = max(1, math.ceil(len(metrics) / ncols))
+    fig = Figure(figsize=(4.6 * ncols, 3.3 * nrows), layout="constrained")
+    axes = list(fig.subplots(nrows, ncols, squeeze=False).ravel())
     ok = cols["status"] == "success"
     for ax, (column, label, unit) in zip(axes, metrics):
         values = cols[column][ok & np.isfinite(cols[column])]
+        ax.set_xlabel(f"{label} ({unit})" if unit else label)
+        ax.set_ylabel("runs")
+        ax.grid(True, which="both", alpha=0.3)
         if not len(values):
+            ax.text(0.5, 0.5, "no completed run", transform=ax.transAxes, ha="center", va="center")
             continue
         lo, hi = float(values.min()), float(values.max())
-        bins = np.linspace(lo, hi if hi > lo else lo + 1.0, HIST_BINS + 1)
+        log = long_tailed(values)
+        if log:
+            bins = np.geomspace(lo, hi if hi > lo else lo * 10.0, HIST_BINS + 1)
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+        else:
+            bins = np.linspace(lo, hi if hi > lo else lo + 1.0, HIST_BINS + 1)
         for name in controllers:
             v = cols[column][ok & (cols["controller"] == name)]
             ax.hist(v[np.isfinite(v)], bins=bins, histtype="step", linewidth=1.5, label=name)
-        ax.set_xlabel(f"{label} ({unit})" if unit else label)
-        ax.set_ylabel("runs")
-    if axes[0].get_legend_handles_labels()[0]:
-        axes[0].legend(fontsize="small")
-    fig.suptitle("completed runs (status success)")
+        ax.legend(fontsize="small")
+    for ax in axes[len(metrics):]:
+        ax.set_visible(False)
+    fig.suptitle("completed runs (status success); log axes where a metric is long-tailed")
     return fig
 
 
@@ -317,7 +346,7 @@ def heatmap_figure(cols: dict[str, np.ndarray], controllers: Sequence[str], spec
 
     keys = spec.grid_keys[:2]
     xv, yv = grid_values(spec)[:2]
-    fig = Figure(figsize=(4.4 * len(controllers), 3.8), layout="constrained")
+    fig = Figure(figsize=(4.4 * len(controllers) + 1.0, 4.0), layout="constrained")
     axes = fig.subplots(1, len(controllers), squeeze=False)[0]
     grids = [heatmap_grid(cols, spec, name, column, worst) for name in controllers]
     finite = np.concatenate([g[np.isfinite(g)] for g, _ in grids]) if grids else np.empty(0)
@@ -332,10 +361,13 @@ def heatmap_figure(cols: dict[str, np.ndarray], controllers: Sequence[str], spec
         _index_ticks(ax, "y", yv)
         ax.tick_params(axis="x", labelrotation=45)
         ax.set_title(name)
-        ax.set_xlabel(keys[0])
-        ax.set_ylabel(keys[1])
+        ax.set_xlabel(key_label(keys[0]))
+        ax.set_ylabel(key_label(keys[1]))
     if image is not None:
-        fig.colorbar(image, ax=list(axes), label=label)
+        import textwrap
+
+        # wrapped so that a long label fits the height of the colour bar
+        fig.colorbar(image, ax=list(axes), label="\n".join(textwrap.wrap(label, COLORBAR_WRAP)))
     return fig
 
 
@@ -359,7 +391,7 @@ def sweep_line_figure(cols: dict[str, np.ndarray], controllers: Sequence[str], s
                 ys.append(agg(v) if np.any(np.isfinite(v)) else np.nan)
             ax.plot(range(len(values)), ys, marker="o", label=name)
         _index_ticks(ax, "x", values)
-        ax.set_xlabel(key)
+        ax.set_xlabel(key_label(key))
         ax.set_ylabel(label)
     axes[0].legend(fontsize="small")
     return fig
@@ -373,8 +405,12 @@ def write_report(out: str | Path, *, worst: int = 5) -> CampaignReport:
     out = Path(out)
     spec = stored_spec(out)
     manifest = read_manifest(out)
-    cols = _columns(read_store(out))
+    check = check_store(out, spec, manifest, deep=True)   # sha256 and page checksums of every chunk
+    cols = _columns(read_store(out, exclude=[p for p, _ in check.bad]))
     report = _analyse(out, spec, cols, worst)
+    report.unverified = check.bad
+    if check.bad:
+        report.headline += f" ({len(check.bad)} chunks failed verification and are left out)"
     controllers = list(spec.controller_names)
     figures: list[Path] = []
     with warnings.catch_warnings():
@@ -403,6 +439,7 @@ def write_report(out: str | Path, *, worst: int = 5) -> CampaignReport:
     ]
     if spec.samples:
         lines.append("- sampled: " + "; ".join(f"`{k}` {_describe(d)}" for k, d in spec.samples))
+    lines += _integrity_lines(check, manifest)
     lines += ["", "## Envelopes held", "",
               f"Fraction of the runs that could start whose envelopes held for the whole horizon "
               f"(status `success`), with the {int(CONFIDENCE * 100)} % Wilson interval. Samples whose initial "
@@ -447,6 +484,21 @@ def write_report(out: str | Path, *, worst: int = 5) -> CampaignReport:
         lines += [f"![{fig.stem}]({fig.name})", ""]
     report.path.write_text("\n".join(lines), encoding="utf-8")
     return report
+
+
+def _integrity_lines(check: Any, manifest: dict[str, Any]) -> list[str]:
+    """The store's verification: chunks verified, left out, quarantined earlier."""
+    lines = [f"- store: {len(check.good)} chunks verified (sha256 recorded in the manifest, Parquet page "
+             "checksums)" + (f", {len(check.adopted)} of them without a recorded checksum (verified by "
+                             "content)" if check.adopted else "")]
+    for path, reason in check.bad:
+        lines.append(f"- **left out, failed verification**: `runs/{path.name}`: {_md(reason)}; resume the "
+                     "campaign to quarantine and re-run it")
+    quarantined = manifest.get("quarantined", [])
+    if quarantined:
+        lines.append(f"- quarantined earlier and re-run: {len(quarantined)} files, e.g. " + "; ".join(
+            f"`{q.get('file')}` → `{q.get('moved_to')}` ({_md(str(q.get('reason')))})" for q in quarantined[:3]))
+    return lines
 
 
 def _all_statuses(report: CampaignReport) -> list[str]:
