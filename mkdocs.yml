@@ -15,6 +15,7 @@ nav:
   - Engines and accuracy: engines.md
   - Campaigns: campaigns.md
   - Stress studies: stress.md
+  - "Theorem 1: barrier stalls and saturation": theorem1.md
   - Sampled-data and real-time use: sampled-realtime.md
   - Reports, figures and exports: reports-exports.md
   - The claims, as measured: claims.md
