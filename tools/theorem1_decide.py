@@ -16,7 +16,8 @@ markdown table of ``docs/theorem1.md``. Run from the repository root::
     python tools/theorem1_decide.py --out docs/theorem1-decisions.json
     python tools/theorem1_decide.py --figure --case theorem1-near-barrier-2
 
-Needs the ``test`` extra (mpmath). A case takes 0.5-5 minutes on one core.
+Needs the ``test`` extra (mpmath). A case takes well over 10 CPU-minutes (the steps through the
+burst are 1e-19 to 1e-15 s); in issue 15's session none finished, see docs/theorem1.md.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ from wmr_ftc import laws, precision, stress
 from wmr_ftc.scenarios import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
-WINDOW = 0.25          # s integrated past the float64 stall
+WINDOW = 0.05          # s integrated past the float64 stall (the recovery)
 TAU_MAX = (20.0, 50.0, 100.0)
 SHORT = {name: short for name, short in zip(laws.CONSTRAINT_NAMES, ("e", "z2", "z3", "z4"))}
 
@@ -52,7 +53,8 @@ def decide_case(path: Path, dps: int, tol: float, max_steps: int) -> dict:
     stall = r.provenance.get("barrier_stall") or {}
     t_crit = stall.get("time") or r.violation_time or (float(r.t[-1]) if len(r.t) else 0.0)
     t1 = min(scn.horizon, t_crit + WINDOW)
-    d = precision.decide(scn, 0.0, t1, dps=dps, tol=tol, max_steps=max_steps)
+    d = precision.decide(scn, 0.0, t1, dps=dps, tol=tol, max_steps=max_steps,
+                         progress=lambda text: print(f"{path.stem}: {text}", flush=True))
     saturated = {}
     for tau_max in TAU_MAX:
         rs = wmr_ftc.simulate(stress.with_tau_max(scn, tau_max), engine="compiled")
