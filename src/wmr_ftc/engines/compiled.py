@@ -29,11 +29,11 @@ order norm), the same SAFETY, MIN_FACTOR and MAX_FACTOR, and the same smallest s
 Envelopes. A state outside an envelope makes the RHS NaN. A step whose stages (including
 the first-same-as-last stage at the new state) are not all finite is rejected and shrunk
 by MIN_FACTOR, so every accepted step ends strictly inside every envelope. A genuine
-violation (a finite-time escape through an envelope) therefore shows as a collapse of the
-step size; when it collapses at a normalised margin below
-:data:`wmr_ftc.engines.reference.COLLAPSE_MARGIN` the run ends with status
-``envelope_violation`` naming the nearest envelope, exactly the reference engine's rule;
-a collapse away from every envelope is an ``integration_failure``. A dense-output sample
+approach to an envelope shows as a collapse of the step size, and so would a crossing; the
+kernel returns its stop code and the last accepted state, and the engines' one rule,
+:func:`wmr_ftc.engines._outcome.decide`, names it (``barrier_stall`` within
+:data:`wmr_ftc.engines._outcome.STALL_MARGIN` of an envelope, ``integration_failure``
+farther away, ``envelope_violation`` for an accepted state outside). A dense-output sample
 that strays outside an envelope between two accepted steps is caught by
 :func:`wmr_ftc.results.build_result` (non-finite signals), which then reports the violation.
 """
@@ -55,10 +55,9 @@ from scipy.integrate._ivp.rk import RK45 as _RK45
 from .. import laws
 from .._jit import jit
 from ..errors import UnsupportedByEngine
-from ..results import (ENVELOPE_VIOLATION, INTEGRATION_FAILURE, STEP_BUDGET, SUCCESS, SimulationResult,
-                       build_result, violation_message)
+from ..results import SUCCESS, SimulationResult, build_result
 from ..scenario import Scenario
-from .reference import COLLAPSE_MARGIN
+from . import _outcome as _stop
 
 DEFAULT_METHOD = "DOP853"
 METHODS = ("RK45", "DOP853")
@@ -756,34 +755,22 @@ def _signals_pass(m, terms, t, y, out):  # pragma: no cover - compiled
     return t.shape[0]
 
 
-def _outcome(scenario: Scenario, params: np.ndarray, info: np.ndarray, y_last: np.ndarray,
-             method: str) -> tuple[str, str, float | None, str | None]:
-    """The run's status, message, violation time and violated constraint from the kernel's
-    info and its last state: the one stop rule of this engine (the full and the summary
-    path both call it)."""
+_REASONS = {_OK: _stop.STOP_COMPLETED, _COLLAPSE: _stop.STOP_COLLAPSE, _BUDGET: _stop.STOP_BUDGET,
+            _BAD_START: _stop.STOP_BAD_START, _FIXED_NONFINITE: _stop.STOP_FIXED_NONFINITE}
+
+
+def _outcome(scenario: Scenario, params: np.ndarray, info: np.ndarray, y_last: np.ndarray, method: str,
+             rtol: float) -> _stop.Outcome:
+    """The kernel's stop code, classified by the engines' one rule (:func:`wmr_ftc.engines._outcome.decide`);
+    the full and the summary path both call it. A dense-output sample outside an envelope
+    (summary path) is the violation that :func:`wmr_ftc.results.build_result` reports for the
+    same sample of the full path, with the same message."""
     code = int(info[I_STATUS])
-    t_end = float(info[I_T_END])
-    if code == _OK:
-        return SUCCESS, "the run completed; every envelope held", None, None
-    if code == _BUDGET:
-        a, b = info[I_SEG_A], info[I_SEG_B]
-        return (STEP_BUDGET, f"step budget of {scenario.solver.max_steps} steps exceeded in [{a:g}, {b:g}] s "
-                             f"(at t = {t_end:.6g} s); raise `solver.max_steps` or loosen the tolerances", None, None)
-    margins = np.array(laws.constraint_margins(params, t_end, y_last))
-    i = int(np.nanargmin(margins)) if np.isfinite(margins).any() else 0
-    if code == _SAMPLE_NONFINITE:  # a dense-output sample between two accepted steps left an envelope
-        violated = laws.CONSTRAINT_NAMES[i]
-        return ENVELOPE_VIOLATION, violation_message(violated, t_end), t_end, violated
-    if code == _BAD_START or (code == _COLLAPSE and margins[i] < COLLAPSE_MARGIN):
-        violated = laws.CONSTRAINT_NAMES[i]
-        detail = (f"the step size collapsed at margin {margins[i]:.2e}" if code == _COLLAPSE
-                  else "the state left the envelope at a breakpoint")
-        return ENVELOPE_VIOLATION, violation_message(violated, t_end) + f" ({detail})", t_end, violated
-    if code == _FIXED_NONFINITE:
-        return (INTEGRATION_FAILURE, f"compiled {method} fixed step produced a non-finite state at "
-                                     f"t = {t_end:.6g} s (smallest margin {margins[i]:.2e})", None, None)
-    return (INTEGRATION_FAILURE, f"compiled {method} failed at t = {t_end:.6g} s: the step size collapsed "
-                                 f"(smallest margin {margins[i]:.2e}, far from every envelope)", None, None)
+    if code == _SAMPLE_NONFINITE:
+        return _stop.sample_outside(params, float(info[I_T_END]), y_last)
+    return _stop.decide(params, _REASONS[int(info[I_STATUS])], float(info[I_T_END]), y_last, engine="compiled",
+                        method=method, rtol=rtol, max_steps=scenario.solver.max_steps,
+                        segment=(float(info[I_SEG_A]), float(info[I_SEG_B])))
 
 
 def _provenance(tab: "_Tableau", rtol: float, atol: float, info: np.ndarray, wall: float,
@@ -833,16 +820,18 @@ def run(scenario: Scenario, *, rtol: float, atol: float, method: str | None = No
                                            rtol=rtol, atol=atol, max_steps=scenario.solver.max_steps)
     n = int(info[I_NOUT])
     t, y = t_out[:n], y_out[:n]
-    status, message, violation_time, violated = _outcome(scenario, params, info, y_out[-1], tab.name)
+    outcome = _outcome(scenario, params, info, y_out[-1], tab.name, rtol)
+    status = outcome.status
     if status != SUCCESS:
         n = int(np.searchsorted(t, float(info[I_T_END])))  # the state on the envelope itself is not data
         t, y = t[:n], y[:n]
     signals = np.empty((n, laws.N_SIGNALS))
     finite_rows = _signals_pass(m, terms, t, y, signals)
     wall = time.perf_counter() - started
-    return build_result(scenario, t, y, status=status, message=message,
-                        provenance=_provenance(tab, rtol, atol, info, wall, edges), violation_time=violation_time,
-                        violated_constraint=violated, signals=signals, finite_rows=finite_rows)
+    return build_result(scenario, t, y, status=status, message=outcome.message,
+                        provenance={**_provenance(tab, rtol, atol, info, wall, edges), **outcome.provenance()},
+                        violation_time=outcome.violation_time, violated_constraint=outcome.violated_constraint,
+                        signals=signals, finite_rows=finite_rows)
 
 
 def _window_entry(t_start: float, t_end: float, row: np.ndarray) -> dict[str, Any]:
@@ -915,7 +904,9 @@ def run_summary(scenario: Scenario, *, rtol: float, atol: float, method: str | N
                                             rtol=rtol, atol=atol, max_steps=scenario.solver.max_steps,
                                             mode=MODE_SUMMARY, wedges=wedges)
     wall = time.perf_counter() - started
-    status, message, violation_time, violated = _outcome(scenario, params, info, y_out[-1], tab.name)
+    outcome = _outcome(scenario, params, info, y_out[-1], tab.name, rtol)
+    status, message = outcome.status, outcome.message
+    violation_time, violated = outcome.violation_time, outcome.violated_constraint
     n = int(acc[A_SAMPLES])
     span = float(acc[A_T_LAST] - acc[A_T_FIRST])
     ratios = [float(acc[i]) for i in (A_RATIO_E, A_RATIO_Z2, A_RATIO_Z3, A_RATIO_Z4)]
