@@ -113,8 +113,18 @@ def generic_laws(math_module: Any = math) -> types.SimpleNamespace:
         py = getattr(obj, "py_func", None)
         if py is not None and getattr(py, "__module__", None) == laws.__name__:
             funcs[name] = types.FunctionType(py.__code__, scope, name, py.__defaults__, py.__closure__)
+    # the one array operation of the laws: the disturbance terms as a (2, N, 3) view of params;
+    # the same indexing on a plain sequence of numbers
+    funcs["terms_view"] = _sequence_terms_view
     scope.update(funcs)
     return types.SimpleNamespace(**funcs)
+
+
+def _sequence_terms_view(params: Sequence[Any]) -> list[list[list[Any]]]:
+    """:func:`wmr_ftc.laws.terms_view` for a sequence: ``[w][n][c]`` is
+    ``params[DIST_TERMS0 + (w N_DIST_TERMS + n) 3 + c]``."""
+    j, n = laws.DIST_TERMS0, laws.N_DIST_TERMS
+    return [[[params[j + (w * n + i) * 3 + c] for c in range(3)] for i in range(n)] for w in range(2)]
 
 
 @dataclass(frozen=True)
