@@ -23,7 +23,7 @@ pytest.importorskip("pyarrow")
 
 from wmr_ftc import campaign  # noqa: E402
 from wmr_ftc.campaign import (KILL_AFTER_CHUNKS_ENV, KILL_SIGNAL_ENV, check_store, load_spec,  # noqa: E402
-                              read_manifest, read_store, repair_store, run_campaign, spec_from_toml, stored_spec)
+                              read_manifest, read_store, run_campaign, spec_from_toml, stored_spec)
 from wmr_ftc.cli import main  # noqa: E402
 from wmr_ftc.errors import CampaignInterrupted, ConfigError, EnvironmentFailure  # noqa: E402
 

@@ -92,3 +92,37 @@ def test_simulate_exits_1_on_a_run_that_did_not_succeed(tmp_path, capsys):
     assert main(["simulate", str(path), "--out", str(tmp_path / "out"), "--no-figures"]) == 1
     out = capsys.readouterr().out
     assert "envelope_violation" in out and "violated at t = 0.34" in out
+
+
+def _commands(argv=()):
+    """Every command path, read off the public --help text (the `{a,b,c}` choices of a group)."""
+    import contextlib
+    import io
+    import re
+
+    text = io.StringIO()
+    with contextlib.redirect_stdout(text), pytest.raises(SystemExit):
+        main([*argv, "--help"])
+    usage = text.getvalue()
+    yield tuple(argv), usage
+    match = re.search(r"^positional arguments:\n  \{([a-z0-9_,-]+)\}", usage, re.M)
+    if match:
+        for name in match.group(1).split(","):
+            yield from _commands((*argv, name))
+
+
+def test_every_option_of_every_command_has_help_text():
+    """An option line of argparse's help with no text after its metavar has no help."""
+    import re
+
+    missing = []
+    for argv, text in _commands():
+        options = text.split("options:", 1)[-1].splitlines()
+        for i, line in enumerate(options):
+            if not re.match(r"^  -", line) or "-h, --help" in line:
+                continue
+            has_text = re.search(r"\S\s{2,}\S", line.strip()) is not None
+            continued = i + 1 < len(options) and re.match(r"^ {20,}\S", options[i + 1])
+            if not (has_text or continued):
+                missing.append(f"{' '.join(argv)}: {line.strip()}")
+    assert len(list(_commands())) > 15 and not missing

@@ -12,7 +12,6 @@ from pathlib import Path
 
 import pytest
 
-import wmr_ftc
 from wmr_ftc.scenario_reference import key_label, key_unit, scenario_keys_markdown
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -60,7 +60,7 @@ import numpy as np
 
 from . import laws
 from ._jit import jit
-from ._validate import finite, in_range, limit, positive
+from ._validate import in_range, limit, positive
 from .controllers import Controller
 from .errors import ConfigError, field_error
 from .scenario import Scenario

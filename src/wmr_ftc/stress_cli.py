@@ -100,14 +100,16 @@ def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
     """Add ``stress theorem`` and ``stress breakdown`` to the ``stress`` group."""
     grp = subgroup(sub, groups, "stress", "stress tests")
     th = grp.add_parser("theorem", help="Theorem 1 on random admissible scenarios (mixed_gain)")
-    th.add_argument("--cases", type=int_at_least(1), default=1000)
-    th.add_argument("--seed", type=int_at_least(0), default=0)
+    th.add_argument("--cases", type=int_at_least(1), default=1000, help="random admissible scenarios to run")
+    th.add_argument("--seed", type=int_at_least(0), default=0, help="master seed of the scenario sampler")
     th.add_argument("--horizon", type=positive_float, default=None,
                     help="seconds (default: random in the space's range)")
-    th.add_argument("--space", choices=("wide", "ci"), default="wide")
-    th.add_argument("--batch", type=int_at_least(1), default=200)
-    th.add_argument("--engine", choices=("reference", "compiled"), default=None)
-    th.add_argument("--workers", type=int_at_least(1), default=None)
+    th.add_argument("--space", choices=("wide", "ci"), default="wide",
+                    help="the admissible space: wide, or ci (robots with authority, smaller initial errors)")
+    th.add_argument("--batch", type=int_at_least(1), default=200, help="scenarios simulated per batch")
+    th.add_argument("--engine", choices=("reference", "compiled"), default=None,
+                    help="default: the compiled engine")
+    th.add_argument("--workers", type=int_at_least(1), default=None, help="threads (default: one per CPU)")
     th.add_argument("--tau-max", type=positive_float, default=None, dest="tau_max",
                     help="saturate every actuator at |tau| <= TAU_MAX N·m (default: unsaturated, as in Theorem 1)")
     th.add_argument("--out", default=None,

@@ -593,10 +593,6 @@ def derive_k0(design: Mapping[str, float], starts: Sequence[_PoseStart], margin:
     """k0 of each envelope so that the initial conditions (7), (12), (19) hold with the
     envelope's ``margin`` over every start: k0 = max(max_starts |x(0)|, k_inf) / (1 - margin),
     x = e, z2, z3, z4 (z3, z4 with the design's lambda1, lambda2 and the derived k(0), k2(0))."""
-    from .controllers import Controller
-    from .envelopes import Envelope, Envelopes
-    from .scenario import encode_law_blocks
-
     scale = {env: 1.0 / (1.0 - margin[env]) for env in ENVS}
     k0 = max(max((s.e for s in starts), default=0.0), design["envelopes.k.k_inf"]) * scale["k"]
     k20 = max(max((abs(s.z2) for s in starts), default=0.0), design["envelopes.k2.k_inf"]) * scale["k2"]
@@ -966,7 +962,7 @@ class TuningSummary:
 def run_tuning(spec: TuneSpec, out: str | Path, *, workers: int | None = None,
                progress: Callable[[str], None] | None = None) -> tuple[Any, TuningSummary]:
     """Run (or resume) the study until ``spec.trials`` trials are complete (or the time budget)."""
-    optuna = require_optuna()
+    require_optuna()
     from optuna.trial import TrialState
 
     say = progress or (lambda _m: None)
