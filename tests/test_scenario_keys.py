@@ -112,3 +112,13 @@ def test_help_shows_defaults_and_exit_codes(capsys):
     text = " ".join(capsys.readouterr().out.split())
     assert "(default: reference)" in text
     assert "exit status: 0 success; 1 a simulation ran but did not succeed" in text and "2 bad input" in text
+
+
+def test_spec_files_suggest_the_closest_key():
+    from wmr_ftc._validate import known_keys
+
+    with pytest.raises(ConfigError, match=r"^`campaign.chunk_sise`: unknown key \(expected one of chunk_size, "
+                                          r"runs\) \(did you mean `chunk_size`\?\)$"):
+        known_keys({"runs": 1, "chunk_sise": 2}, {"runs", "chunk_size"}, prefix="campaign.")
+    with pytest.raises(ConfigError, match=r"^`extra`: unknown section \(expected campaign, sample\)$"):
+        known_keys({"extra": {}}, {"campaign", "sample"}, what="section")

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import math
 
-from .errors import field_error
+from collections.abc import Iterable, Mapping
+
+from .errors import ConfigError, closest, field_error
 
 
 def finite(field: str, value: float) -> float:
@@ -49,3 +51,13 @@ def limit(field: str, value: float, what: str = "limit") -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value) or value <= 0:
         raise field_error(field, f"a number > 0 (inf for no {what})", value)
     return float(value)
+
+
+def known_keys(table: Mapping, allowed: Iterable[str], *, prefix: str = "", what: str = "key") -> None:
+    """Raise :class:`ConfigError` for the first key of ``table`` not in ``allowed``, naming
+    the keys accepted there and the closest one (spec files: campaign, tune, sampled)."""
+    allowed = sorted(allowed)
+    for key in table:
+        if key not in allowed:
+            raise ConfigError(f"`{prefix}{key}`: unknown {what} (expected "
+                              f"{'one of ' if what == 'key' else ''}{', '.join(allowed)}){closest(key, allowed)}")

@@ -65,7 +65,7 @@ from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 import numpy as np
 
 from ._io import describe_os_error, elide, parse_toml, read_input_text, write_json
-from ._validate import finite, integer
+from ._validate import finite, integer, known_keys
 from .controllers import LAWS
 from .errors import CampaignInterrupted, ConfigError, EnvironmentFailure, InfeasibleInitialState
 
@@ -420,15 +420,11 @@ def spec_from_dict(data: Mapping[str, Any], *, base_dir: str | Path = ".") -> Ca
     """Validate a parsed spec document (``base`` may be an inlined scenario table)."""
     if not isinstance(data, Mapping):
         raise ConfigError(f"`campaign spec`: expected a table, got {type(data).__name__}")
-    for key in data:
-        if key not in _TOP_KEYS:
-            raise ConfigError(f"`{key}`: unknown section (expected {', '.join(sorted(_TOP_KEYS))})")
+    known_keys(data, _TOP_KEYS, what="section")
     camp = data.get("campaign")
     if not isinstance(camp, dict):
         raise ConfigError("`campaign`: missing section (a spec needs `[campaign]` with `base` and `controllers`)")
-    for key in camp:
-        if key not in _CAMPAIGN_KEYS:
-            raise ConfigError(f"`campaign.{key}`: unknown key (expected one of {', '.join(sorted(_CAMPAIGN_KEYS))})")
+    known_keys(camp, _CAMPAIGN_KEYS, prefix="campaign.")
     if "base" not in camp:
         raise ConfigError("`campaign.base`: missing (a preset name such as \"paper\" or a scenario file)")
     base, base_source = _resolve_base(camp["base"], Path(base_dir))

@@ -58,7 +58,7 @@ import numpy as np
 
 from . import laws
 from ._io import write_json
-from ._validate import finite, integer
+from ._validate import finite, integer, known_keys
 from .errors import ConfigError, InfeasibleInitialState
 
 # ----------------------------------------------------------------------------- constants
@@ -312,15 +312,11 @@ def tune_spec_from_dict(data: Mapping[str, Any], *, base_dir: str | Path = ".") 
 
     if not isinstance(data, Mapping):
         raise ConfigError(f"`tune spec`: expected a table, got {type(data).__name__}")
-    for key in data:
-        if key not in _TOP_KEYS:
-            raise ConfigError(f"`{key}`: unknown section (expected {', '.join(sorted(_TOP_KEYS))})")
+    known_keys(data, _TOP_KEYS, what="section")
     tune = data.get("tune")
     if not isinstance(tune, dict):
         raise ConfigError("`tune`: missing section (a spec needs `[tune]` with at least `base`)")
-    for key in tune:
-        if key not in _TUNE_KEYS:
-            raise ConfigError(f"`tune.{key}`: unknown key (expected one of {', '.join(sorted(_TUNE_KEYS))})")
+    known_keys(tune, _TUNE_KEYS, prefix="tune.")
     if "base" not in tune:
         raise ConfigError("`tune.base`: missing (a preset name such as \"paper\" or a scenario file)")
     base, base_source = _resolve_base(tune["base"], Path(base_dir))
