@@ -39,6 +39,8 @@ class Comparison:
     results: dict[str, SimulationResult]
     summaries: dict[str, dict[str, Any]]
     first_fault: float | None
+    whole_run: dict[str, dict[str, Any]]              # window_metrics over each whole run
+    after_fault: dict[str, dict[str, Any] | None]    # and from the first fault on (None: no such window)
 
     @property
     def laws(self) -> list[str]:
@@ -53,8 +55,7 @@ class Comparison:
 
     def to_json(self) -> dict[str, Any]:
         return {"scenario": self.scenario.name, "horizon_s": self.scenario.horizon, "first_fault_s": self.first_fault,
-                "laws": self.laws, "summaries": self.summaries, "after_fault": {
-                    law: _after_fault(self, law) for law in self.laws}}
+                "laws": self.laws, "summaries": self.summaries, "after_fault": self.after_fault}
 
 
 def _parse_laws(laws: str | Sequence[str]) -> list[str]:
@@ -77,17 +78,19 @@ def compare(scenario: Scenario, laws: str | Sequence[str] = COMPARED, *, engine:
         ctrl = dataclasses.replace(scenario.controller, law=name)
         results[name] = simulate(dataclasses.replace(scenario, controller=ctrl), engine=engine)
     onsets = metrics.fault_onsets(scenario)
-    return Comparison(scenario, results, {n: metrics.summarize(r) for n, r in results.items()},
-                      onsets[0] if onsets else None)
+    first = onsets[0] if onsets else None
+    summaries = {n: metrics.summarize(r) for n, r in results.items()}
+    return Comparison(scenario, results, summaries, first,
+                      {n: metrics.window_metrics(r, 0.0, summaries[n]["t_end"], closed=True) for n, r in results.items()},
+                      {n: _after_fault(r, first) for n, r in results.items()})
 
 
-def _after_fault(cmp: Comparison, law: str) -> dict[str, Any] | None:
+def _after_fault(result: SimulationResult, first_fault: float | None) -> dict[str, Any] | None:
     """Peaks and variation of u, tau from the first fault onset to the end of the run (None
     when no fault starts within the horizon, or the run ended before it)."""
-    result = cmp.results[law]
-    if cmp.first_fault is None or not len(result.t) or result.t[-1] <= cmp.first_fault:
+    if first_fault is None or not len(result.t) or result.t[-1] <= first_fault:
         return None
-    w = metrics.window_metrics(result, cmp.first_fault, float(result.t[-1]), closed=True)
+    w = metrics.window_metrics(result, first_fault, float(result.t[-1]), closed=True)
     return w if w["samples"] > 1 else None
 
 
@@ -118,22 +121,14 @@ def _rows(cmp: Comparison) -> list[tuple[str, dict[str, str]]]:
     row("final e (m)", lambda law, s: "—" if s["final_e"] is None else f"{s['final_e']:.3g}")
 
     def whole(key: str):
-        def cell(law: str, s: dict[str, Any]) -> str:
-            w = metrics.window_metrics(cmp.results[law], 0.0, s["t_end"], closed=True)
-            return _pair(w[key])
-        return cell
+        return lambda law, s: _pair(cmp.whole_run[law][key])
 
     row("peak |u| right / left, whole run (N·m)", whole("u_peak"))
     row("peak |τ| right / left, whole run (N·m)", whole("tau_peak"))
     when = "—" if cmp.first_fault is None else f"{cmp.first_fault:g}"
 
     def after(key: str):
-        def cell(law: str, s: dict[str, Any]) -> str:
-            w = _after_fault(cmp, law)
-            if w is None:
-                return INCONCLUSIVE
-            return _pair(w[key])
-        return cell
+        return lambda law, s: INCONCLUSIVE if cmp.after_fault[law] is None else _pair(cmp.after_fault[law][key])
 
     row(f"peak |τ| right / left after the first fault, t ≥ {when} s (N·m)", after("tau_peak"))
     row("total variation of u per s right / left after the first fault (N·m/s)", after("u_tv_per_s"))

@@ -780,6 +780,16 @@ def _provenance(tab: "_Tableau", rtol: float, atol: float, info: np.ndarray, wal
             "breakpoints": [float(b) for b in edges[1:-1]]}
 
 
+def _output_grid(scenario: Scenario, dt: float | None) -> np.ndarray:
+    """The output (or sampling) grid: the scenario's own for None, none for 0 (accepted steps
+    only), else [0, horizon] with spacing ``dt``."""
+    if dt is None or dt == scenario.solver.output_dt:
+        return scenario.output_times()
+    if dt == 0:
+        return np.empty(0)
+    return dataclasses.replace(scenario, solver=dataclasses.replace(scenario.solver, output_dt=dt)).output_times()
+
+
 def run(scenario: Scenario, *, rtol: float, atol: float, method: str | None = None,
         output_dt: float | None = None) -> SimulationResult:
     """Integrate ``scenario`` with the compiled integrator; same contract as the reference engine.
@@ -807,13 +817,7 @@ def run(scenario: Scenario, *, rtol: float, atol: float, method: str | None = No
     params = encode_for_engine(scenario)
     tab = _resolve_method(method)
     edges = np.array([0.0, *scenario.breakpoints(), float(scenario.horizon)])
-    if output_dt is None or output_dt == scenario.solver.output_dt:
-        grid = scenario.output_times()
-    elif output_dt == 0:
-        grid = np.empty(0)
-    else:
-        grid = dataclasses.replace(scenario, solver=dataclasses.replace(scenario.solver, output_dt=output_dt)
-                                   ).output_times()
+    grid = _output_grid(scenario, output_dt)
     started = time.perf_counter()
     m, terms = laws.model(params)
     t_out, y_out, info, _, _ = _run_kernel(_kernel, m, terms, scenario.initial.as_array(), edges, grid, tab,
@@ -893,11 +897,7 @@ def run_summary(scenario: Scenario, *, rtol: float, atol: float, method: str | N
     wedges = np.array([wins[0][0], *[b for _, b in wins]])
     breakpoints = set(scenario.breakpoints()) | set(wedges[1:-1].tolist())  # window edges are breakpoints
     edges = np.array([0.0, *sorted(breakpoints), float(scenario.horizon)])
-    if sample_dt is None or sample_dt == scenario.solver.output_dt:
-        grid = scenario.output_times()
-    else:
-        grid = dataclasses.replace(scenario, solver=dataclasses.replace(scenario.solver, output_dt=sample_dt)
-                                   ).output_times()
+    grid = _output_grid(scenario, sample_dt)
     started = time.perf_counter()
     m, terms = laws.model(params)
     _, y_out, info, acc, wacc = _run_kernel(_kernel, m, terms, scenario.initial.as_array(), edges, grid, tab,
