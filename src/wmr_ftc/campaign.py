@@ -393,7 +393,9 @@ def spec_from_toml(text: str, *, base_dir: str | Path = ".", source: str = "<str
     return spec_from_dict(parse_toml(text, source), base_dir=base_dir)
 
 
-def _resolve_base(base: Any, base_dir: Path) -> tuple[dict[str, Any], str]:
+def _resolve_base(base: Any, base_dir: Path, field: str = "campaign.base") -> tuple[dict[str, Any], str]:
+    """A spec's ``base``: an inlined scenario table, a preset name or a scenario file, as
+    (scenario data, source); errors name ``field``."""
     from .scenarios import PRESETS, get_preset, load_scenario, scenario_to_dict
 
     if isinstance(base, dict):  # an inlined scenario (a store's normalised spec.toml)
@@ -405,33 +407,44 @@ def _resolve_base(base: Any, base_dir: Path) -> tuple[dict[str, Any], str]:
             pass
         return copy.deepcopy(base), "<inline>"
     if not isinstance(base, str) or not base:
-        raise ConfigError(f"`campaign.base`: expected a preset name ({', '.join(sorted(PRESETS))}) or a scenario "
+        raise ConfigError(f"`{field}`: expected a preset name ({', '.join(sorted(PRESETS))}) or a scenario "
                           f"file, got {base!r}")
     if base in PRESETS and not (base_dir / base).exists():
         return scenario_to_dict(get_preset(base)), base
     path = Path(base) if Path(base).is_absolute() else base_dir / base
     if not path.exists():
-        raise ConfigError(f"`campaign.base`: {base!r} is neither a preset ({', '.join(sorted(PRESETS))}) "
+        raise ConfigError(f"`{field}`: {base!r} is neither a preset ({', '.join(sorted(PRESETS))}) "
                           f"nor an existing scenario file (looked for {path})")
     return scenario_to_dict(load_scenario(path)), str(path)
 
 
+def spec_header(data: Mapping[str, Any], section: str, top_keys: Iterable[str], keys: Iterable[str], *,
+                base_dir: str | Path, needs: str) -> tuple[dict[str, Any], dict[str, Any], str, str]:
+    """The part every spec file (campaign, tune) shares: a table whose sections are
+    ``top_keys``, a ``[section]`` with ``keys`` and a ``base`` scenario (a preset name, a
+    scenario file or an inlined table) and an optional non-empty ``name``. Returns
+    (section table, base scenario data, base source, name); ``needs`` completes the message
+    of a missing section."""
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"`{section} spec`: expected a table, got {type(data).__name__}")
+    known_keys(data, top_keys, what="section")
+    table = data.get(section)
+    if not isinstance(table, dict):
+        raise ConfigError(f"`{section}`: missing section (a spec needs `[{section}]` with {needs})")
+    known_keys(table, keys, prefix=f"{section}.")
+    if "base" not in table:
+        raise ConfigError(f"`{section}.base`: missing (a preset name such as \"paper\" or a scenario file)")
+    base, base_source = _resolve_base(table["base"], Path(base_dir), f"{section}.base")
+    name = table.get("name", section)
+    if not isinstance(name, str) or not name:
+        raise ConfigError(f"`{section}.name`: expected a non-empty string, got {name!r}")
+    return table, base, base_source, name
+
+
 def spec_from_dict(data: Mapping[str, Any], *, base_dir: str | Path = ".") -> CampaignSpec:
     """Validate a parsed spec document (``base`` may be an inlined scenario table)."""
-    if not isinstance(data, Mapping):
-        raise ConfigError(f"`campaign spec`: expected a table, got {type(data).__name__}")
-    known_keys(data, _TOP_KEYS, what="section")
-    camp = data.get("campaign")
-    if not isinstance(camp, dict):
-        raise ConfigError("`campaign`: missing section (a spec needs `[campaign]` with `base` and `controllers`)")
-    known_keys(camp, _CAMPAIGN_KEYS, prefix="campaign.")
-    if "base" not in camp:
-        raise ConfigError("`campaign.base`: missing (a preset name such as \"paper\" or a scenario file)")
-    base, base_source = _resolve_base(camp["base"], Path(base_dir))
-
-    name = camp.get("name", "campaign")
-    if not isinstance(name, str) or not name:
-        raise ConfigError(f"`campaign.name`: expected a non-empty string, got {name!r}")
+    camp, base, base_source, name = spec_header(data, "campaign", _TOP_KEYS, _CAMPAIGN_KEYS, base_dir=base_dir,
+                                                needs="`base` and `controllers`")
     seed = integer("campaign.seed", camp.get("seed", DEFAULT_SEED), 0)
     chunk_size = integer("campaign.chunk_size", camp.get("chunk_size", DEFAULT_CHUNK_SIZE), 1)
     repeats = integer("campaign.repeats", camp.get("repeats", 1), 1)

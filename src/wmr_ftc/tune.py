@@ -58,7 +58,7 @@ import numpy as np
 
 from . import laws
 from ._io import write_json
-from ._validate import finite, integer, known_keys
+from ._validate import finite, integer
 from .errors import ConfigError, InfeasibleInitialState
 
 # ----------------------------------------------------------------------------- constants
@@ -214,27 +214,6 @@ def load_tune_spec(path: str | Path) -> TuneSpec:
     return tune_spec_from_dict(data, base_dir=path.parent)
 
 
-def _resolve_base(base: Any, base_dir: Path) -> tuple[dict[str, Any], str]:
-    from .scenarios import PRESETS, get_preset, load_scenario, scenario_from_dict, scenario_to_dict
-
-    if isinstance(base, dict):   # inlined (a stored spec.toml)
-        try:
-            scenario_from_dict(base)
-        except InfeasibleInitialState:
-            pass
-        return copy.deepcopy(base), "<inline>"
-    if not isinstance(base, str) or not base:
-        raise ConfigError(f"`tune.base`: expected a preset name ({', '.join(sorted(PRESETS))}) or a scenario file, "
-                          f"got {base!r}")
-    if base in PRESETS and not (base_dir / base).exists():
-        return scenario_to_dict(get_preset(base)), base
-    path = Path(base) if Path(base).is_absolute() else base_dir / base
-    if not path.exists():
-        raise ConfigError(f"`tune.base`: {base!r} is neither a preset ({', '.join(sorted(PRESETS))}) nor an existing "
-                          f"scenario file (looked for {path})")
-    return scenario_to_dict(load_scenario(path)), str(path)
-
-
 def _number(where: str, value: Any, *, low: float | None = None, high: float | None = None,
             low_open: bool = False, high_open: bool = False) -> float:
     value = finite(where, value)
@@ -307,23 +286,11 @@ def _parse_search(raw: Any, k0_mode: str) -> tuple[SearchParam, ...]:
 
 def tune_spec_from_dict(data: Mapping[str, Any], *, base_dir: str | Path = ".") -> TuneSpec:
     """Validate a parsed tune spec document (see the module documentation)."""
-    from .campaign import spec_from_dict
+    from .campaign import spec_from_dict, spec_header
     from .sampled import load_sampled
 
-    if not isinstance(data, Mapping):
-        raise ConfigError(f"`tune spec`: expected a table, got {type(data).__name__}")
-    known_keys(data, _TOP_KEYS, what="section")
-    tune = data.get("tune")
-    if not isinstance(tune, dict):
-        raise ConfigError("`tune`: missing section (a spec needs `[tune]` with at least `base`)")
-    known_keys(tune, _TUNE_KEYS, prefix="tune.")
-    if "base" not in tune:
-        raise ConfigError("`tune.base`: missing (a preset name such as \"paper\" or a scenario file)")
-    base, base_source = _resolve_base(tune["base"], Path(base_dir))
-
-    name = tune.get("name", "tune")
-    if not isinstance(name, str) or not name:
-        raise ConfigError(f"`tune.name`: expected a non-empty string, got {name!r}")
+    tune, base, base_source, name = spec_header(data, "tune", _TOP_KEYS, _TUNE_KEYS, base_dir=base_dir,
+                                                needs="at least `base`")
     from .controllers import LAWS
 
     law = tune.get("law", base.get("controller", {}).get("law", "mixed_gain"))
