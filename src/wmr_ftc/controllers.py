@@ -7,12 +7,16 @@
 ``fixed_gain``     u = lambda3 rho phi                    conventional decoupled PPC
 ``variable_gain_printed``  eq (24) exactly as printed (minus sign), kept to show that it
                    drives the errors out of their envelopes.
+
+A user-defined final law is named by its import path, ``law = "package.module:function"``
+(or a name given by :func:`wmr_ftc.user_laws.register_law`), with its own parameters in
+``gains``; see :mod:`wmr_ftc.user_laws`.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 from . import laws
 from ._validate import positive
@@ -31,22 +35,46 @@ LawName = Literal["mixed_gain", "variable_gain", "fixed_gain", "variable_gain_pr
 
 @dataclass(frozen=True)
 class Controller:
-    """A control law by name and its gains (Section 5: lambda1 = lambda2 = 5, lambda3 = 10)."""
+    """A control law by name and its gains (Section 5: lambda1 = lambda2 = 5, lambda3 = 10).
 
-    law: LawName = "mixed_gain"
+    ``law`` is a built-in law (:data:`LAWS`) or a user law (``"package.module:function"``
+    or a registered name, :mod:`wmr_ftc.user_laws`); ``gains`` are a user law's own
+    parameters (a table name -> value, or a list in its declared order; None for a built-in
+    law). lambda1 and lambda2 shape the PPC signals (14), (15) a user law also receives.
+    """
+
+    law: str = "mixed_gain"
     lambda1: float = 5.0
     lambda2: float = 5.0
     lambda3: float = 10.0
+    gains: dict[str, float] | list[float] | None = None
 
     def __post_init__(self) -> None:
-        if self.law not in LAWS:
-            raise field_error("controller.law", f"one of {sorted(LAWS)}", self.law, hint=did_you_mean(self.law, LAWS))
+        from . import user_laws
+
+        if not isinstance(self.law, str):
+            raise field_error("controller.law", f"one of {sorted(LAWS)} or \"package.module:function\"", self.law)
+        if self.law not in LAWS and not user_laws.is_user_law(self.law):
+            raise field_error("controller.law", f"one of {sorted(LAWS)} or a user law \"package.module:function\"",
+                              self.law, hint=did_you_mean(self.law, [*LAWS, *user_laws.registered()]))
         for name in ("lambda1", "lambda2", "lambda3"):
             positive(f"controller.{name}", getattr(self, name))
+        if self.law in LAWS:
+            if self.gains is not None:
+                raise field_error("controller.gains", f"no gains for the built-in law {self.law} (its gains are "
+                                  "lambda1, lambda2, lambda3)", self.gains)
+        else:
+            user_laws.law_slot(self)  # resolves, validates the gains and compiles: bad input fails here
+
+    def __hash__(self) -> int:
+        gains: Any = self.gains
+        frozen = tuple(sorted(gains.items())) if isinstance(gains, dict) else (tuple(gains) if gains else gains)
+        return hash((self.law, self.lambda1, self.lambda2, self.lambda3, frozen))
 
     @property
     def code(self) -> int:
-        return LAWS[self.law]
+        """The built-in law's code in the parameter vector (a user law: mixed_gain's, unused)."""
+        return LAWS.get(self.law, laws.LAW_MIXED_GAIN)
 
 
 def get_controller(name_or_instance: "str | Controller", **gains: float) -> Controller:
@@ -55,7 +83,9 @@ def get_controller(name_or_instance: "str | Controller", **gains: float) -> Cont
         if gains:
             raise TypeError("gains given together with a Controller instance: use dataclasses.replace")
         return name_or_instance
-    if name_or_instance not in LAWS:
-        raise field_error("controller", f"one of {sorted(LAWS)}", name_or_instance,
-                          hint=did_you_mean(name_or_instance, LAWS))
+    from . import user_laws
+
+    if name_or_instance not in LAWS and not user_laws.is_user_law(name_or_instance):
+        raise field_error("controller", f"one of {sorted(LAWS)} or a user law \"package.module:function\"",
+                          name_or_instance, hint=did_you_mean(name_or_instance, LAWS))
     return Controller(law=name_or_instance, **gains)  # type: ignore[arg-type]

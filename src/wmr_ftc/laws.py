@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import functools
 import math
+from typing import Any
 
 import numpy as np
 
@@ -81,14 +82,16 @@ CONSTRAINT_NAMES = ("0 < e < k (6)", "|z2| < k2 (11)", "|z3| < k3 (18)", "|z4| <
 # and read the same blocks out of the array first: the equations are written once, here,
 # on the blocks.
 #
-# model = (plant, fault_right, fault_left, disturbance, reference, envelopes, controller)
+# model = (plant, fault_right, fault_left, disturbance, reference, envelopes, controller, law)
 #   plant (PLANT_SIZE,), fault_* (FAULT_WIDTH,), reference (REF_SIZE,), envelopes (12,),
 #   controller (CTRL_SIZE,): the array's blocks in the array's order;
-#   disturbance = (const_right, const_left, active_right, active_left).
+#   disturbance = (const_right, const_left, active_right, active_left);
+#   law: None (the built-in law of the controller block) or (function, gains), a compiled
+#   user law (:mod:`wmr_ftc.user_laws`) and its parameter tuple.
 # The disturbance's sinusoid terms are a separate container ``terms``, indexed
 # [wheel][n] -> (amplitude, omega, phase): a (2, N_DIST_TERMS, 3) view of the params array
 # in the array functions, the nested tuple of :func:`disturbance_terms` in compiled loops.
-M_PLANT, M_FAULT_R, M_FAULT_L, M_DIST, M_REF, M_ENV, M_CTRL = range(7)
+M_PLANT, M_FAULT_R, M_FAULT_L, M_DIST, M_REF, M_ENV, M_CTRL, M_LAW = range(8)
 
 
 @jit
@@ -119,11 +122,17 @@ def _b12(p: np.ndarray, j: int):
 
 
 @jit
-def model_of(params: np.ndarray):
-    """The model tuple (see the notes above) of an encoded scenario."""
+def model_with(law, params: np.ndarray):
+    """The model tuple (see the notes above) of an encoded scenario with the final law ``law``."""
     return (_b9(params, 0), _b11(params, FAULT0), _b11(params, FAULT0 + FAULT_WIDTH),
             (params[DIST0], params[DIST0 + 1], params[DIST_ACTIVE0], params[DIST_ACTIVE0 + 1]),
-            _b7(params, REF0), _b12(params, ENV0), _b5(params, CTRL0))
+            _b7(params, REF0), _b12(params, ENV0), _b5(params, CTRL0), law)
+
+
+@jit
+def model_of(params: np.ndarray):
+    """The model tuple (see the notes above) of an encoded scenario, built-in law."""
+    return model_with(None, params)
 
 
 @jit
@@ -132,10 +141,11 @@ def terms_view(params: np.ndarray) -> np.ndarray:
     return params[DIST_TERMS0:DIST_TERMS0 + 2 * N_DIST_TERMS * 3].reshape((2, N_DIST_TERMS, 3))
 
 
-def model(params: np.ndarray) -> tuple:
-    """(model, terms) of an encoded scenario for compiled loops, both tuples of floats."""
+def model(params: np.ndarray, law: Any = None) -> tuple:
+    """(model, terms) of an encoded scenario for compiled loops, tuples of floats (and the
+    law slot: None for the built-in law, else ``(function, gains)``)."""
     params = np.ascontiguousarray(params, dtype=np.float64)
-    return model_of(params), disturbance_terms(params)
+    return model_with(law, params), disturbance_terms(params)
 
 
 def disturbance_terms(params: np.ndarray) -> tuple:
@@ -390,11 +400,107 @@ def coupling_gain(z: float, k: float) -> float:
     return k / (k * k - z * z)
 
 
+# ---- the law's inputs (the fixed signature of every control law, built-in or user-defined)
+# law(t, state, ref, env, ppc, robot, gains) -> (u1, u2), N·m, right wheel first:
+#   t      float, s
+#   state  (x, y, theta, v1, v2), the measured state (m, m, rad, rad/s, rad/s)
+#   ref    (x_d, y_d, x_d_dot, y_d_dot, x_d_ddot, y_d_ddot), reference_of / reference_acceleration_of
+#   env    (k, k2, k3, k4), the envelopes (6), (11), (18) at t
+#   ppc    the PPC signals of (4)-(21), in the order of PPC_NAMES
+#   robot  (r, b), wheel radius and half axle length, m
+#   gains  the law's parameter tuple (floats)
+PPC_NAMES = ("e_x", "e_y", "e", "phi1", "z2", "s2", "phi2", "alpha1", "alpha2", "z3", "z4",
+             "phi3", "phi4", "rho3", "rho4", "direction")
+(Q_EX, Q_EY, Q_E, Q_PHI1, Q_Z2, Q_S2, Q_PHI2, Q_ALPHA1, Q_ALPHA2, Q_Z3, Q_Z4, Q_PHI3, Q_PHI4, Q_RHO3,
+ Q_RHO4, Q_DIRECTION) = range(16)
+
+
 @jit
-def controller_of(ref, env, ctrl, t: float, x: float, y: float, cos_theta: float, sin_theta: float,
-                  v1: float, v2: float):
-    """Every signal of the controller (8)–(24) at one instant, from the reference, envelope
-    and controller blocks and cos / sin of the heading (computed once by the caller).
+def reference_acceleration_of(ref, t: float) -> tuple[float, float]:
+    """Analytic second derivative (x_d_ddot, y_d_ddot) of :func:`reference_of`, m/s^2.
+
+    circle: -R w^2 (cos s, sin s); figure-eight: (-a w^2 sin s, -4 a w^2 sin s cos s),
+    s = w t + ph; line: 0.
+    """
+    kind = int(ref[0])
+    a2 = ref[3]
+    a3 = ref[4]
+    a4 = ref[5]
+    if kind == REF_CIRCLE:
+        s = a3 * t + a4
+        return -a2 * a3 * a3 * math.cos(s), -a2 * a3 * a3 * math.sin(s)
+    if kind == REF_FIGURE_EIGHT:
+        s = a3 * t + a4
+        sn = math.sin(s)
+        return -a2 * a3 * a3 * sn, -4.0 * a2 * a3 * a3 * sn * math.cos(s)
+    return 0.0, 0.0
+
+
+@jit
+def mixed_gain_law(t, state, ref, env, ppc, robot, gains):
+    """The paper's law (23), u_i = lambda3 ||phi|| rho_i phi_i with phi = (phi3, phi4), in the
+    law signature (see the notes above PPC_NAMES); ``gains = (lambda3,)``."""
+    phi3 = ppc[Q_PHI3]
+    phi4 = ppc[Q_PHI4]
+    gain = gains[0] * math.sqrt(phi3 * phi3 + phi4 * phi4)
+    return gain * ppc[Q_RHO3] * phi3, gain * ppc[Q_RHO4] * phi4
+
+
+@jit
+def variable_gain_law(t, state, ref, env, ppc, robot, gains):
+    """Law (24) of [21] with its sign corrected, u_i = lambda3 ||rho phi|| rho_i phi_i, in the
+    law signature; ``gains = (lambda3,)``."""
+    a = ppc[Q_RHO3] * ppc[Q_PHI3]
+    b = ppc[Q_RHO4] * ppc[Q_PHI4]
+    gain = gains[0] * math.sqrt(a * a + b * b)
+    return gain * a, gain * b
+
+
+@jit
+def fixed_gain_law(t, state, ref, env, ppc, robot, gains):
+    """Conventional decoupled PPC, u_i = lambda3 rho_i phi_i, in the law signature;
+    ``gains = (lambda3,)``."""
+    return gains[0] * ppc[Q_RHO3] * ppc[Q_PHI3], gains[0] * ppc[Q_RHO4] * ppc[Q_PHI4]
+
+
+@jit
+def _builtin_law(ctrl, rho3: float, phi3: float, rho4: float, phi4: float) -> tuple[float, float]:
+    """The built-in final laws (23), (24) and fixed gain, chosen by the controller block's code."""
+    lam3 = ctrl[C_LAMBDA3]
+    law = int(ctrl[C_LAW])
+    if law == LAW_MIXED_GAIN:                                # (23): gain ||phi||
+        gain = lam3 * math.sqrt(phi3 * phi3 + phi4 * phi4)
+    elif law == LAW_FIXED_GAIN:                              # conventional PPC, constant gain
+        gain = lam3
+    else:                                                    # (24): gain ||rho phi||
+        gain = lam3 * math.sqrt((rho3 * phi3) ** 2 + (rho4 * phi4) ** 2)
+        if law == LAW_VARIABLE_GAIN_PRINTED:                 # (24) with its printed minus sign
+            gain = -gain
+    return gain * rho3 * phi3, gain * rho4 * phi4
+
+
+@jit
+def law_output(law, ctrl, t: float, x: float, y: float, theta: float, v1: float, v2: float,
+               xd: float, yd: float, ref, env4, ppc, robot) -> tuple[float, float]:
+    """(u1, u2) of the final law: the built-in one of the controller block (``law`` None), or
+    ``law = (function, gains)``, a compiled law of the signature above (its reference tuple
+    adds the velocity and acceleration of the reference block ``ref`` at t)."""
+    if law is None:
+        return _builtin_law(ctrl, ppc[Q_RHO3], ppc[Q_PHI3], ppc[Q_RHO4], ppc[Q_PHI4])
+    _, _, xd_dot, yd_dot = reference_of(ref, t)
+    xd_ddot, yd_ddot = reference_acceleration_of(ref, t)
+    return law[0](t, (x, y, theta, v1, v2), (xd, yd, xd_dot, yd_dot, xd_ddot, yd_ddot), env4, ppc, robot,
+                  law[1])
+
+
+@jit
+def controller_with(law, ref, env, ctrl, robot, t: float, x: float, y: float, theta: float, cos_theta: float,
+                    sin_theta: float, v1: float, v2: float):
+    """Every signal of the controller (8)–(22) at one instant with the final law ``law``
+    (None: the built-in law (23)/(24)/fixed gain of the controller block; else
+    ``(function, gains)``, see :func:`law_output`), from the reference, envelope and
+    controller blocks, ``robot = (r, b)``, the heading and its cos / sin (computed once by
+    the caller).
 
     Returns a tuple ``(x_d, y_d, e_x, e_y, e, k, phi1, z2, s2, k2, phi2, alpha1, alpha2,
     z3, z4, k3, k4, phi3, phi4, rho3, rho4, u1, u2)``. Outside an envelope the
@@ -418,7 +524,6 @@ def controller_of(ref, env, ctrl, t: float, x: float, y: float, cos_theta: float
     # sign(s2) is constant while |z2| < k2 < 1 (eq 27); the encoded direction is its value.
     lam1 = ctrl[C_LAMBDA1]
     lam2 = ctrl[C_LAMBDA2]
-    lam3 = ctrl[C_LAMBDA3]
     alpha1 = lam1 * direction * phi1                         # (14)
     alpha2 = -lam2 * direction * phi2                        # (15)
     z3 = 0.5 * alpha1 + 0.5 * alpha2 - v1                    # (16)
@@ -427,19 +532,27 @@ def controller_of(ref, env, ctrl, t: float, x: float, y: float, cos_theta: float
     phi4 = barrier(z4, k4)
     rho3 = coupling_gain(z3, k3)                             # (21)
     rho4 = coupling_gain(z4, k4)
-    law = int(ctrl[C_LAW])
-    if law == LAW_MIXED_GAIN:                                # (23): gain ||phi||
-        gain = lam3 * math.sqrt(phi3 * phi3 + phi4 * phi4)
-    elif law == LAW_FIXED_GAIN:                              # conventional PPC, constant gain
-        gain = lam3
-    else:                                                    # (24): gain ||rho phi||
-        gain = lam3 * math.sqrt((rho3 * phi3) ** 2 + (rho4 * phi4) ** 2)
-        if law == LAW_VARIABLE_GAIN_PRINTED:                 # (24) with its printed minus sign
-            gain = -gain
-    u1 = gain * rho3 * phi3
-    u2 = gain * rho4 * phi4
+    ppc = (ex, ey, e, phi1, z2, s2, phi2, alpha1, alpha2, z3, z4, phi3, phi4, rho3, rho4, direction)
+    u1, u2 = law_output(law, ctrl, t, x, y, theta, v1, v2, xd, yd, ref, (k, k2, k3, k4), ppc, robot)
     return (xd, yd, ex, ey, e, k, phi1, z2, s2, k2, phi2, alpha1, alpha2,
             z3, z4, k3, k4, phi3, phi4, rho3, rho4, u1, u2)
+
+
+@jit
+def controller_of(ref, env, ctrl, t: float, x: float, y: float, cos_theta: float, sin_theta: float,
+                  v1: float, v2: float):
+    """:func:`controller_with` the built-in law of the controller block: eqs (8)–(24)."""
+    return controller_with(None, ref, env, ctrl, (0.0, 0.0), t, x, y, math.atan2(sin_theta, cos_theta),
+                           cos_theta, sin_theta, v1, v2)
+
+
+@jit
+def control_law_with(law, params: np.ndarray, t: float, x: float, y: float, theta: float,
+                     v1: float, v2: float):
+    """:func:`controller_with` (eqs 8–22 and the final law ``law``) of an encoded scenario at
+    the state (x, y, theta, v1, v2)."""
+    return controller_with(law, _b7(params, REF0), _b12(params, ENV0), _b5(params, CTRL0),
+                           (params[P_R], params[P_B]), t, x, y, theta, math.cos(theta), math.sin(theta), v1, v2)
 
 
 @jit
@@ -473,8 +586,9 @@ def closed_loop(m, terms, t: float, x: float, y: float, theta: float, v1: float,
     """
     ct = math.cos(theta)
     st = math.sin(theta)
-    s = controller_of(m[M_REF], m[M_ENV], m[M_CTRL], t, x, y, ct, st, v1, v2)
     plant = m[M_PLANT]
+    s = controller_with(m[M_LAW], m[M_REF], m[M_ENV], m[M_CTRL], (plant[P_R], plant[P_B]), t, x, y, theta,
+                        ct, st, v1, v2)
     tau1, p1 = fault_torque(m[M_FAULT_R], t, s[21])
     tau2, p2 = fault_torque(m[M_FAULT_L], t, s[22])
     dist = m[M_DIST]
@@ -516,6 +630,15 @@ def constraint_margins(params: np.ndarray, t: float, state: np.ndarray) -> tuple
 
 
 @jit
+def closed_loop_rhs_into_with(law, params: np.ndarray, t: float, state: np.ndarray, out: np.ndarray) -> None:
+    """:func:`closed_loop_rhs_into` with the final law ``law`` (see :func:`controller_with`)."""
+    d = closed_loop_derivative(model_with(law, params), terms_view(params), t, state[0], state[1], state[2],
+                               state[3], state[4])
+    for i in range(5):
+        out[i] = d[i]
+
+
+@jit
 def closed_loop_rhs_into(params: np.ndarray, t: float, state: np.ndarray, out: np.ndarray) -> None:
     """Closed-loop derivative of ``state`` written into ``out`` (no allocation):
     :func:`closed_loop_derivative` of an encoded scenario.
@@ -523,26 +646,35 @@ def closed_loop_rhs_into(params: np.ndarray, t: float, state: np.ndarray, out: n
     Plant (1) with faults (2), disturbance D(t) and the control law (8)–(24). A state
     outside any envelope yields NaN, which every engine treats as a rejected step.
     """
-    d = closed_loop_derivative(model_of(params), terms_view(params), t, state[0], state[1], state[2],
-                               state[3], state[4])
-    for i in range(5):
-        out[i] = d[i]
+    closed_loop_rhs_into_with(None, params, t, state, out)
+
+
+@jit
+def closed_loop_rhs_with(law, params: np.ndarray, t: float, state: np.ndarray) -> np.ndarray:
+    """:func:`closed_loop_rhs` with the final law ``law`` (see :func:`controller_with`)."""
+    out = np.empty(5)
+    closed_loop_rhs_into_with(law, params, t, state, out)
+    return out
 
 
 @jit
 def closed_loop_rhs(params: np.ndarray, t: float, state: np.ndarray) -> np.ndarray:
     """Allocating form of :func:`closed_loop_rhs_into`, for scipy."""
-    out = np.empty(5)
-    closed_loop_rhs_into(params, t, state, out)
-    return out
+    return closed_loop_rhs_with(None, params, t, state)
 
 
 @jit
 def closed_loop_signals(params: np.ndarray, times: np.ndarray, states: np.ndarray) -> np.ndarray:
     """Every signal of :data:`SIGNAL_NAMES` at each time, shape (len(times), N_SIGNALS)."""
+    return closed_loop_signals_with(None, params, times, states)
+
+
+@jit
+def closed_loop_signals_with(law, params: np.ndarray, times: np.ndarray, states: np.ndarray) -> np.ndarray:
+    """:func:`closed_loop_signals` with the final law ``law`` (see :func:`controller_with`)."""
     n = times.shape[0]
     out = np.empty((n, N_SIGNALS))
-    m = model_of(params)
+    m = model_with(law, params)
     terms = terms_view(params)
     for i in range(n):
         s, p1, p2, tau1, tau2, margin = signals_of(m, terms, times[i], states[i, 0], states[i, 1], states[i, 2],
@@ -565,7 +697,14 @@ CLAMP_E, CLAMP_Z2, CLAMP_Z3, CLAMP_Z4 = 1, 2, 4, 8
 @jit
 def clamped_control_law(params: np.ndarray, t: float, x: float, y: float, theta: float,
                         v1: float, v2: float, eps: float):
-    """:func:`control_law` at the measurement projected into the envelopes shrunk by ``eps``.
+    """:func:`clamped_control_law_with` the built-in law."""
+    return clamped_control_law_with(None, params, t, x, y, theta, v1, v2, eps)
+
+
+@jit
+def clamped_control_law_with(law, params: np.ndarray, t: float, x: float, y: float, theta: float,
+                             v1: float, v2: float, eps: float):
+    """:func:`control_law_with` (final law ``law``, None: the built-in one) at the measurement projected into the envelopes shrunk by ``eps``.
 
     A real robot measures its state with noise, so a measured error can lie on or past an
     envelope where the barrier logarithms (8), (13), (20) are undefined. This function
@@ -627,7 +766,7 @@ def clamped_control_law(params: np.ndarray, t: float, x: float, y: float, theta:
                 psi = math.pi - psi
             theta = beta + psi
             mask |= CLAMP_Z2
-    s = control_law(params, t, x, y, theta, v1, v2)
+    s = control_law_with(law, params, t, x, y, theta, v1, v2)
     z3 = s[13]
     z4 = s[14]
     k3 = s[15]
@@ -641,7 +780,7 @@ def clamped_control_law(params: np.ndarray, t: float, x: float, y: float, theta:
         v2 = 0.5 * s[11] - 0.5 * s[12] - math.copysign(scale * k4, z4)
         mask |= CLAMP_Z4
     if mask & (CLAMP_Z3 | CLAMP_Z4):
-        s = control_law(params, t, x, y, theta, v1, v2)
+        s = control_law_with(law, params, t, x, y, theta, v1, v2)
     return s, mask, margin_e, margin_z2, margin_z3, margin_z4
 
 

@@ -20,6 +20,7 @@ import numpy as np
 from . import laws
 from .errors import ConfigError
 from .scenario import Scenario
+from .user_laws import closed_loop_signals as law_signals
 
 STATE_NAMES = ("x", "y", "theta", "v1", "v2")
 
@@ -153,8 +154,8 @@ class SimulationResult:
                     np.empty((0, len(STATE_NAMES)))
                 scenario = scenario_from_toml(str(data["scenario"]))
                 if compact:
-                    signals = laws.closed_loop_signals(scenario.encode(), np.ascontiguousarray(data["t"]),
-                                                       np.ascontiguousarray(states)) \
+                    signals = law_signals(scenario, np.ascontiguousarray(data["t"]),
+                                          np.ascontiguousarray(states)) \
                         if len(data["t"]) else np.empty((0, laws.N_SIGNALS))
                 else:
                     signals = np.column_stack([data[n] for n in laws.SIGNAL_NAMES]) if len(data["t"]) else \
@@ -179,14 +180,21 @@ def build_result(scenario: Scenario, t: np.ndarray, states: np.ndarray, *, statu
     t = np.ascontiguousarray(t, dtype=float)
     states = np.ascontiguousarray(states, dtype=float)
     if signals is None:
-        signals = laws.closed_loop_signals(scenario.encode(), t, states) if len(t) else np.empty((0, laws.N_SIGNALS))
+        signals = law_signals(scenario, t, states) if len(t) else np.empty((0, laws.N_SIGNALS))
         finite = np.isfinite(signals).all(axis=1) & np.isfinite(states).all(axis=1)
         first_bad = len(t) if finite.all() else int(np.argmin(finite))
     else:
         first_bad = len(t) if finite_rows is None else int(finite_rows)
     if first_bad < len(t):
-        if status == SUCCESS:
-            margins = laws.constraint_margins(scenario.encode(), t[first_bad], states[first_bad])
+        margins = laws.constraint_margins(scenario.encode(), t[first_bad], states[first_bad])
+        if status == SUCCESS and np.all(np.asarray(margins) > 0.0) and np.isfinite(states[first_bad]).all() and \
+                not np.isfinite(signals[first_bad, 21:23]).all():  # a user law's non-finite u inside the envelopes
+            from .user_laws import nonfinite_message
+
+            status = INTEGRATION_FAILURE
+            message = nonfinite_message(scenario.controller.law, float(t[first_bad]),
+                                        (float(signals[first_bad, 21]), float(signals[first_bad, 22])))
+        elif status == SUCCESS:
             status = ENVELOPE_VIOLATION
             violation_time = float(t[first_bad])
             violated_constraint = laws.CONSTRAINT_NAMES[int(np.nanargmin(margins))]

@@ -243,6 +243,12 @@ class Scenario:
                     f"(condition (19)); raise `envelopes.{name}.k0` or lower `controller.lambda1`/`lambda2`")
         params.flags.writeable = False
         object.__setattr__(self, "_params", params)  # derived, not a field: replace() recomputes it
+        from .user_laws import check_output
+
+        bad = check_output(self, 0.0, self.initial.as_array())
+        if bad is not None:
+            raise field_error("controller.law", "a law whose u is finite at the initial state (t = 0)",
+                              self.controller.law, hint=f"it returned u = ({bad[0]!r}, {bad[1]!r})")
 
     def _encode(self, direction: float) -> np.ndarray:
         params = np.zeros(laws.N_PARAMS)

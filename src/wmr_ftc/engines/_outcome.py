@@ -97,15 +97,16 @@ def _nearest(margins: np.ndarray) -> int:
     return int(np.nanargmin(margins)) if np.isfinite(margins).any() else 0
 
 
-def _u_peak(params: np.ndarray, t: float, y: np.ndarray) -> float:
-    s = laws.control_law(params, t, y[0], y[1], y[2], y[3], y[4])
+def _u_peak(params: np.ndarray, t: float, y: np.ndarray, law: Any = None) -> float:
+    s = laws.control_law_with(law, params, t, y[0], y[1], y[2], y[3], y[4])
     return float(max(abs(s[21]), abs(s[22])))
 
 
-def _bracket(params: np.ndarray, t: float, y: np.ndarray, i: int, m0: float) -> tuple[float, float] | None:
+def _bracket(params: np.ndarray, t: float, y: np.ndarray, i: int, m0: float,
+             law: Any = None) -> tuple[float, float] | None:
     """(time of the sign change, margin after) if margin ``i`` crosses zero along
     y + h f(t, y) within BRACKET_STEPS smallest steps, else None."""
-    f = laws.closed_loop_rhs(params, t, np.ascontiguousarray(y))
+    f = laws.closed_loop_rhs_with(law, params, t, np.ascontiguousarray(y))
     if not np.all(np.isfinite(f)):
         return None
     h = BRACKET_STEPS * MIN_STEP_ULPS * abs(np.nextafter(t, np.inf) - t)
@@ -124,6 +125,24 @@ def sample_outside(params: np.ndarray, t: float, y: np.ndarray) -> Outcome:
     return Outcome(ENVELOPE_VIOLATION, violation_message(name, t), float(t), name)
 
 
+def _law_failure(params: np.ndarray, law: Any, t: float, y: np.ndarray | None) -> tuple[float, tuple] | None:
+    """(time, u) where the user law ``law`` gives a non-finite u with every PPC signal finite,
+    at the last accepted state or along its continuation y + h f over up to 1e6 smallest
+    steps (where the failed steps went), else None."""
+    if law is None or y is None or not np.all(np.isfinite(y)):
+        return None
+    y = np.ascontiguousarray(y, dtype=float)
+    f = laws.closed_loop_rhs_with(law, params, t, y)
+    unit = MIN_STEP_ULPS * abs(np.nextafter(t, np.inf) - t)
+    for steps in (0.0, 1.0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6):
+        h = steps * unit
+        yh = y + h * f if np.all(np.isfinite(f)) else y
+        s = laws.control_law_with(law, params, t + h, yh[0], yh[1], yh[2], yh[3], yh[4])
+        if all(np.isfinite(s[:21])) and not (np.isfinite(s[21]) and np.isfinite(s[22])):
+            return t + h, (float(s[21]), float(s[22]))
+    return None
+
+
 def _solver(engine: str, method: str, rtol: float) -> str:
     return f"{engine} {method}, rtol {rtol:g}"
 
@@ -131,7 +150,7 @@ def _solver(engine: str, method: str, rtol: float) -> str:
 def decide(params: np.ndarray, reason: str, t_end: float, y_last: np.ndarray | None, *, engine: str,
            method: str, rtol: float, detail: str = "", t_event: float | None = None, event: int | None = None,
            y_next: np.ndarray | None = None, max_steps: int | None = None,
-           segment: tuple[float, float] | None = None) -> Outcome:
+           segment: tuple[float, float] | None = None, law: Any = None, law_name: str = "") -> Outcome:
     """Classify the end of a run (the rule is in the module docstring).
 
     Parameters
@@ -144,6 +163,9 @@ def decide(params: np.ndarray, reason: str, t_end: float, y_last: np.ndarray | N
     t_event, event : for :data:`STOP_EVENT`, the located time and the index of the margin.
     y_next : for :data:`STOP_NONFINITE_ACCEPTED`, the accepted state after ``y_last``.
     max_steps, segment : for :data:`STOP_BUDGET`, the budget and the segment [a, b] (s).
+    law, law_name : a user law's slot (:func:`wmr_ftc.user_laws.law_slot`; None: built-in)
+        and its name: a stop caused by its non-finite output (with every envelope held) is
+        an ``integration_failure`` whose message names the law.
     """
     if reason not in REASONS:  # pragma: no cover - an engine's bug
         raise ValueError(f"`reason`: expected one of {REASONS}, got {reason!r}")
@@ -157,6 +179,13 @@ def decide(params: np.ndarray, reason: str, t_end: float, y_last: np.ndarray | N
                        f"accepted steps, located by the event; {solver})", t, name)
     margins = _margins(params, t_end, y_last)
     i = _nearest(margins)
+    if law is not None and reason in (STOP_COLLAPSE, STOP_BAD_START, STOP_FIXED_NONFINITE,
+                                      STOP_NONFINITE_ACCEPTED) and np.all(margins > 0.0):
+        failure = _law_failure(params, law, t_end, y_last)
+        if failure is not None:
+            from ..user_laws import nonfinite_message
+
+            return Outcome(INTEGRATION_FAILURE, nonfinite_message(law_name, *failure) + f" ({solver})")
     name = laws.CONSTRAINT_NAMES[i]
     if reason == STOP_BUDGET:
         a, b = segment if segment is not None else (float("nan"), float("nan"))
@@ -184,14 +213,14 @@ def decide(params: np.ndarray, reason: str, t_end: float, y_last: np.ndarray | N
         return Outcome(INTEGRATION_FAILURE, f"{engine} {method}: the closed loop is not finite at the start of a "
                        f"segment, t = {t_end:.6g} s, inside every envelope (smallest margin {margins[i]:.2e})")
     if margins[i] < STALL_MARGIN and reason == STOP_COLLAPSE:
-        crossing = _bracket(params, t_end, np.asarray(y_last, dtype=float), i, margins[i])
+        crossing = _bracket(params, t_end, np.asarray(y_last, dtype=float), i, margins[i], law)
         if crossing is not None:
             t_cross, after = crossing
             return Outcome(ENVELOPE_VIOLATION, violation_message(name, t_cross) + f" (the margin goes from "
                            f"{margins[i]:.2e} at the last accepted state to {after:.2e} within "
                            f"{BRACKET_STEPS:g} smallest steps; {solver})", t_cross, name)
     if margins[i] < STALL_MARGIN:
-        u_peak = _u_peak(params, t_end, np.asarray(y_last, dtype=float))
+        u_peak = _u_peak(params, t_end, np.asarray(y_last, dtype=float), law)
         stall = {"constraint": name, "time": float(t_end), "margin": float(margins[i]), "u_peak": u_peak,
                  "rtol": float(rtol), "margins": [float(m) for m in margins]}
         why = f": {detail}" if detail else ""

@@ -57,6 +57,7 @@ from .._jit import jit
 from ..errors import UnsupportedByEngine
 from ..results import SUCCESS, SimulationResult, build_result
 from ..scenario import Scenario
+from ..user_laws import law_slot
 from . import _outcome as _stop
 
 DEFAULT_METHOD = "DOP853"
@@ -760,7 +761,7 @@ _REASONS = {_OK: _stop.STOP_COMPLETED, _COLLAPSE: _stop.STOP_COLLAPSE, _BUDGET: 
 
 
 def _outcome(scenario: Scenario, params: np.ndarray, info: np.ndarray, y_last: np.ndarray, method: str,
-             rtol: float) -> _stop.Outcome:
+             rtol: float, law: Any = None) -> _stop.Outcome:
     """The kernel's stop code, classified by the engines' one rule (:func:`wmr_ftc.engines._outcome.decide`);
     the full and the summary path both call it. A dense-output sample outside an envelope
     (summary path) is the violation that :func:`wmr_ftc.results.build_result` reports for the
@@ -770,7 +771,8 @@ def _outcome(scenario: Scenario, params: np.ndarray, info: np.ndarray, y_last: n
         return _stop.sample_outside(params, float(info[I_T_END]), y_last)
     return _stop.decide(params, _REASONS[int(info[I_STATUS])], float(info[I_T_END]), y_last, engine="compiled",
                         method=method, rtol=rtol, max_steps=scenario.solver.max_steps,
-                        segment=(float(info[I_SEG_A]), float(info[I_SEG_B])))
+                        segment=(float(info[I_SEG_A]), float(info[I_SEG_B])), law=law,
+                        law_name=scenario.controller.law)
 
 
 def _provenance(tab: "_Tableau", rtol: float, atol: float, info: np.ndarray, wall: float,
@@ -818,13 +820,14 @@ def run(scenario: Scenario, *, rtol: float, atol: float, method: str | None = No
     tab = _resolve_method(method)
     edges = np.array([0.0, *scenario.breakpoints(), float(scenario.horizon)])
     grid = _output_grid(scenario, output_dt)
+    law = law_slot(scenario.controller)
     started = time.perf_counter()
-    m, terms = laws.model(params)
+    m, terms = laws.model(params, law)
     t_out, y_out, info, _, _ = _run_kernel(_kernel, m, terms, scenario.initial.as_array(), edges, grid, tab,
                                            rtol=rtol, atol=atol, max_steps=scenario.solver.max_steps)
     n = int(info[I_NOUT])
     t, y = t_out[:n], y_out[:n]
-    outcome = _outcome(scenario, params, info, y_out[-1], tab.name, rtol)
+    outcome = _outcome(scenario, params, info, y_out[-1], tab.name, rtol, law)
     status = outcome.status
     if status != SUCCESS:
         n = int(np.searchsorted(t, float(info[I_T_END])))  # the state on the envelope itself is not data
@@ -898,13 +901,14 @@ def run_summary(scenario: Scenario, *, rtol: float, atol: float, method: str | N
     breakpoints = set(scenario.breakpoints()) | set(wedges[1:-1].tolist())  # window edges are breakpoints
     edges = np.array([0.0, *sorted(breakpoints), float(scenario.horizon)])
     grid = _output_grid(scenario, sample_dt)
+    law = law_slot(scenario.controller)
     started = time.perf_counter()
-    m, terms = laws.model(params)
+    m, terms = laws.model(params, law)
     _, y_out, info, acc, wacc = _run_kernel(_kernel, m, terms, scenario.initial.as_array(), edges, grid, tab,
                                             rtol=rtol, atol=atol, max_steps=scenario.solver.max_steps,
                                             mode=MODE_SUMMARY, wedges=wedges)
     wall = time.perf_counter() - started
-    outcome = _outcome(scenario, params, info, y_out[-1], tab.name, rtol)
+    outcome = _outcome(scenario, params, info, y_out[-1], tab.name, rtol, law)
     status, message = outcome.status, outcome.message
     violation_time, violated = outcome.violation_time, outcome.violated_constraint
     n = int(acc[A_SAMPLES])

@@ -25,6 +25,7 @@ from scipy.integrate import solve_ivp
 from .. import laws
 from ..results import SUCCESS, SimulationResult, build_result
 from ..scenario import Scenario
+from ..user_laws import law_slot
 from . import _outcome
 
 DEFAULT_METHOD = "DOP853"
@@ -51,6 +52,7 @@ def run(scenario: Scenario, *, rtol: float, atol: float, method: str | None = No
     numerical failure: the outcome is in ``status``)."""
     method = DEFAULT_METHOD if method in (None, "auto") else method
     params = scenario.encode()
+    law = law_slot(scenario.controller)
     budget = scenario.solver.max_steps * _EVALS_PER_STEP.get(method, 12)
     nfev = 0
 
@@ -59,8 +61,11 @@ def run(scenario: Scenario, *, rtol: float, atol: float, method: str | None = No
         nfev += 1
         if nfev > budget:  # past the budget every step is rejected: scipy stops, keeping what it accepted
             return _EXHAUSTED.copy()
+        if law is not None:
+            return laws.closed_loop_rhs_with(law, params, t, y)
         return laws.closed_loop_rhs(params, t, y)
 
+    named = {"law": law, "law_name": scenario.controller.law}
     events = _events(params)
     grid = scenario.output_times()
     edges = [0.0, *scenario.breakpoints(), scenario.horizon]
@@ -78,7 +83,7 @@ def run(scenario: Scenario, *, rtol: float, atol: float, method: str | None = No
         outcome = None
         if nfev > budget:
             outcome = _outcome.decide(params, _outcome.STOP_BUDGET, t_end, sol.y[:, -1], engine="scipy",
-                                      method=method, rtol=rtol, detail=f"{budget} RHS evaluations",
+                                      method=method, rtol=rtol, **named, detail=f"{budget} RHS evaluations",
                                       max_steps=scenario.solver.max_steps, segment=(a, b))
         elif not finite.all():
             # LSODA, Radau and BDF may accept a step outside an envelope (a NaN RHS does not
@@ -86,7 +91,7 @@ def run(scenario: Scenario, *, rtol: float, atol: float, method: str | None = No
             j = max(int(np.argmin(finite)) - 1, 0)
             t_end = float(sol.t[j])
             outcome = _outcome.decide(params, _outcome.STOP_NONFINITE_ACCEPTED, t_end, sol.y[:, j], engine="scipy",
-                                      method=method, rtol=rtol, y_next=sol.y[:, j + 1],
+                                      method=method, rtol=rtol, **named, y_next=sol.y[:, j + 1],
                                       detail=f"{method} accepted a step to a non-finite state; DOP853 or RK45 "
                                              "reject such steps")
         elif sol.status == 1:  # a terminal event: a margin changed sign between two accepted steps
@@ -94,10 +99,10 @@ def run(scenario: Scenario, *, rtol: float, atol: float, method: str | None = No
             i = min(hit, key=lambda j: sol.t_events[j][0])
             t_end = float(sol.t_events[i][0])
             outcome = _outcome.decide(params, _outcome.STOP_EVENT, t_end, sol.y[:, -1], engine="scipy",
-                                      method=method, rtol=rtol, t_event=t_end, event=i)
+                                      method=method, rtol=rtol, **named, t_event=t_end, event=i)
         elif sol.status != 0:
             outcome = _outcome.decide(params, _outcome.STOP_COLLAPSE, t_end, sol.y[:, -1], engine="scipy",
-                                      method=method, rtol=rtol, detail=sol.message)
+                                      method=method, rtol=rtol, **named, detail=sol.message)
         if outcome is not None:
             status, message = outcome.status, outcome.message
             violation_time, violated = outcome.violation_time, outcome.violated_constraint
