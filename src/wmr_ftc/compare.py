@@ -2,7 +2,9 @@
 
 Every law runs on the *same* scenario (robot, reference, faults, disturbance, envelopes,
 initial state, solver settings and gains); only ``controller.law`` differs, so each
-row of the table is a paired comparison. Metrics come from
+row of the table is a paired comparison. A law may be a user law (``"package.module:function"``,
+:mod:`wmr_ftc.user_laws`): it runs with the scenario's ``controller.gains`` if the scenario
+names that law, else with its declared defaults. Metrics come from
 :func:`wmr_ftc.metrics.summarize`. Metrics "after the first fault" need a fault that
 starts before the horizon: without one they are marked inconclusive, never computed on
 an empty window. Writes ``compare.md``, ``compare.json`` and the overlay figures
@@ -75,7 +77,9 @@ def compare(scenario: Scenario, laws: str | Sequence[str] = COMPARED, *, engine:
     names = _parse_laws(laws)
     results = {}
     for name in names:
-        ctrl = dataclasses.replace(scenario.controller, law=name)
+        # a user law keeps the scenario's gains only if the scenario names that law (else its defaults)
+        gains = scenario.controller.gains if name == scenario.controller.law else None
+        ctrl = dataclasses.replace(scenario.controller, law=name, gains=gains)
         results[name] = simulate(dataclasses.replace(scenario, controller=ctrl), engine=engine)
     onsets = metrics.fault_onsets(scenario)
     first = onsets[0] if onsets else None
@@ -240,7 +244,9 @@ def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
                        "table of paired metrics and overlay figures. Exit 0 when every run was simulated, "
                        "whether or not it kept the envelopes (that is the table's finding); 2 for bad input.")
     p.add_argument("scenario", help="scenario TOML file, or a preset name (wmr-ftc scenario list)")
-    p.add_argument("--laws", default=",".join(COMPARED), help="comma-separated law names")
+    p.add_argument("--laws", default=",".join(COMPARED),
+                   help="comma-separated law names: built-in ones and user laws \"package.module:function\" "
+                        "(importable; see wmr_ftc.user_laws); default %(default)s")
     p.add_argument("--out", default="compare", help="output directory")
     p.add_argument("--engine", default="reference", choices=("reference", "compiled"),
                    help="scipy solve_ivp (reference) or the numba engine (compiled)")

@@ -176,7 +176,15 @@ def rt_reset(mem: np.ndarray, x: float, y: float, theta: float, v1: float, v2: f
 @jit
 def rt_step(params: np.ndarray, cfg: np.ndarray, mem: np.ndarray, t: float, x: float, y: float,
             theta: float, v1: float, v2: float, extra_flags: int) -> tuple[float, float]:
-    """One controller sample: safety policy, clamped law, limit; writes ``mem`` only.
+    """:func:`rt_step_with` the built-in law of the scenario."""
+    return rt_step_with(None, params, cfg, mem, t, x, y, theta, v1, v2, extra_flags)
+
+
+@jit
+def rt_step_with(law, params: np.ndarray, cfg: np.ndarray, mem: np.ndarray, t: float, x: float, y: float,
+                 theta: float, v1: float, v2: float, extra_flags: int) -> tuple[float, float]:
+    """One controller sample: safety policy, clamped law, limit; writes ``mem`` only. ``law``:
+    None for the built-in law, else a user law's slot (:func:`wmr_ftc.user_laws.law_slot`).
 
     ``t`` is the time of the measurement in the caller's clock; the law is evaluated at
     ``t - cfg[CFG_T0]``. Returns the output (u1, u2), N·m. Allocates nothing.
@@ -228,7 +236,8 @@ def rt_step(params: np.ndarray, cfg: np.ndarray, mem: np.ndarray, t: float, x: f
     mem[_DX + 3] = v1
     mem[_DX + 4] = v2
     # 2. the law at the measurement projected into the shrunk envelopes
-    s, mask, m_e, m_z2, m_z3, m_z4 = laws.clamped_control_law(params, tl, x, y, theta, v1, v2, cfg[CFG_EPS])
+    s, mask, m_e, m_z2, m_z3, m_z4 = laws.clamped_control_law_with(law, params, tl, x, y, theta, v1, v2,
+                                                                   cfg[CFG_EPS])
     flags |= mask
     for j in range(4, 21):  # e ... rho4: DIAG_NAMES follows control_law's order
         mem[_DS0 + j - 4] = s[j]
@@ -304,8 +313,43 @@ def rt_step_malformed(buf: np.ndarray) -> tuple[float, float]:
                    FLAG_MALFORMED)
 
 
+@jit
+def rt_step_buffer_with(law, buf: np.ndarray, t: float, x: float, y: float, theta: float, v1: float,
+                        v2: float) -> tuple[float, float]:
+    """:func:`rt_step_buffer` with a user law's slot ``law``."""
+    n = laws.N_PARAMS
+    return rt_step_with(law, buf[:n], buf[n:n + CFG_SIZE], buf[n + CFG_SIZE:], t, x, y, theta, v1, v2, 0)
+
+
+@jit
+def rt_step_malformed_with(law, buf: np.ndarray) -> tuple[float, float]:
+    """:func:`rt_step_malformed` with a user law's slot ``law``."""
+    n = laws.N_PARAMS
+    nan = math.nan
+    return rt_step_with(law, buf[:n], buf[n:n + CFG_SIZE], buf[n + CFG_SIZE:], nan, nan, nan, nan, nan, nan,
+                        FLAG_MALFORMED)
+
+
 _STEP_SIGNATURE = "UniTuple(float64, 2)(float64[::1], float64, float64, float64, float64, float64, float64)"
 _typed_step = None
+_typed_user_steps: dict[Any, Any] = {}
+
+
+class _UserStep:
+    """The step kernel of a user law: its slot bound to :func:`rt_step_buffer_with`, the
+    measurement converted to float64 first (as the typed kernel's dispatcher does)."""
+
+    def __init__(self, law: Any) -> None:
+        self.law = law
+
+    def __call__(self, buf: np.ndarray, t: Any, x: Any, y: Any, theta: Any, v1: Any, v2: Any) -> tuple[float, float]:
+        for v in (t, x, y, theta, v1, v2):
+            if isinstance(v, (str, bytes)):  # float("1") would accept it; the typed kernel does not
+                raise TypeError("a measurement is a number")
+        return rt_step_buffer_with(self.law, buf, float(t), float(x), float(y), float(theta), float(v1), float(v2))
+
+    def malformed(self, buf: np.ndarray) -> tuple[float, float]:
+        return rt_step_malformed_with(self.law, buf)
 
 
 def typed_step_kernel():
@@ -389,7 +433,11 @@ class RealTimeController:
         self._params = self._buf[:n]
         self._cfg = self._buf[n:n + CFG_SIZE]
         self._mem = self._buf[n + CFG_SIZE:]
-        self._kernel = typed_step_kernel()
+        from .user_laws import law_slot
+
+        law = law_slot(self.scenario.controller)
+        self._user = None if law is None else _UserStep(law)
+        self._kernel = typed_step_kernel() if law is None else self._user
         self.reset(0.0)
 
     def reset(self, t0: float = 0.0, pose: Sequence[float] | None = None,
@@ -445,6 +493,8 @@ class RealTimeController:
         """The output for a measurement that is not 3 + 2 numbers (all of it replaced); if
         even that fails, the previous output, flagged."""
         try:
+            if self._user is not None:
+                return self._user.malformed(self._buf)
             return rt_step_malformed(self._buf)
         except Exception:  # noqa: BLE001 - the last guard: never raise from step
             mem = self._mem

@@ -36,6 +36,7 @@ how often the safety policy acted.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from typing import Any, Mapping
@@ -45,7 +46,7 @@ import numpy as np
 from . import laws
 from ._jit import jit
 from .errors import ConfigError
-from .realtime import DIAG0, DIAG_NAMES, MEM_SIZE, SafetyPolicy, rt_reset, rt_step
+from .realtime import DIAG0, DIAG_NAMES, MEM_SIZE, SafetyPolicy, rt_reset, rt_step_with
 from .results import ENVELOPE_VIOLATION, SUCCESS, SimulationResult, build_result, violation_message
 from .scenario import SampledData, Scenario
 
@@ -137,7 +138,18 @@ def sampled_loop(params: np.ndarray, cfg: np.ndarray, mem: np.ndarray, y0: np.nd
                  period: float, n_sub: int, breakpoints: np.ndarray, noise: np.ndarray, dq: float,
                  delay: bool, u_max: float, du_max: float, t_out: np.ndarray, y_out: np.ndarray,
                  u_out: np.ndarray) -> tuple[int, int, float, int]:
+    """:func:`sampled_loop_with` the built-in law of the scenario."""
+    return sampled_loop_with(None, params, cfg, mem, y0, horizon, period, n_sub, breakpoints, noise, dq, delay,
+                             u_max, du_max, t_out, y_out, u_out)
+
+
+@jit
+def sampled_loop_with(law, params: np.ndarray, cfg: np.ndarray, mem: np.ndarray, y0: np.ndarray, horizon: float,
+                      period: float, n_sub: int, breakpoints: np.ndarray, noise: np.ndarray, dq: float,
+                      delay: bool, u_max: float, du_max: float, t_out: np.ndarray, y_out: np.ndarray,
+                      u_out: np.ndarray) -> tuple[int, int, float, int]:
     """Run the sampled loop; fill t_out, y_out (n, 7), u_out (n, 2) with the sub-step grid.
+    ``law``: None for the built-in law, else a user law's slot (:func:`wmr_ftc.user_laws.law_slot`).
 
     Returns (rows written, violated constraint index or -1, violation time, RHS evaluations).
     """
@@ -183,7 +195,7 @@ def sampled_loop(params: np.ndarray, cfg: np.ndarray, mem: np.ndarray, y0: np.nd
         w1 += noise[k, 3]
         w2 += noise[k, 4]
         # 2. compute
-        c1u, c2u = rt_step(params, cfg, mem, tk, mx, my, mth, w1, w2, 0)
+        c1u, c2u = rt_step_with(law, params, cfg, mem, tk, mx, my, mth, w1, w2, 0)
         # 3. apply: delay, saturation, rate limit
         if delay:
             target1 = pending1
@@ -290,7 +302,11 @@ def simulate_sampled(scenario: Scenario, sampled: SampledData, *, max_step: floa
     u_out = np.empty((n_rows, 2))
     dq = 2.0 * math.pi / sampled.encoder_cpr if sampled.encoder_cpr else 0.0
     started = time.perf_counter()
-    rows, which, t_viol, nfev = sampled_loop(
+    from .user_laws import law_slot
+
+    law = law_slot(scenario.controller)
+    loop = sampled_loop if law is None else functools.partial(sampled_loop_with, law)
+    rows, which, t_viol, nfev = loop(
         params, cfg, mem, y0, horizon, period, n_sub, np.array(scenario.breakpoints(), dtype=float),
         _noise(sampled, n_samples), dq, sampled.delay, float(sampled.u_max), float(sampled.u_rate_max),
         t_out, y_out, u_out)
