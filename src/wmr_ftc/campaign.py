@@ -68,6 +68,7 @@ from ._io import describe_os_error, elide, parse_toml, read_input_text, write_js
 from ._validate import finite, integer, known_keys
 from .controllers import LAWS
 from .errors import CampaignInterrupted, ConfigError, EnvironmentFailure, InfeasibleInitialState
+from .user_laws import is_user_law
 
 SPEC_FORMAT = 1
 DEFAULT_CHUNK_SIZE = 25
@@ -510,18 +511,22 @@ def _parse_controllers(raw: Any, scenario_data: dict[str, Any]) -> tuple[Control
     for i, item in enumerate(raw):
         where = f"campaign.controllers[{i}]"
         if isinstance(item, str):
-            item = {"name": item, "law": item}
+            item = {"name": item.rpartition(":")[2], "law": item}  # a user law's label: its function name
         if not isinstance(item, dict):
             raise ConfigError(f"`{where}`: expected a law name or a table, got {item!r}")
         law = item.get("law", item.get("name"))
-        if not isinstance(law, str) or law not in LAWS:
-            raise ConfigError(f"`{where}.law`: expected one of {', '.join(sorted(LAWS))}, got {law!r}")
-        label = item.get("name", law)
+        if not isinstance(law, str) or not (law in LAWS or is_user_law(law)):
+            raise ConfigError(f"`{where}.law`: expected one of {', '.join(sorted(LAWS))} or a user law "
+                              f"\"package.module:function\", got {law!r}")
+        label = item.get("name", law.rpartition(":")[2])
         if not isinstance(label, str) or not label or not re.fullmatch(r"[A-Za-z0-9_.+-]+", label):
             raise ConfigError(f"`{where}.name`: expected a label of letters, digits and _.+-, got {label!r}")
         gains = {}
         for key, value in item.items():
             if key in ("name", "law"):
+                continue
+            if key == "gains":  # a user law's own gains (checked when the runs' scenarios are built)
+                gains[key] = value
                 continue
             if key not in gains_allowed:
                 raise ConfigError(f"`{where}.{key}`: unknown key (expected name, law or one of "
@@ -671,7 +676,10 @@ def _coerce(leaf: Any, value: Any) -> Any:
 
 def _with_controller(data: dict[str, Any], ctrl: ControllerSpec) -> dict[str, Any]:
     data = copy.deepcopy(data)
-    data["controller"] = {**data["controller"], "law": ctrl.law, **dict(ctrl.gains)}
+    base = dict(data["controller"])
+    if base.get("law") != ctrl.law:
+        base.pop("gains", None)  # a user law's gains belong to that law only
+    data["controller"] = {**base, "law": ctrl.law, **dict(ctrl.gains)}
     return data
 
 
