@@ -60,7 +60,7 @@ BAD = [
     (PAPER.replace("k0 = 1.0", "k0 = 0.01"), r"`envelopes.k.k0`: expected k0 > k_inf = 0.02, got 0.01"),
     (PAPER.replace("lambda3 = 10.0", "lambda3 = 0.0"), r"`controller.lambda3`: expected a number > 0, got 0.0"),
     (PAPER.replace("lambda1 = 5.0", "lambda1 = -5.0"), r"`controller.lambda1`: expected a number > 0, got -5.0"),
-    (PAPER.replace('law = "mixed_gain"', 'law = "pid"'), r"`controller.law`: input should be"),
+    (PAPER.replace('law = "mixed_gain"', 'law = "pid"'), r"`controller.law`: expected one of .* got 'pid'"),
     (PAPER.replace("horizon = 60.0", "horizon = -1.0"), r"`horizon`: expected a number > 0, got -1.0"),
     (PAPER.replace("horizon = 60.0", "horizon = nan"), r"`horizon`: expected a finite number, got nan"),
     (PAPER.replace("rtol = 1e-08", "rtol = 0.0"), r"`solver.rtol`: expected a number in \[1e-14, 0.001\], got 0.0"),

@@ -18,16 +18,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from . import laws
+from . import laws, user_laws
 from ._validate import positive
 from .errors import did_you_mean, field_error
 
-LAWS: dict[str, int] = {
-    "mixed_gain": laws.LAW_MIXED_GAIN,
-    "variable_gain": laws.LAW_VARIABLE_GAIN,
-    "fixed_gain": laws.LAW_FIXED_GAIN,
-    "variable_gain_printed": laws.LAW_VARIABLE_GAIN_PRINTED,
-}
+LAWS: dict[str, int] = dict(laws.BUILTIN_LAWS)
 COMPARED = ("mixed_gain", "variable_gain", "fixed_gain")
 
 LawName = Literal["mixed_gain", "variable_gain", "fixed_gain", "variable_gain_printed"]
@@ -50,8 +45,6 @@ class Controller:
     gains: dict[str, float] | list[float] | None = None
 
     def __post_init__(self) -> None:
-        from . import user_laws
-
         if not isinstance(self.law, str):
             raise field_error("controller.law", f"one of {sorted(LAWS)} or \"package.module:function\"", self.law)
         if self.law not in LAWS and not user_laws.is_user_law(self.law):
@@ -83,8 +76,6 @@ def get_controller(name_or_instance: "str | Controller", **gains: float) -> Cont
         if gains:
             raise TypeError("gains given together with a Controller instance: use dataclasses.replace")
         return name_or_instance
-    from . import user_laws
-
     if name_or_instance not in LAWS and not user_laws.is_user_law(name_or_instance):
         raise field_error("controller", f"one of {sorted(LAWS)} or a user law \"package.module:function\"",
                           name_or_instance, hint=did_you_mean(name_or_instance, LAWS))

@@ -50,6 +50,8 @@ ENV_K, ENV_K2, ENV_K3, ENV_K4 = 0, 1, 2, 3
 
 # controller block: law, lambda1, lambda2, lambda3, driving direction sign(s2(0))
 LAW_MIXED_GAIN, LAW_VARIABLE_GAIN, LAW_FIXED_GAIN, LAW_VARIABLE_GAIN_PRINTED = 0, 1, 2, 3
+BUILTIN_LAWS = {"mixed_gain": LAW_MIXED_GAIN, "variable_gain": LAW_VARIABLE_GAIN, "fixed_gain": LAW_FIXED_GAIN,
+                "variable_gain_printed": LAW_VARIABLE_GAIN_PRINTED}  # name -> code (controllers.LAWS)
 CTRL0 = ENV0 + 12
 C_LAW, C_LAMBDA1, C_LAMBDA2, C_LAMBDA3, C_DIRECTION = range(5)
 CTRL_SIZE = 5

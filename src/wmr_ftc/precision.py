@@ -51,8 +51,9 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
 from . import laws
-from .scenario import Scenario
 from .errors import UnsupportedByEngine
+from .scenario import Scenario
+from .user_laws import is_user_law
 
 DEFAULT_DPS = 50            # decimal digits of the working precision
 DEFAULT_TOL = 1e-32         # relative tolerance of a step (atol = tol as well, in state units)
@@ -327,8 +328,6 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
         raise ValueError(f"`tol`: expected a tolerance far below float64's, in (0, 1e-20), got {tol:g}")
     if y0 is None and t0 != 0.0:
         raise ValueError(f"`y0`: needed when the window starts at t0 = {t0:g} s, not 0")
-    from .user_laws import is_user_law
-
     if is_user_law(scenario.controller.law):
         raise UnsupportedByEngine(f"`controller.law`: extended precision evaluates the built-in laws only (their "
                                   f"Python source in mpmath), got the user law {scenario.controller.law!r}")

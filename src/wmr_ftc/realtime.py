@@ -64,6 +64,7 @@ from ._validate import in_range, limit, positive
 from .controllers import Controller
 from .errors import ConfigError, field_error
 from .scenario import Scenario
+from .user_laws import law_slot
 
 DEFAULT_EPSILON = 0.01
 
@@ -433,8 +434,6 @@ class RealTimeController:
         self._params = self._buf[:n]
         self._cfg = self._buf[n:n + CFG_SIZE]
         self._mem = self._buf[n + CFG_SIZE:]
-        from .user_laws import law_slot
-
         law = law_slot(self.scenario.controller)
         self._user = None if law is None else _UserStep(law)
         self._kernel = typed_step_kernel() if law is None else self._user

@@ -21,6 +21,7 @@ from . import laws
 from .errors import ConfigError
 from .scenario import Scenario
 from .user_laws import closed_loop_signals as law_signals
+from .user_laws import nonfinite_message
 
 STATE_NAMES = ("x", "y", "theta", "v1", "v2")
 
@@ -189,8 +190,6 @@ def build_result(scenario: Scenario, t: np.ndarray, states: np.ndarray, *, statu
         margins = laws.constraint_margins(scenario.encode(), t[first_bad], states[first_bad])
         if status == SUCCESS and np.all(np.asarray(margins) > 0.0) and np.isfinite(states[first_bad]).all() and \
                 not np.isfinite(signals[first_bad, 21:23]).all():  # a user law's non-finite u inside the envelopes
-            from .user_laws import nonfinite_message
-
             status = INTEGRATION_FAILURE
             message = nonfinite_message(scenario.controller.law, float(t[first_bad]),
                                         (float(signals[first_bad, 21]), float(signals[first_bad, 22])))

@@ -49,6 +49,7 @@ from .errors import ConfigError
 from .realtime import DIAG0, DIAG_NAMES, MEM_SIZE, SafetyPolicy, rt_reset, rt_step_with
 from .results import ENVELOPE_VIOLATION, SUCCESS, SimulationResult, build_result, violation_message
 from .scenario import SampledData, Scenario
+from .user_laws import law_slot
 
 BISECTION_ITERATIONS = 40
 
@@ -302,8 +303,6 @@ def simulate_sampled(scenario: Scenario, sampled: SampledData, *, max_step: floa
     u_out = np.empty((n_rows, 2))
     dq = 2.0 * math.pi / sampled.encoder_cpr if sampled.encoder_cpr else 0.0
     started = time.perf_counter()
-    from .user_laws import law_slot
-
     law = law_slot(scenario.controller)
     loop = sampled_loop if law is None else functools.partial(sampled_loop_with, law)
     rows, which, t_viol, nfev = loop(

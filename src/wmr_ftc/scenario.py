@@ -23,6 +23,7 @@ from .errors import InfeasibleInitialState, field_error
 from .faults import FaultProfile, Healthy, check_level, profile_breakpoints
 from .plant import RobotParams
 from .references import Circle, Reference
+from .user_laws import check_output
 
 FaultField = Annotated[FaultProfile, Field(discriminator="kind")]
 DisturbanceField = Annotated[Disturbance, Field(discriminator="kind")]
@@ -243,8 +244,6 @@ class Scenario:
                     f"(condition (19)); raise `envelopes.{name}.k0` or lower `controller.lambda1`/`lambda2`")
         params.flags.writeable = False
         object.__setattr__(self, "_params", params)  # derived, not a field: replace() recomputes it
-        from .user_laws import check_output
-
         bad = check_output(self, 0.0, self.initial.as_array())
         if bad is not None:
             raise field_error("controller.law", "a law whose u is finite at the initial state (t = 0)",

@@ -77,10 +77,11 @@ from dataclasses import dataclass
 from typing import Any, Callable, Mapping, Sequence
 
 import numba
+import numpy as np
 from numba import types
 
 from . import laws
-from .errors import ConfigError, closest, field_error
+from .errors import ConfigError, closest, did_you_mean, field_error
 
 # the engines call user laws through first-class function pointers; numba warns at each typing
 warnings.filterwarnings("ignore", message=".*First-class function type feature is experimental")
@@ -166,12 +167,10 @@ def register_law(name: str, function: Callable) -> None:
     """Name ``function`` (a law, see the module notes) ``name`` in this process: then
     ``Controller(law=name)`` and ``law = "name"`` in a scenario use it. Campaign workers
     are other processes: name the law there by its import path."""
-    from .controllers import LAWS
-
     if not isinstance(name, str) or not _NAME.match(name) or ":" in name:
         raise field_error("name", "a name of letters, digits and _.+- (no ':')", name)
-    if name in LAWS:
-        raise field_error("name", f"a name other than the built-in laws {sorted(LAWS)}", name)
+    if name in laws.BUILTIN_LAWS:
+        raise field_error("name", f"a name other than the built-in laws {sorted(laws.BUILTIN_LAWS)}", name)
     if not callable(function):
         raise field_error("function", "a function", function)
     with _LOCK:
@@ -205,9 +204,7 @@ def _finite(field: str, value: Any) -> float:
 
 
 def _expected() -> str:
-    from .controllers import LAWS
-
-    names = sorted(LAWS) + list(registered())
+    names = sorted(laws.BUILTIN_LAWS) + list(registered())
     return f"one of {', '.join(names)} or a user law \"package.module:function\""
 
 
@@ -238,11 +235,8 @@ def resolve(name: str, field: str = FIELD) -> UserLaw:
 
 
 def _import(name: str, field: str) -> Callable:
-    from .controllers import LAWS
-    from .errors import did_you_mean
-
     if not isinstance(name, str) or not _PATH.match(name):
-        raise field_error(field, _expected(), name, hint=did_you_mean(name, [*LAWS, *_REGISTRY]))
+        raise field_error(field, _expected(), name, hint=did_you_mean(name, [*laws.BUILTIN_LAWS, *_REGISTRY]))
     module_name, attr = name.split(":")
     try:
         module = importlib.import_module(module_name)
@@ -309,8 +303,6 @@ def check_output(scenario: Any, t: float, state: Sequence[float]) -> tuple[float
     slot = law_slot(scenario.controller)
     if slot is None:
         return None
-    import numpy as np
-
     y = np.asarray(state, dtype=float)
     s = laws.control_law_with(slot, scenario.encode(), float(t), y[0], y[1], y[2], y[3], y[4])
     u = (float(s[21]), float(s[22]))

@@ -49,6 +49,7 @@ import numpy as np
 from .. import laws
 from ..results import (BARRIER_STALL, ENVELOPE_VIOLATION, INTEGRATION_FAILURE, STEP_BUDGET, SUCCESS,
                        violation_message)
+from ..user_laws import nonfinite_message
 
 # A step-size collapse with the last accepted state closer than this (normalised margin)
 # to an envelope is a stall at that envelope's barrier; farther away it is an integration
@@ -183,8 +184,6 @@ def decide(params: np.ndarray, reason: str, t_end: float, y_last: np.ndarray | N
                                       STOP_NONFINITE_ACCEPTED) and np.all(margins > 0.0):
         failure = _law_failure(params, law, t_end, y_last)
         if failure is not None:
-            from ..user_laws import nonfinite_message
-
             return Outcome(INTEGRATION_FAILURE, nonfinite_message(law_name, *failure) + f" ({solver})")
     name = laws.CONSTRAINT_NAMES[i]
     if reason == STOP_BUDGET:
