@@ -50,7 +50,7 @@ def command(spec: Path, out: Path) -> list[str]:
 
 
 def rows(out: Path) -> list[dict]:
-    from wmr_ftc.campaign import read_store
+    from wmr_ftc.campaign.store import read_store
 
     return [{k: v for k, v in r.items() if k != "wall_time_s"} for r in read_store(out).to_pylist()]
 

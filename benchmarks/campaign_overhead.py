@@ -20,7 +20,9 @@ import time
 def main() -> None:
     from distributed import Client, LocalCluster
 
-    from wmr_ftc.campaign import load_spec, run_campaign, run_chunk
+    from wmr_ftc.campaign.spec import load_spec
+    from wmr_ftc.campaign.runner import run_campaign
+    from wmr_ftc.campaign.worker import run_chunk
 
     spec = load_spec(sys.argv[1])
     if len(sys.argv) > 2:

@@ -35,7 +35,7 @@ from scipy.integrate import solve_ivp
 
 import wmr_ftc
 from wmr_ftc import faults, laws
-from wmr_ftc.scenarios import paper_scenario
+from wmr_ftc.presets import paper_scenario
 
 HERE = Path(__file__).resolve().parent
 RTOL, ATOL = 1e-8, 1e-10

@@ -48,7 +48,7 @@ from wmr_ftc import laws
 from wmr_ftc.engines import compiled
 from wmr_ftc.metrics import summarize
 from wmr_ftc.results import build_result
-from wmr_ftc.scenarios import paper_scenario
+from wmr_ftc.presets import paper_scenario
 
 HERE = Path(__file__).resolve().parent
 RTOL, ATOL = 1e-8, 1e-10

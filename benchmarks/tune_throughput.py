@@ -18,8 +18,8 @@ import sys
 import time
 from pathlib import Path
 
-from wmr_ftc.tune import complete_design, evaluate_design, load_tune_spec, run_data
-from wmr_ftc.tune import _anchor, _initial_states, _pose_starts  # noqa: PLC2701 - benchmark of the internals
+from wmr_ftc.studies.tune import complete_design, evaluate_design, load_tune_spec, run_data
+from wmr_ftc.studies.tune import _anchor, _initial_states, _pose_starts  # noqa: PLC2701 - benchmark of the internals
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -31,8 +31,9 @@ def main() -> None:
     starts = _pose_starts(_initial_states(spec, spec.campaign))
     design = complete_design(spec, _anchor(spec, starts), starts)
     if len(sys.argv) > 3:
-        from wmr_ftc.scenarios import load_scenario, scenario_to_dict
-        from wmr_ftc.tune import SEARCHABLE
+        from wmr_ftc.presets import load_scenario
+        from wmr_ftc.scenario_format import scenario_to_dict
+        from wmr_ftc.studies.tune import SEARCHABLE
 
         tuned = scenario_to_dict(load_scenario(sys.argv[3]))
         design = {}
@@ -53,9 +54,9 @@ def main() -> None:
         print(f"workers {workers}: {runs_n} runs in {out[workers]:.2f} s = {runs_n / out[workers]:.2f} runs/s "
               f"({ev.held}/{ev.runs_done} held)")
     print(f"speed-up of 2 threads over 1: {out[1] / out[2]:.2f}x")
-    from wmr_ftc.sampled import simulate_sampled
-    from wmr_ftc.scenarios import scenario_from_dict
-    from wmr_ftc.tune import design_scenario_data
+    from wmr_ftc.engines.sampled import simulate_sampled
+    from wmr_ftc.scenario_format import scenario_from_dict
+    from wmr_ftc.studies.tune import design_scenario_data
 
     data = design_scenario_data(runs[0][1], design)
     data["sampled"].update(quiet)

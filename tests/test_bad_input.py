@@ -5,8 +5,9 @@ from __future__ import annotations
 import pytest
 
 from wmr_ftc import ConfigError, InfeasibleInitialState
-from wmr_ftc.cli import main
-from wmr_ftc.scenarios import get_preset, load_scenario, scenario_from_toml, scenario_to_toml
+from wmr_ftc.cli.main import main
+from wmr_ftc.presets import get_preset, load_scenario
+from wmr_ftc.scenario_format import scenario_from_toml, scenario_to_toml
 
 PAPER = scenario_to_toml(get_preset("paper"))
 
@@ -125,7 +126,7 @@ def test_tolerance_and_memory_guards(monkeypatch):
 
     import wmr_ftc
 
-    simulate_module = importlib.import_module("wmr_ftc.simulate")   # the module, not the function
+    simulate_module = importlib.import_module("wmr_ftc.simulation")
 
     scn = get_preset("paper")
     for kwargs, match in [({"rtol": 1e10}, r"`rtol`: expected a number in \[1e-14, 0.001\], got 10000000000.0"),

@@ -8,10 +8,12 @@ import numpy as np
 import pytest
 
 import wmr_ftc
-from wmr_ftc import laws, stress
-from wmr_ftc.scenarios import paper_scenario, scenario_from_toml, scenario_to_toml
+from wmr_ftc.studies import breakdown
+from wmr_ftc import laws
+from wmr_ftc.presets import paper_scenario
+from wmr_ftc.scenario_format import scenario_from_toml, scenario_to_toml
 
-FAULTS = stress.beyond_assumption_faults()
+FAULTS = breakdown.beyond_assumption_faults()
 
 
 @pytest.mark.parametrize("name", sorted(FAULTS))
@@ -61,7 +63,7 @@ def test_saturation_and_reversed_polarity_reach_the_torque():
 
 
 def test_breakdown_command_small(tmp_path, capsys):
-    from wmr_ftc.cli import main
+    from wmr_ftc.cli.main import main
 
     rc = main(["stress", "breakdown", "--out", str(tmp_path), "--iterations", "1", "--horizon", "25",
                "--families", "dropout", "--controllers", "mixed_gain,fixed_gain"])
@@ -74,7 +76,7 @@ def test_breakdown_command_small(tmp_path, capsys):
 
 
 def test_theorem_command_small(tmp_path, capsys):
-    from wmr_ftc.cli import main
+    from wmr_ftc.cli.main import main
 
     rc = main(["stress", "theorem", "--cases", "10", "--space", "ci", "--horizon", "8", "--out", str(tmp_path)])
     assert rc in (0, 1)
@@ -108,7 +110,8 @@ high = 0.0
 
 def test_beyond_assumption_faults_in_a_campaign():
     pytest.importorskip("pyarrow")
-    from wmr_ftc.campaign import run_chunk, spec_from_toml
+    from wmr_ftc.campaign.worker import run_chunk
+    from wmr_ftc.campaign.spec import spec_from_toml
 
     spec = spec_from_toml(CAMPAIGN)
     rows = run_chunk(spec, 0)

@@ -7,8 +7,9 @@ import json
 
 import pytest
 
-from wmr_ftc import faults, paper_scenario, scenario_to_toml, stress
-from wmr_ftc.cli import main
+from wmr_ftc.studies import breakdown
+from wmr_ftc import faults, paper_scenario, scenario_to_toml
+from wmr_ftc.cli.main import main
 from wmr_ftc.errors import ConfigError
 from wmr_ftc.scenario import Faults
 
@@ -20,19 +21,19 @@ def _healthy(horizon):
 
 
 def test_onset_is_the_scenarios_first_fault_else_a_third_of_the_horizon():
-    assert stress.breakdown_onset(paper_scenario()) == 20.0
-    assert stress.breakdown_onset(_healthy(9.0)) == 3.0
-    assert stress.breakdown_onset(paper_scenario(), 5.0) == 5.0
+    assert breakdown.breakdown_onset(paper_scenario()) == 20.0
+    assert breakdown.breakdown_onset(_healthy(9.0)) == 3.0
+    assert breakdown.breakdown_onset(paper_scenario(), 5.0) == 5.0
     with pytest.raises(ConfigError, match=r"`--onset`: expected a fault onset in \[0, horizon - 1 s\] = "
                                           r"\[0, 19\] s, got 20 s"):
-        stress.breakdown_onset(paper_scenario(horizon=20.0))
+        breakdown.breakdown_onset(paper_scenario(horizon=20.0))
 
 
 def test_families_act_from_the_onset_on_the_scenarios_own_faults():
     base = paper_scenario().faults
-    assert stress.FAMILIES["p_one_wheel"].faults(0.5, 7.0, base).right == faults.Step(onset=7.0, level=0.5)
-    assert stress.FAMILIES["tau_max"].faults(3.0, 7.0, base) == dataclasses.replace(base, tau_max=3.0)
-    assert stress.FAMILIES["p_dot"].faults(2.0, 7.0, base).left == base.left
+    assert breakdown.FAMILIES["p_one_wheel"].faults(0.5, 7.0, base).right == faults.Step(onset=7.0, level=0.5)
+    assert breakdown.FAMILIES["tau_max"].faults(3.0, 7.0, base) == dataclasses.replace(base, tau_max=3.0)
+    assert breakdown.FAMILIES["p_dot"].faults(2.0, 7.0, base).left == base.left
 
 
 def test_breakdown_runs_on_a_user_scenario_with_its_gains(tmp_path):
@@ -47,7 +48,7 @@ def test_breakdown_runs_on_a_user_scenario_with_its_gains(tmp_path):
     assert text.startswith("# Breakdown on scenario `mine`: faults from t = 1 s, horizon 3 s")
     rows = json.loads((out / "breakdown.json").read_text())
     assert [(r["controller"], r["family"]) for r in rows] == [("fixed_gain", "p_one_wheel")]
-    built = stress.breakdown_scenario(scn, "fixed_gain", Faults())
+    built = breakdown.breakdown_scenario(scn, "fixed_gain", Faults())
     assert built.controller.lambda3 == 20.0 and built.controller.law == "fixed_gain" and built.robot == scn.robot
 
 

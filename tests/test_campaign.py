@@ -19,16 +19,24 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import wmr_ftc
+
 pytest.importorskip("distributed")
 pytest.importorskip("pyarrow")
 
-from wmr_ftc import campaign  # noqa: E402
-from wmr_ftc.campaign import (NONDETERMINISTIC_COLUMNS, STATUS_ERROR, STATUS_INFEASIBLE, load_spec,  # noqa: E402
-                              read_store, replay, run_campaign, run_chunk, sample_run, spec_from_toml, store_lock,
-                              versions)
-from wmr_ftc.campaign_report import (_columns, analyse, bootstrap_median_ci, heatmap_figure,  # noqa: E402
-                                     heatmap_grid, sweep_line_figure, wilson_interval, write_report)
-from wmr_ftc.cli import main  # noqa: E402
+from wmr_ftc.campaign import replay as campaign_replay
+from wmr_ftc.campaign import runner as campaign_runner
+from wmr_ftc.campaign import spec as campaign_spec
+from wmr_ftc.campaign import store as campaign_store  # noqa: E402
+from wmr_ftc.campaign import worker as campaign_worker
+from wmr_ftc.campaign.spec import NONDETERMINISTIC_COLUMNS, load_spec, sample_run, spec_from_toml
+from wmr_ftc.campaign.worker import STATUS_ERROR, STATUS_INFEASIBLE, run_chunk
+from wmr_ftc.campaign.store import read_store, store_lock, versions
+from wmr_ftc.campaign.replay import replay
+from wmr_ftc.campaign.runner import run_campaign
+from wmr_ftc.campaign.report import (_columns, analyse, bootstrap_median_ci, heatmap_figure, heatmap_grid,
+                                     sweep_line_figure, wilson_interval, write_report)
+from wmr_ftc.cli.main import main  # noqa: E402
 from wmr_ftc.errors import ConfigError  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -313,7 +321,7 @@ def test_resume_with_other_versions_is_refused_unless_forced(baseline, tmp_path,
     (out / "runs" / "chunk-000002.parquet").unlink()
     spec = load_spec(baseline[1])
     other = {**versions(), "numpy": "0.0.1"}
-    monkeypatch.setattr(campaign, "versions", lambda: other)
+    monkeypatch.setattr(campaign_runner, "versions", lambda: other)
     with pytest.raises(ConfigError, match=r"session 1 of \d+ of this store ran numpy \S+ \(now 0.0.1\); "
                                           r"resuming would mix"):
         run_campaign(spec, out, workers=1, processes=False, progress=False)
@@ -330,7 +338,7 @@ def test_failed_chunk_records_its_exception(tmp_path, monkeypatch):
             raise RuntimeError("chunk 1 broke")
         return run_chunk(spec, chunk)
 
-    monkeypatch.setattr(campaign, "run_chunk", run_chunk_failing)
+    monkeypatch.setattr(campaign_runner, "run_chunk", run_chunk_failing)
     out = tmp_path / "store"
     summary = run_campaign(load_spec(write_spec(tmp_path, runs=4)), out, workers=1, processes=False,
                            progress=False, retries=0)
@@ -348,7 +356,7 @@ def test_resume_after_kill_9(tmp_path):
     out = tmp_path / "killed"
     cmd = [sys.executable, "-m", "wmr_ftc.cli", "campaign", "run", str(spec_path), "--out", str(out),
            "--workers", "1", "--quiet"]
-    env = {**os.environ, campaign.KILL_AFTER_CHUNKS_ENV: "2"}
+    env = {**os.environ, campaign_runner.KILL_AFTER_CHUNKS_ENV: "2"}
     proc = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     try:
@@ -419,16 +427,14 @@ def test_replay_errors_name_the_parameter(baseline, monkeypatch):
     def broken(scenario, **kwargs):
         raise FloatingPointError("engine bug")
 
-    monkeypatch.setattr(sys.modules["wmr_ftc.simulate"], "simulate", broken)
+    monkeypatch.setattr(campaign_replay, "simulate", broken)
     rep = replay(out, 1, "mixed_gain")
     assert rep.replayed["status"] == STATUS_ERROR and rep.replayed["message"] == "FloatingPointError: engine bug"
     assert ("status", "success", STATUS_ERROR) in rep.mismatches
 
 
 def test_a_raising_batch_is_rerun_run_by_run(tmp_path, monkeypatch):
-    import wmr_ftc.batch
-
-    real = sys.modules["wmr_ftc.simulate"].simulate
+    real = campaign_worker.simulate
 
     def batch_raises(scenarios, **kwargs):
         raise RuntimeError("batch bug")
@@ -438,8 +444,8 @@ def test_a_raising_batch_is_rerun_run_by_run(tmp_path, monkeypatch):
             raise ZeroDivisionError("run bug")
         return real(scenario, **kwargs)
 
-    monkeypatch.setattr(wmr_ftc.batch, "simulate_batch", batch_raises)
-    monkeypatch.setattr(sys.modules["wmr_ftc.simulate"], "simulate", one_raises)
+    monkeypatch.setattr(campaign_worker, "simulate_batch", batch_raises)
+    monkeypatch.setattr(campaign_worker, "simulate", one_raises)
     table = run_chunk(load_spec(write_spec(tmp_path, runs=2)), 0).table.to_pylist()
     outcome = {(r["run"], r["controller"]): (r["status"], r["message"], r["held"]) for r in table}
     assert outcome.pop((1, "variable_gain")) == (STATUS_ERROR, "ZeroDivisionError: run bug", False)
@@ -451,8 +457,8 @@ def test_envelope_margin_is_the_metrics_one(baseline):
 
     out, spec_path = baseline
     row = read_store(out).to_pylist()[3]
-    result = sys.modules["wmr_ftc.simulate"].simulate(campaign.run_scenario(load_spec(spec_path), row["run"],
-                                                                            row["controller"]), engine="compiled")
+    result = wmr_ftc.simulate(campaign_spec.run_scenario(load_spec(spec_path), row["run"], row["controller"]),
+                              engine="compiled")
     assert row["envelope_margin"] == pytest.approx(envelope_margin(result), rel=1e-9)
     assert "max_ratio" not in read_store(out).column_names
 
@@ -525,7 +531,7 @@ values = [false, true]
     assert np.allclose(np.unique(traj["t"].to_numpy()), np.arange(0.0, 4.01, 0.5))
     assert analyse(out).held[0].started == 6
     # each cell holds the run at its grid values
-    spec = campaign.stored_spec(out)
+    spec = campaign_store.stored_spec(out)
     cols = _columns(read_store(out))
     grid, _ = heatmap_grid(cols, spec, "fixed_gain", "tau_peak", "max")
     for level_i, level in enumerate((0.1, 0.5, 1.0)):

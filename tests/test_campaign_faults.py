@@ -21,10 +21,13 @@ import pytest
 pytest.importorskip("distributed")
 pytest.importorskip("pyarrow")
 
-from wmr_ftc import campaign  # noqa: E402
-from wmr_ftc.campaign import (KILL_AFTER_CHUNKS_ENV, KILL_SIGNAL_ENV, check_store, load_spec,  # noqa: E402
-                              read_manifest, read_store, run_campaign, spec_from_toml, stored_spec)
-from wmr_ftc.cli import main  # noqa: E402
+from wmr_ftc.campaign import runner as campaign_runner
+from wmr_ftc.cli import campaign as cli_campaign
+from wmr_ftc.campaign import store as campaign_store  # noqa: E402
+from wmr_ftc.campaign.runner import KILL_AFTER_CHUNKS_ENV, KILL_SIGNAL_ENV, run_campaign
+from wmr_ftc.campaign.store import check_store, read_manifest, read_store, stored_spec
+from wmr_ftc.campaign.spec import load_spec, spec_from_toml
+from wmr_ftc.cli.main import main  # noqa: E402
 from wmr_ftc.errors import CampaignInterrupted, ConfigError, EnvironmentFailure  # noqa: E402
 
 SPEC = """
@@ -85,10 +88,10 @@ def test_manifest_records_a_checksum_per_chunk_and_page_checksums(clean):
     manifest = read_manifest(out)
     assert sorted(manifest["chunks"]) == ["0", "1", "2"]
     for key, record in manifest["chunks"].items():
-        assert record["runs"]["sha256"] == campaign._sha256(chunk(out, int(key)))
+        assert record["runs"]["sha256"] == campaign_store._sha256(chunk(out, int(key)))
         assert record["runs"]["rows"] == 4
     meta = pq.ParquetFile(chunk(out, 0)).schema_arrow.metadata
-    assert campaign.CONTENT_KEY in meta
+    assert campaign_store.CONTENT_KEY in meta
     # page checksums were written: a flipped byte inside the data pages is an error on read
     assert check_store(out, stored_spec(out), manifest, deep=True).bad == []
 
@@ -216,7 +219,7 @@ def test_manifest_is_written_first(tmp_path, monkeypatch):
     def no_spec_copy(out, spec):
         raise OSError(errno.ENOSPC, "No space left on device", str(out / "spec.toml"))
 
-    monkeypatch.setattr(campaign, "_write_spec_copy", no_spec_copy)
+    monkeypatch.setattr(campaign_store, "_write_spec_copy", no_spec_copy)
     with pytest.raises(OSError):
         run_campaign(spec, out, **FAST)
     assert read_manifest(out)["spec_hash"] == spec.hash and not (out / "runs").exists()
@@ -237,7 +240,7 @@ def test_stranded_store_of_an_early_kill_resumes(tmp_path):
 def test_disk_full_mid_campaign_exits_1_and_resumes(tmp_path, monkeypatch, capsys):
     spec_path = write_spec(tmp_path)
     out = tmp_path / "store"
-    real = campaign._write_parquet
+    real = campaign_store._write_parquet
     calls = []
 
     def full_after_one(path, table):
@@ -246,15 +249,15 @@ def test_disk_full_mid_campaign_exits_1_and_resumes(tmp_path, monkeypatch, capsy
             raise OSError(errno.ENOSPC, "No space left on device", str(path))
         return real(path, table)
 
-    monkeypatch.setattr(campaign, "_write_parquet", full_after_one)
-    monkeypatch.setattr(campaign, "run_campaign", _threads(campaign.run_campaign))
+    monkeypatch.setattr(campaign_store, "_write_parquet", full_after_one)
+    monkeypatch.setattr(cli_campaign, "run_campaign", _threads(campaign_runner.run_campaign))
     assert main(["campaign", "run", str(spec_path), "--out", str(out), "--quiet", "--workers", "1"]) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "No space left on device (OSError ENOSPC)" in err
     assert f"resume with: wmr-ftc campaign run {out / 'spec.toml'} --out {out}" in err
     session = read_manifest(out)["sessions"][-1]
     assert session["end_time"] is not None and session["ended"].startswith("stopped")
-    monkeypatch.setattr(campaign, "_write_parquet", real)
+    monkeypatch.setattr(campaign_store, "_write_parquet", real)
     assert main(["campaign", "run", str(spec_path), "--out", str(out), "--quiet", "--workers", "1"]) == 0
 
 

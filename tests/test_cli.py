@@ -8,8 +8,8 @@ import sys
 
 import pytest
 
-from wmr_ftc.cli import main
-from wmr_ftc.scenarios import scenario_to_toml
+from wmr_ftc.cli.main import main
+from wmr_ftc.scenario_format import scenario_to_toml
 import wmr_ftc
 
 

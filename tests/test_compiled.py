@@ -41,7 +41,7 @@ from wmr_ftc import faults
 from wmr_ftc.engines import compiled
 from wmr_ftc.errors import UnsupportedByEngine
 from wmr_ftc.metrics import summarize
-from wmr_ftc.scenarios import figure_eight_scenario, paper_scenario
+from wmr_ftc.presets import figure_eight_scenario, paper_scenario
 
 TIGHT = {"rtol": 1e-9, "atol": 1e-11}
 STATE_TOL_TIGHT = 1e-6      # issue 3's target, relative to each state's range

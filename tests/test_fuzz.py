@@ -16,8 +16,9 @@ from pathlib import Path
 
 import tomli_w
 
-from wmr_ftc.cli import main
-from wmr_ftc.scenarios import get_preset, scenario_to_toml
+from wmr_ftc.cli.main import main
+from wmr_ftc.presets import get_preset
+from wmr_ftc.scenario_format import scenario_to_toml
 
 ROOT = Path(__file__).resolve().parents[1]
 SEEDS = [
@@ -114,7 +115,7 @@ def test_fuzz_campaign_specs_in_process():
     """Mutated campaign specs: each loads or is one ConfigError line of bounded length."""
     pytest = __import__("pytest")
     pytest.importorskip("pyarrow")
-    from wmr_ftc.campaign import spec_from_toml
+    from wmr_ftc.campaign.spec import spec_from_toml
     from wmr_ftc.errors import ConfigError
 
     seeds = [p.read_text() for p in sorted(CAMPAIGNS.glob("*.toml"))]

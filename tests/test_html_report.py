@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 import wmr_ftc
-from wmr_ftc.cli import main
+from wmr_ftc.cli.main import main
 
 pytest.importorskip("plotly")
 from wmr_ftc import html_report  # noqa: E402
@@ -58,7 +58,8 @@ def result():
 def campaign_dir(tmp_path_factory):
     pytest.importorskip("distributed")
     pytest.importorskip("pyarrow")
-    from wmr_ftc.campaign import load_spec, run_campaign
+    from wmr_ftc.campaign.spec import load_spec
+    from wmr_ftc.campaign.runner import run_campaign
 
     tmp = tmp_path_factory.mktemp("html-campaign")
     (tmp / "spec.toml").write_text(CAMPAIGN)
@@ -140,7 +141,7 @@ def test_run_report_in_the_browser(result, tmp_path, browser, capsys):
 
 
 def test_campaign_report_in_the_browser(campaign_dir, tmp_path, browser, monkeypatch):
-    from wmr_ftc.campaign import read_store
+    from wmr_ftc.campaign.store import read_store
 
     out = tmp_path / "campaign.html"
     monkeypatch.chdir(campaign_dir.parent)          # replay commands name the store as given: `store`

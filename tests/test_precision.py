@@ -13,7 +13,7 @@ mpmath = pytest.importorskip("mpmath")
 
 import wmr_ftc  # noqa: E402
 from wmr_ftc import laws, precision  # noqa: E402
-from wmr_ftc.scenarios import load_scenario, paper_scenario  # noqa: E402
+from wmr_ftc.presets import load_scenario, paper_scenario  # noqa: E402
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "scenarios"
 

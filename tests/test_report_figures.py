@@ -10,8 +10,8 @@ import pytest
 pytest.importorskip("pyarrow")
 import pyarrow as pa  # noqa: E402
 
-from wmr_ftc.campaign_report import (HIST_METRICS, _columns, bootstrap_median_ci, heatmap_figure,  # noqa: E402
-                                     histogram_figure, long_tailed, wilson_interval)
+from wmr_ftc.campaign.report import (HIST_METRICS, _columns, bootstrap_median_ci, heatmap_figure, histogram_figure,
+                                     long_tailed, wilson_interval)
 
 
 def synthetic(n: int = 40) -> dict:
@@ -51,7 +51,7 @@ def test_long_tailed():
 
 
 def test_heat_map_labels_have_units_and_fit(tmp_path):
-    from wmr_ftc.campaign import spec_from_toml
+    from wmr_ftc.campaign.spec import spec_from_toml
 
     spec = spec_from_toml("""
 [campaign]
@@ -87,7 +87,7 @@ values = [0.7, 0.8]
 
 
 def test_rate_plot_covers_the_failures():
-    from wmr_ftc.rate_cli import SWEEP_RATES, figures
+    from wmr_ftc.studies.rate import SWEEP_RATES, figures
 
     assert min(SWEEP_RATES) <= 10.0                                  # failures are at 13-17 Hz
     sweep = [{"rate_hz": r, "status": "success" if r >= 15 else "envelope_violation",

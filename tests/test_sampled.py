@@ -11,7 +11,10 @@ import pytest
 
 from wmr_ftc import laws, paper_scenario, simulate
 from wmr_ftc.errors import ConfigError
-from wmr_ftc.sampled import SampledData, load_sampled, min_envelope_margin, simulate_sampled
+from wmr_ftc.engines.sampled import simulate_sampled
+from wmr_ftc.metrics import envelope_margin
+from wmr_ftc.scenario import SampledData
+from wmr_ftc.scenario_format import sampled_from_dict
 
 SHORT = paper_scenario("mixed_gain", horizon=3.0)
 
@@ -85,7 +88,7 @@ def test_slow_loop_reports_the_violation_of_the_true_state():
     assert np.isfinite(res.signals).all()
     last = laws.constraint_margins(res.scenario.encode(), res.t[-1], res.states[-1])
     assert min(last) > 0  # every returned state is inside
-    assert min_envelope_margin(res) == 0.0
+    assert envelope_margin(res) == 0.0
 
 
 def test_out_of_envelope_measurements_are_clamped_not_fatal():
@@ -96,15 +99,15 @@ def test_out_of_envelope_measurements_are_clamped_not_fatal():
     assert np.isfinite(res.signals).all()
 
 
-def test_load_sampled_from_toml():
+def test_sampled_section_from_toml():
     data = tomllib.loads("[sampled]\nrate_hz = 500\ndelay = true\nnoise_x = 1e-4\nencoder_cpr = 2048\n")
-    s = load_sampled(data["sampled"])
+    s = sampled_from_dict(data["sampled"])
     assert s == SampledData(rate_hz=500.0, delay=True, noise_x=1e-4, encoder_cpr=2048)
     with pytest.raises(ConfigError, match="`sampled.rate`: unknown key"):
-        load_sampled({"rate": 100})
+        sampled_from_dict({"rate": 100})
     with pytest.raises(ConfigError, match="sampled.rate_hz"):
-        load_sampled({"rate_hz": -1.0})
+        sampled_from_dict({"rate_hz": -1.0})
     with pytest.raises(ConfigError, match="sampled.encoder_cpr"):
-        load_sampled({"encoder_cpr": 1.5})
+        sampled_from_dict({"encoder_cpr": 1.5})
     with pytest.raises(ConfigError, match="sampled.delay"):
-        load_sampled({"delay": 1})
+        sampled_from_dict({"delay": 1})

@@ -7,7 +7,8 @@ import dataclasses
 import pytest
 
 import wmr_ftc
-from wmr_ftc.scenarios import get_preset, load_scenario, scenario_from_toml, scenario_to_toml
+from wmr_ftc.presets import get_preset, load_scenario
+from wmr_ftc.scenario_format import scenario_from_toml, scenario_to_toml
 
 PAPER = scenario_to_toml(wmr_ftc.paper_scenario())
 

@@ -25,7 +25,7 @@ import wmr_ftc
 from wmr_ftc import laws
 from wmr_ftc.engines import compiled
 from wmr_ftc.metrics import summarize, window_metrics
-from wmr_ftc.scenarios import figure_eight_scenario, paper_scenario
+from wmr_ftc.presets import figure_eight_scenario, paper_scenario
 
 SUM_RTOL = 1e-10   # see the module docstring
 DEFAULT = {"rtol": 1e-8, "atol": 1e-10}

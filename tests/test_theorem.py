@@ -13,9 +13,11 @@ from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
 import wmr_ftc
-from wmr_ftc import laws, stress
+from wmr_ftc.studies import admissible, theorem
+from wmr_ftc import presets
+from wmr_ftc import laws
 from wmr_ftc.results import BARRIER_STALL, ENVELOPE_VIOLATION, STATUSES, STEP_BUDGET, SUCCESS
-from wmr_ftc.scenarios import load_scenario, paper_scenario
+from wmr_ftc.presets import load_scenario, paper_scenario
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "scenarios"
 BATCH = 20
@@ -34,7 +36,7 @@ def _broken(outcomes):
     for o in outcomes:
         # whatever happens, the outcome is data: a known status, a message, a time and constraint if broken
         assert o.status in STATUSES and o.message
-        assert o.verdict in stress.VERDICTS
+        assert o.verdict in theorem.VERDICTS
         if o.status == ENVELOPE_VIOLATION:
             assert o.violated_constraint in laws.CONSTRAINT_NAMES and o.violation_time is not None
         if o.status == BARRIER_STALL:  # a stall is not a violation: its record says where the integrator stopped
@@ -70,7 +72,7 @@ def test_theorem1_on_admissible_scenarios(seed):
     and only in the initial transient; after it every envelope holds in every case. The
     theorem's strict form (no case broken) is :func:`test_theorem1_strictly`, a known
     failure (the finding of issue 5)."""
-    outcomes = stress.check_theorem(stress.sample_admissible(seed, BATCH, space="ci"))
+    outcomes = theorem.check_theorem(admissible.sample_admissible(seed, BATCH, space="ci"))
     broken = _assert_transient_only(outcomes)
     assert len(broken) <= MAX_BROKEN_FRACTION * len(outcomes), _report(broken)
     assert sum(o.inconclusive for o in outcomes) <= MAX_INCONCLUSIVE_FRACTION * len(outcomes)
@@ -80,26 +82,26 @@ def test_theorem1_strictly():
     """Issue 15: seed 5985's case 2 (``theorem1-near-barrier-ci-5985-2.toml``), reported as a
     violation before, is a barrier stall (or a step budget) next to |z2| < k2 at t = 0.447 s: no
     confirmed crossing in the batch."""
-    outcomes = stress.check_theorem(stress.sample_admissible(5985, BATCH, space="ci"))
+    outcomes = theorem.check_theorem(admissible.sample_admissible(5985, BATCH, space="ci"))
     broken = _broken(outcomes)
     assert not broken, "Theorem 1 broken:\n" + _report(broken)
-    assert outcomes[2].verdict in (stress.STALLED, stress.UNDECIDED_BUDGET) and not outcomes[2].finding
+    assert outcomes[2].verdict in (theorem.STALLED, theorem.UNDECIDED_BUDGET) and not outcomes[2].finding
 
 
 @settings(max_examples=20, derandomize=True, deadline=None, database=None,
           suppress_health_check=list(HealthCheck), phases=[Phase.explicit, Phase.generate])
-@given(stress.admissible_scenarios(space="ci", horizon=8.0,
-                                   solver=dataclasses.replace(stress.PROPERTY_SOLVER, max_steps=5_000)))
+@given(admissible.admissible_scenarios(space="ci", horizon=8.0,
+                                   solver=dataclasses.replace(admissible.PROPERTY_SOLVER, max_steps=5_000)))
 def test_theorem1_hypothesis_strategy(scenario):
     """The hypothesis-native strategy; hypothesis favours the corners of the space, where stiff
     cases end inconclusive (step budget), which is allowed here."""
-    _assert_transient_only(stress.check_theorem([scenario]))
+    _assert_transient_only(theorem.check_theorem([scenario]))
 
 
 @pytest.mark.parametrize("space", ["ci", "wide"])
 def test_generated_initial_states_are_admissible_without_filtering(space):
     # every draw constructs a valid Scenario (conditions (7), (12), (19) checked at construction)
-    scns = stress.sample_admissible(11, 300, space=space)
+    scns = admissible.sample_admissible(11, 300, space=space)
     assert len(scns) == 300
     for s in scns:
         sig = laws.closed_loop_signals(s.encode(), np.array([0.0]), s.initial.as_array()[None, :])[0]
@@ -110,13 +112,13 @@ def test_generated_initial_states_are_admissible_without_filtering(space):
         assert abs(sig[names.index("z4")]) < sig[names.index("k4")]
         for profile in (s.faults.right, s.faults.left):
             rep = profile.assumption1(s.horizon)
-            assert rep.holds and rep.p_min >= stress.P_MIN - 1e-12
-            assert rep.p_dot_max <= stress.P_DOT_MAX + 1e-9
+            assert rep.holds and rep.p_min >= admissible.P_MIN - 1e-12
+            assert rep.p_dot_max <= admissible.P_DOT_MAX + 1e-9
 
 
 def test_seeded_sampler_is_reproducible():
-    a = stress.sample_admissible(3, 5)
-    b = stress.sample_admissible(3, 5)
+    a = admissible.sample_admissible(3, 5)
+    b = admissible.sample_admissible(3, 5)
     assert [wmr_ftc.scenario_to_toml(x) for x in a] == [wmr_ftc.scenario_to_toml(x) for x in b]
 
 
@@ -129,7 +131,7 @@ def test_kept_near_barrier_case_is_a_stall_not_a_crossing(engine):
     (2e-11 at both tolerances) is far below anything float64 can decide."""
     scn = load_scenario(EXAMPLES / "theorem1-near-barrier-2.toml")
     times = []
-    for rtol in (1e-7, stress.TIGHT_RTOL):
+    for rtol in (1e-7, theorem.TIGHT_RTOL):
         r = wmr_ftc.simulate(scn, engine=engine, rtol=rtol, atol=rtol * 1e-2)
         assert r.status == BARRIER_STALL and not r.success
         assert r.violated_constraint is None and r.violation_time is None
@@ -143,27 +145,27 @@ def test_kept_near_barrier_case_is_a_stall_not_a_crossing(engine):
 
 
 def _outcome(status, tight=None):
-    return stress.CaseOutcome(scenario=paper_scenario(horizon=1.0), status=status, message="m",
+    return theorem.CaseOutcome(scenario=paper_scenario(horizon=1.0), status=status, message="m",
                               violated_constraint=None, violation_time=None, max_ratios=(0.5,) * 4,
                               tight_status=tight)
 
 
 @pytest.mark.parametrize("status, tight, verdict", [
-    (SUCCESS, None, stress.HELD),
-    (STEP_BUDGET, None, stress.UNDECIDED_BUDGET),
-    (STEP_BUDGET, ENVELOPE_VIOLATION, stress.UNDECIDED_BUDGET),
-    (BARRIER_STALL, None, stress.STALLED),
-    (BARRIER_STALL, ENVELOPE_VIOLATION, stress.STALLED),
-    (ENVELOPE_VIOLATION, ENVELOPE_VIOLATION, stress.BROKEN),
-    (ENVELOPE_VIOLATION, SUCCESS, stress.ARTEFACT),
-    (ENVELOPE_VIOLATION, BARRIER_STALL, stress.STALLED),
-    (ENVELOPE_VIOLATION, STEP_BUDGET, stress.UNDECIDED_BUDGET),
+    (SUCCESS, None, theorem.HELD),
+    (STEP_BUDGET, None, theorem.UNDECIDED_BUDGET),
+    (STEP_BUDGET, ENVELOPE_VIOLATION, theorem.UNDECIDED_BUDGET),
+    (BARRIER_STALL, None, theorem.STALLED),
+    (BARRIER_STALL, ENVELOPE_VIOLATION, theorem.STALLED),
+    (ENVELOPE_VIOLATION, ENVELOPE_VIOLATION, theorem.BROKEN),
+    (ENVELOPE_VIOLATION, SUCCESS, theorem.ARTEFACT),
+    (ENVELOPE_VIOLATION, BARRIER_STALL, theorem.STALLED),
+    (ENVELOPE_VIOLATION, STEP_BUDGET, theorem.UNDECIDED_BUDGET),
 ])
 def test_only_a_confirmed_crossing_is_a_finding(status, tight, verdict):
     o = _outcome(status, tight)
     assert o.verdict == verdict
-    assert o.finding == (verdict == stress.BROKEN)
-    assert o.inconclusive == (verdict in (stress.STALLED, stress.UNDECIDED_BUDGET))
+    assert o.finding == (verdict == theorem.BROKEN)
+    assert o.inconclusive == (verdict in (theorem.STALLED, theorem.UNDECIDED_BUDGET))
 
 
 # ------------------------------------------------------------------ numerical robustness
@@ -239,12 +241,12 @@ def test_stiff_gains_end_with_a_clear_status():
 def test_not_strongly_controllable_preset_loses_strong_controllability():
     from wmr_ftc.metrics import summarize
 
-    r = wmr_ftc.simulate(stress.not_strongly_controllable(), engine="compiled")
+    r = wmr_ftc.simulate(presets.not_strongly_controllable_scenario(), engine="compiled")
     m = summarize(r)
     assert 0.05 < m["fraction_not_strongly_controllable"] < 0.95
     assert m["min_controllability_margin"] < 0
     toml = load_scenario(EXAMPLES / "not-strongly-controllable.toml")
-    assert wmr_ftc.scenario_to_toml(toml) == wmr_ftc.scenario_to_toml(stress.not_strongly_controllable())
+    assert wmr_ftc.scenario_to_toml(toml) == wmr_ftc.scenario_to_toml(presets.not_strongly_controllable_scenario())
     for p in (toml.faults.right, toml.faults.left):  # inside Assumption 1
         assert p.assumption1(toml.horizon).holds
 
@@ -262,11 +264,11 @@ def test_theorem1_with_saturated_actuators(tau_max, record_property):
     survive in general: measured on 200 CI-space cases (seed 0, `wmr-ftc stress theorem
     --space ci --tau-max X`), 46 / 71 / 94 held at 20 / 50 / 100 N·m against 185 unsaturated
     (the rest: step budget), 142 / 116 / 88 crossings confirmed at rtol 1e-10."""
-    scns = [stress.with_tau_max(s, tau_max) for s in stress.sample_admissible(0, SATURATED_CASES, space="ci")]
-    for r in stress.simulate_many(scns):
+    scns = [theorem.with_tau_max(s, tau_max) for s in admissible.sample_admissible(0, SATURATED_CASES, space="ci")]
+    for r in theorem.simulate_many(scns):
         if len(r.t):
             assert np.max(np.abs(r["tau1"])) <= tau_max and np.max(np.abs(r["tau2"])) <= tau_max
-    outcomes = stress.check_theorem(scns)
+    outcomes = theorem.check_theorem(scns)
     _broken(outcomes)
     held = sum(o.holds for o in outcomes)
     record_property(f"held_at_tau_max_{tau_max:g}", f"{held}/{len(outcomes)}")

@@ -13,9 +13,8 @@ import pytest
 pytest.importorskip("optuna")
 
 from wmr_ftc.errors import ConfigError  # noqa: E402
-from wmr_ftc.tune import (  # noqa: E402
-    _initial_states, _pose_starts, complete_design, load_tune_spec, trial_records, tune, tune_spec_from_dict, wilson,
-)
+from wmr_ftc.studies.tune import (_initial_states, _pose_starts, complete_design, load_tune_spec, trial_records,
+                                  tune, tune_spec_from_dict, wilson)
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "tune" / "paper_200hz.toml"
 
@@ -103,7 +102,7 @@ def test_derived_k0_meets_the_initial_conditions_with_the_margin():
     z2 = (ex * math.sin(th) - ey * math.cos(th)) / e0
     assert design["envelopes.k2.k0"] == pytest.approx(abs(z2) / 0.6, rel=1e-6)
     from wmr_ftc import laws
-    from wmr_ftc.tune import design_scenario
+    from wmr_ftc.studies.tune import design_scenario
 
     scn = design_scenario(spec, design)
     s = laws.control_law(scn.encode(), 0.0, *scn.initial.as_array())
@@ -146,7 +145,7 @@ def test_small_tuning_seeded_resumable_and_reported(tmp_path):
     assert ver["runs"] == 5 and ver["paper"]["runs"] == 5
     assert all(d["runs"] == 5 for d in ver["designs"])
     # the tuned (or closest) design is a scenario file ready for simulate, with the deployment
-    from wmr_ftc.scenarios import load_scenario
+    from wmr_ftc.presets import load_scenario
 
     scn = load_scenario(out / "tuned.toml")
     assert scn.sampled is not None and scn.sampled.rate_hz == 100.0
@@ -183,7 +182,7 @@ def test_a_promise_beyond_the_horizon_is_not_simulated(tmp_path):
 
 
 def test_cli_bad_input_exits_2(tmp_path, capsys):
-    from wmr_ftc.cli import main
+    from wmr_ftc.cli.main import main
 
     bad = tmp_path / "bad.toml"
     bad.write_text('[tune]\nbase = "paper"\ntrails = 3\n')
@@ -196,7 +195,7 @@ def test_cli_bad_input_exits_2(tmp_path, capsys):
 def test_cli_runs_with_budgets(tmp_path, capsys):
     import tomli_w
 
-    from wmr_ftc.cli import main
+    from wmr_ftc.cli.main import main
 
     spec = tmp_path / "s.toml"
     spec.write_text(tomli_w.dumps(small()))

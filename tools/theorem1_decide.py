@@ -32,8 +32,9 @@ from pathlib import Path
 import numpy as np
 
 import wmr_ftc
-from wmr_ftc import laws, precision, stress
-from wmr_ftc.scenarios import load_scenario
+from wmr_ftc.studies import theorem
+from wmr_ftc import laws, precision
+from wmr_ftc.presets import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 WINDOW = 0.05          # s integrated past the float64 stall (the recovery)
@@ -57,7 +58,7 @@ def decide_case(path: Path, dps: int, tol: float, max_steps: int) -> dict:
                          progress=lambda text: print(f"{path.stem}: {text}", flush=True))
     saturated = {}
     for tau_max in TAU_MAX:
-        rs = wmr_ftc.simulate(stress.with_tau_max(scn, tau_max), engine="compiled")
+        rs = wmr_ftc.simulate(theorem.with_tau_max(scn, tau_max), engine="compiled")
         saturated[f"{tau_max:g}"] = {"status": rs.status, "held": rs.success, "message": rs.message}
     return {"file": str(path.relative_to(ROOT)), "float64": {"status": r.status, "message": r.message,
                                                          "t_end": float(r.t[-1]) if len(r.t) else 0.0, **stall},

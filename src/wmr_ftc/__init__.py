@@ -3,6 +3,7 @@ driven wheeled mobile robots (Zhang & Chai's mixed-gain decoupled PPC and its ri
 
 from __future__ import annotations
 
+from ._version import package_version
 from .controllers import COMPARED, Controller, get_controller
 from .disturbances import BandLimitedNoise, ConstantDisturbance, NoDisturbance, SinusoidDisturbance
 from .envelopes import Envelope, Envelopes
@@ -10,13 +11,13 @@ from .errors import (CampaignInterrupted, ConfigError, EnvironmentFailure, Infea
                      UnsupportedByEngine)
 from .faults import Bias, Constant, Dropout, Healthy, Ramp, Sinusoid, Step, Stuck, paper_faults
 from .plant import RobotParams
+from .presets import load_scenario, paper_scenario
 from .realtime import RealTimeController
 from .references import Circle, FigureEight, Line
-from .results import SimulationResult, package_version
+from .results import SimulationResult
 from .scenario import Faults, InitialState, SampledData, Scenario, Solver
-from .scenarios import load_scenario, paper_scenario, scenario_from_toml, scenario_to_toml
-from .simulate import simulate
-from .batch import simulate_batch
+from .scenario_format import scenario_from_toml, scenario_to_toml
+from .simulation import simulate, simulate_batch
 
 __version__ = package_version()
 

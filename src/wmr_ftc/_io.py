@@ -9,6 +9,8 @@ import os
 from pathlib import Path
 from typing import Any
 
+from .errors import ConfigError, elide
+
 
 def _finite(value: Any) -> Any:
     if isinstance(value, float) and not math.isfinite(value):
@@ -32,17 +34,7 @@ def write_json(path: str | Path, data: Any) -> Path:
 MAX_INPUT_BYTES = 4 * 1024 * 1024       # a scenario or spec file (the largest example is ~4 kB)
 MAX_NESTING = 32                        # tables and arrays inside one another
 MAX_STRING_CHARS = 4096                 # one string value
-ELIDE_CHARS = 120                       # a value echoed in a message is cut to about this
 _BOM = "\ufeff"
-
-
-def elide(text: str, limit: int = ELIDE_CHARS) -> str:
-    """``text`` cut in the middle to about ``limit`` characters, saying how long it was."""
-    text = str(text)
-    if len(text) <= limit:
-        return text
-    half = max(limit // 2 - 10, 8)
-    return f"{text[:half]}…{text[-half:]} ({len(text)} characters)"
 
 
 def read_input_text(path: str | Path, what: str) -> str:
@@ -52,8 +44,6 @@ def read_input_text(path: str | Path, what: str) -> str:
     MAX_INPUT_BYTES, UTF-8 with an optional byte-order mark (dropped). Every failure is a
     ConfigError naming the path."""
     import stat
-
-    from .errors import ConfigError
 
     shown = elide(str(path))
     try:
@@ -102,8 +92,6 @@ def parse_toml(text: str, source: str) -> dict[str, Any]:
     byte-order mark is dropped. Errors are ConfigError naming ``source`` (or the key)."""
     import tomllib
 
-    from .errors import ConfigError
-
     if text.startswith(_BOM):
         text = text[1:]
     shown = elide(source)
@@ -150,8 +138,6 @@ def _bracket_depth(text: str) -> int:
 
 
 def _check_limits(value: Any, where: str, source: str, depth: int = 0) -> None:
-    from .errors import ConfigError
-
     if depth > MAX_NESTING:
         raise ConfigError(f"`{where or source}`: nested more than {MAX_NESTING} levels deep")
     if isinstance(value, str) and len(value) > MAX_STRING_CHARS:

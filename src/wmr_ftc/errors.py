@@ -11,6 +11,18 @@ import difflib
 from typing import Iterable
 
 
+ELIDE_CHARS = 120                       # a value echoed in a message is cut to about this
+
+
+def elide(text: str, limit: int = ELIDE_CHARS) -> str:
+    """``text`` cut in the middle to about ``limit`` characters, saying how long it was."""
+    text = str(text)
+    if len(text) <= limit:
+        return text
+    half = max(limit // 2 - 10, 8)
+    return f"{text[:half]}…{text[-half:]} ({len(text)} characters)"
+
+
 class ConfigError(ValueError):
     """A scenario, campaign or command-line input is invalid."""
 
@@ -45,8 +57,6 @@ class SimulationError(RuntimeError):
 
 def field_error(field: str, expected: str, received: object, *, hint: str = "") -> ConfigError:
     """Build the house-style message: ```field`: expected ..., got ...``."""
-    from ._io import elide
-
     try:
         shown = elide(repr(received))
     except Exception:  # noqa: BLE001 - a value whose repr raises is still named

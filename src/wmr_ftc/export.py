@@ -16,7 +16,6 @@ Owns the names, units and descriptions of every time series of a
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -24,6 +23,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .errors import ConfigError
+from .scenario_format import scenario_to_toml
 
 if TYPE_CHECKING:  # pragma: no cover
     from .results import SimulationResult
@@ -72,7 +72,6 @@ def columns(result: SimulationResult) -> dict[str, np.ndarray]:
 
 def outcome_attrs(result: SimulationResult) -> dict[str, Any]:
     """The outcome and provenance as flat attributes (strings and numbers only)."""
-    from .scenarios import scenario_to_toml
 
     return {
         "status": result.status, "message": result.message,
@@ -173,24 +172,5 @@ def campaign_dataset(out: str | Path, *, what: str = "runs") -> Any:
     return ds.dataset(files, format="parquet", schema=schema)
 
 
-# ----------------------------------------------------------------------------- command line
-def _cmd_export(args: argparse.Namespace) -> int:
-    from .results import SimulationResult
-
-    result = SimulationResult.load(args.result)
-    out = Path(args.out) if args.out else Path(args.result).with_suffix(FORMATS[args.format])
-    path = export(result, args.format, out)
-    print(f"wrote {path} ({len(result.t)} samples, {len(result.names) + 1} columns)")
-    return 0
-
-
-def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
-    p = sub.add_parser("export", help="convert a result.npz to CSV, NetCDF or MATLAB .mat")
-    p.add_argument("result", help="result file written by `wmr-ftc simulate` (result.npz)")
-    p.add_argument("--format", required=True, choices=tuple(WRITERS), help="csv, netcdf (.nc) or mat")
-    p.add_argument("--out", default=None, help="output file (default: RESULT with the format's suffix)")
-    p.set_defaults(func=_cmd_export)
-
-
 __all__ = ["UNITS", "DESCRIPTIONS", "campaign_dataset", "columns", "export", "to_xarray", "write_csv",
-           "write_mat", "write_netcdf", "register_cli"]
+           "write_mat", "write_netcdf"]

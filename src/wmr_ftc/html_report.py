@@ -19,14 +19,18 @@ import html
 import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
+from .campaign.report import (BOOTSTRAP_RESAMPLES, HIST_METRICS, PAIRED_METRICS, _analyse, _columns, _g, _pct,
+                              grid_values, heatmap_grid)
+from .campaign.store import read_store, require_campaign_extra, stored_spec
 from .errors import ConfigError
-
-if TYPE_CHECKING:  # pragma: no cover
-    from .results import SimulationResult
+from .plotting import _law_label
+from .results import SimulationResult
+from .scenario_format import scenario_to_toml
+from .scenario_reference import key_label
 
 MAX_POINTS = 4000          # per trace in the browser
 _COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b")
@@ -115,7 +119,6 @@ def run_figures(result: SimulationResult) -> dict[str, Any]:
     """The plotly figures of one run, by div id: ``position-error``, ``z2``, ``z3``,
     ``z4``, ``torques``, ``effectiveness``, ``path``."""
     go, _ = _plotly()
-    from .plotting import _law_label
 
     law = _law_label(result.scenario.controller.law)
     t = result.t
@@ -165,8 +168,6 @@ def run_figures(result: SimulationResult) -> dict[str, Any]:
 
 def run_report_html(result: SimulationResult, *, source: str = "") -> str:
     """One self-contained HTML page of a run (see :func:`run_figures`)."""
-    from .plotting import _law_label
-    from .scenarios import scenario_to_toml
 
     figs = run_figures(result)
     ok = result.status == "success"
@@ -198,9 +199,6 @@ def campaign_figures(out: str | Path) -> tuple[dict[str, Any], Any, Any]:
     import warnings
 
     go, _ = _plotly()
-    from .campaign import read_store, stored_spec
-    from .campaign_report import HIST_METRICS, _analyse, _columns, grid_values, heatmap_grid
-    from .scenario_reference import key_label
 
     out = Path(out)
     spec = stored_spec(out)
@@ -262,7 +260,6 @@ def campaign_figures(out: str | Path) -> tuple[dict[str, Any], Any, Any]:
 
 def campaign_report_html(out: str | Path) -> str:
     """One self-contained HTML page of a campaign store (see :func:`campaign_figures`)."""
-    from .campaign_report import BOOTSTRAP_RESAMPLES, PAIRED_METRICS, _g, _pct
 
     figs, report, spec = campaign_figures(out)
     body = [f"<h1>wmr-ftc campaign: {html.escape(spec.name)}</h1>",
@@ -303,14 +300,10 @@ def write_html(source: str | Path, out: str | Path | None = None) -> Path:
     (default: ``RESULT.html`` beside the result, ``DIR/report.html`` for a campaign)."""
     source = Path(source)
     if source.is_dir():
-        from .campaign_cli import _require_extra
-
-        _require_extra()                       # pyarrow and dask: one message naming the extra
+        require_campaign_extra()                       # pyarrow and dask: one message naming the extra
         text = campaign_report_html(source)
         path = Path(out) if out else source / "report.html"
     elif source.exists():
-        from .results import SimulationResult
-
         text = run_report_html(SimulationResult.load(source), source=source.name)
         path = Path(out) if out else source.with_suffix(".html")
     else:

@@ -572,7 +572,6 @@ def clamped_control_law(params: np.ndarray, t: float, x: float, y: float, theta:
     moves such a measurement, one error at a time and along that error only, until every
     normalised error is at most ``1 - eps``, then evaluates :func:`control_law` (the
     equations themselves are not repeated here):
-
     1. e / k > 1 - eps: the position is moved along the error direction to
        e = (1 - eps) k, which keeps z2 and s2 (they depend on the direction only);
     2. |z2| / k2 > 1 - eps: the heading is turned to |z2| = (1 - eps) k2 keeping the

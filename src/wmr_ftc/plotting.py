@@ -23,11 +23,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .results import SimulationResult
+
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
-    from .results import SimulationResult
 
 __all__ = [
     "PAPER_CAPTIONS",
@@ -181,8 +182,6 @@ def _finish_time_axis(ax: Axes, result: SimulationResult) -> None:
 
 
 def _as_results(results: SimulationResult | Mapping[str, SimulationResult]) -> dict[str, SimulationResult]:
-    from .results import SimulationResult
-
     if isinstance(results, SimulationResult):
         return {_law(results): results}
     return dict(results)

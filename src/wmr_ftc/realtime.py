@@ -63,6 +63,7 @@ from ._jit import jit
 from ._validate import in_range, limit, positive
 from .controllers import Controller
 from .errors import ConfigError, field_error
+from .presets import paper_scenario
 from .scenario import Scenario
 
 DEFAULT_EPSILON = 0.01
@@ -348,8 +349,6 @@ def _as_scenario(config: Any) -> Scenario:
     if isinstance(config, Scenario):
         return config
     if isinstance(config, (Controller, str)):
-        from .scenarios import paper_scenario
-
         return paper_scenario(config)
     raise ConfigError(f"`scenario_or_controller_config`: expected a wmr_ftc.Scenario, a Controller or a law "
                       f"name, got {type(config).__name__}")

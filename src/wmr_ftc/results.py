@@ -18,8 +18,11 @@ from typing import Any
 import numpy as np
 
 from . import laws
+from ._version import package_version
 from .errors import ConfigError
+from .export import to_xarray
 from .scenario import Scenario
+from .scenario_format import scenario_from_toml, scenario_to_toml
 
 STATE_NAMES = ("x", "y", "theta", "v1", "v2")
 
@@ -34,15 +37,6 @@ BARRIER_STALL = "barrier_stall"
 STATUSES = (SUCCESS, ENVELOPE_VIOLATION, BARRIER_STALL, STEP_BUDGET, INTEGRATION_FAILURE)
 
 FILE_FORMAT = 2   # 1: t, states (n, 5), signals (n, N_SIGNALS); 2: one named array per series
-
-
-def package_version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("wmr-ftc")
-    except PackageNotFoundError:  # pragma: no cover - running from a source tree
-        return "0+unknown"
 
 
 @dataclass(frozen=True)
@@ -93,7 +87,6 @@ class SimulationResult:
     def to_xarray(self) -> Any:
         """The run as an :class:`xarray.Dataset` (see :func:`wmr_ftc.export.to_xarray`;
         needs the ``export`` extra)."""
-        from .export import to_xarray
 
         return to_xarray(self)
 
@@ -105,7 +98,6 @@ class SimulationResult:
         :func:`wmr_ftc.laws.closed_loop_signals`, as the engines did; exact with the same
         package version, which the file records.
         """
-        from .scenarios import scenario_to_toml
 
         meta = {"format": FILE_FORMAT, "compact": bool(compact), "status": self.status, "message": self.message,
                 "violation_time": self.violation_time, "violated_constraint": self.violated_constraint,
@@ -123,7 +115,6 @@ class SimulationResult:
     @classmethod
     def load(cls, path: str | Path) -> "SimulationResult":
         """Read a result written by :meth:`save` (this format or format 1)."""
-        from .scenarios import scenario_from_toml
 
         try:
             data = np.load(Path(path), allow_pickle=False)

@@ -9,16 +9,9 @@ from __future__ import annotations
 from typing import Callable
 
 from ..results import SimulationResult
-from ..scenario import Scenario
-from . import reference
+from . import compiled, reference
 
 EngineRun = Callable[..., SimulationResult]
 
-
-def _compiled_run(scenario: Scenario, **kwargs) -> SimulationResult:
-    from . import compiled  # imported on first use: numba compiles nothing at import of wmr_ftc
-
-    return compiled.run(scenario, **kwargs)
-
-
-ENGINES: dict[str, EngineRun] = {"reference": reference.run, "compiled": _compiled_run}
+# numba compiles lazily (wmr_ftc._jit): importing the compiled engine compiles nothing
+ENGINES: dict[str, EngineRun] = {"reference": reference.run, "compiled": compiled.run}

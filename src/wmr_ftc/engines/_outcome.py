@@ -47,8 +47,7 @@ from typing import Any
 import numpy as np
 
 from .. import laws
-from ..results import (BARRIER_STALL, ENVELOPE_VIOLATION, INTEGRATION_FAILURE, STEP_BUDGET, SUCCESS,
-                       violation_message)
+from ..results import BARRIER_STALL, ENVELOPE_VIOLATION, INTEGRATION_FAILURE, STEP_BUDGET, SUCCESS, violation_message
 
 # A step-size collapse with the last accepted state closer than this (normalised margin)
 # to an envelope is a stall at that envelope's barrier; farther away it is an integration

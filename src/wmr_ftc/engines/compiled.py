@@ -55,6 +55,7 @@ from scipy.integrate._ivp.rk import RK45 as _RK45
 from .. import laws
 from .._jit import jit
 from ..errors import UnsupportedByEngine
+from ..metrics import windows
 from ..results import SUCCESS, SimulationResult, build_result
 from ..scenario import Scenario
 from . import _outcome as _stop
@@ -889,7 +890,6 @@ def run_summary(scenario: Scenario, *, rtol: float, atol: float, method: str | N
         ``summarize(run(...))`` up to rounding (tested in ``tests/test_summary.py``).
         ``nfev`` counts the same evaluations as :func:`run`'s.
     """
-    from ..metrics import windows
 
     params = encode_for_engine(scenario)
     tab = _resolve_method(method)

@@ -5,12 +5,11 @@ from __future__ import annotations
 
 import argparse
 
-from .errors import ConfigError
+from ..errors import ConfigError
+from ..html_report import write_html
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from .html_report import write_html
-
     if not args.html:
         raise ConfigError("`report`: choose a format: --html (a self-contained interactive page)")
     path = write_html(args.source, args.out)

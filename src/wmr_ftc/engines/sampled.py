@@ -38,39 +38,17 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from typing import Any, Mapping
 
 import numpy as np
 
-from . import laws
-from ._jit import jit
-from .errors import ConfigError
-from .realtime import DIAG0, DIAG_NAMES, MEM_SIZE, SafetyPolicy, rt_reset, rt_step
-from .results import ENVELOPE_VIOLATION, SUCCESS, SimulationResult, build_result, violation_message
-from .scenario import SampledData, Scenario
+from .. import laws
+from .._jit import jit
+from ..errors import ConfigError
+from ..realtime import DIAG0, DIAG_NAMES, MEM_SIZE, SafetyPolicy, rt_reset, rt_step
+from ..results import ENVELOPE_VIOLATION, SUCCESS, SimulationResult, build_result, violation_message
+from ..scenario import SampledData, Scenario
 
 BISECTION_ITERATIONS = 40
-
-
-_FIELDS = {f.name: f for f in dataclasses.fields(SampledData)}
-
-
-def load_sampled(data: Mapping[str, Any]) -> SampledData:
-    """A :class:`SampledData` from a parsed ``[sampled]`` TOML table (a dict).
-
-    Unknown keys are rejected with a :class:`~wmr_ftc.errors.ConfigError` naming the key;
-    integers are accepted for float fields; ``"inf"`` strings are not (use ``inf``).
-    """
-    if not isinstance(data, Mapping):
-        raise ConfigError(f"`sampled`: expected a table, got {type(data).__name__}")
-    kwargs: dict[str, Any] = {}
-    for key, value in data.items():
-        if key not in _FIELDS:
-            raise ConfigError(f"`sampled.{key}`: unknown key (expected one of {', '.join(_FIELDS)})")
-        if _FIELDS[key].type in ("float",) and isinstance(value, int) and not isinstance(value, bool):
-            value = float(value)
-        kwargs[key] = value
-    return SampledData(**kwargs)
 
 
 # ------------------------------------------------------------------ compiled integrator
@@ -256,8 +234,7 @@ def _noise(sampled: SampledData, n: int) -> np.ndarray:
     return noise
 
 
-def simulate_sampled(scenario: Scenario, sampled: SampledData, *, max_step: float | None = None,
-                     throw: bool = False) -> SimulationResult:
+def simulate_sampled(scenario: Scenario, sampled: SampledData, *, max_step: float | None = None) -> SimulationResult:
     """Simulate ``scenario`` under sampled-data control (see the module documentation).
 
     Parameters
@@ -267,7 +244,6 @@ def simulate_sampled(scenario: Scenario, sampled: SampledData, *, max_step: floa
     max_step : override ``sampled.max_step`` (RK4 sub-step bound, s). The plant is
         integrated by fixed-step RK4 (not adaptively: there are no rtol/atol), whose
         error is measured to fall as max_step^4.
-    throw : raise :class:`~wmr_ftc.errors.SimulationError` if the run did not succeed.
     """
     if not isinstance(scenario, Scenario):
         raise ConfigError(f"`scenario`: expected a wmr_ftc.Scenario, got {type(scenario).__name__}")
@@ -323,16 +299,4 @@ def simulate_sampled(scenario: Scenario, sampled: SampledData, *, max_step: floa
     signals[:, names.index("u2")] = u[:, 1]
     for j, name in enumerate(("p1", "p2", "tau1", "tau2")):
         signals[:, names.index(name)] = delivered[:, j]
-    result = dataclasses.replace(result, signals=signals)
-    if throw and not result.success:
-        from .errors import SimulationError
-
-        raise SimulationError(f"{result.status}: {result.message}")
-    return result
-
-
-def min_envelope_margin(result: SimulationResult) -> float:
-    """:func:`wmr_ftc.metrics.envelope_margin` (kept under this name for the rate study)."""
-    from .metrics import envelope_margin
-
-    return envelope_margin(result)
+    return dataclasses.replace(result, signals=signals)

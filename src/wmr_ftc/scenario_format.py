@@ -1,9 +1,10 @@
-"""Named scenario presets and the TOML scenario format.
+"""The TOML scenario format: TOML / plain dict <-> :class:`~wmr_ftc.scenario.Scenario`.
 
 A scenario file mirrors :class:`~wmr_ftc.scenario.Scenario` section by section
 (``wmr-ftc scenario show paper`` prints a complete one). Files are data, parsed with
 ``tomllib`` and validated with pydantic in strict mode: an unknown key, a wrong type or
 a physically impossible value is a :class:`~wmr_ftc.errors.ConfigError` naming the key.
+The keys themselves (types, units, defaults) are catalogued in :mod:`wmr_ftc.scenario_keys`.
 """
 
 from __future__ import annotations
@@ -12,18 +13,15 @@ import dataclasses
 import json
 import re
 from functools import lru_cache
-from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import tomli_w
 from pydantic import ConfigDict, TypeAdapter, ValidationError
 
-from ._io import elide, parse_toml, read_input_text
 from . import controllers, disturbances, envelopes, faults, plant, references, scenario, scenario_keys
-from .controllers import Controller
-from .errors import ConfigError, closest
-from .faults import paper_faults
-from .scenario import Faults, InitialState, Scenario, Solver
+from ._io import parse_toml
+from .errors import ConfigError, closest, elide
+from .scenario import SampledData, Scenario
 
 _STRICT = ConfigDict(extra="forbid", strict=True)
 
@@ -38,53 +36,6 @@ def _configure_strict() -> None:
 
 
 _configure_strict()
-
-
-def paper_scenario(controller: str | Controller = "mixed_gain", horizon: float = 60.0) -> Scenario:
-    """Section 5 of Zhang & Chai: a circle, faults on both wheels from 20 s and 40 s.
-
-    Circle of radius 5 at 0.1 rad/s, faults h1 (t >= 20 s) and h2 (t >= 40 s), k = 0.98 e^-0.3t + 0.02, k2 = 0.8 e^-0.3t + 0.1, k3 = k4 = 9.5 e^-0.3t + 0.5,
-    lambda1 = lambda2 = 5, lambda3 = 10, x(0) = (4.1355, 3.9355, 0.7584, 0, 0).
-    """
-    ctrl = controllers.get_controller(controller)
-    right, left = paper_faults()
-    return Scenario(name="paper", horizon=horizon, faults=Faults(right=right, left=left),
-                    controller=ctrl, initial=InitialState(), solver=Solver())
-
-
-def figure_eight_scenario(controller: str | Controller = "mixed_gain", horizon: float = 60.0) -> Scenario:
-    """A harder check: a figure-eight, a ramp fault on the right wheel, a sinusoidal disturbance."""
-    ctrl = controllers.get_controller(controller)
-    return Scenario(
-        name="figure-eight", horizon=horizon,
-        faults=Faults(right=faults.Ramp(onset=15.0, duration=10.0, level=0.35),
-                      left=faults.Step(onset=35.0, level=0.5)),
-        disturbance=disturbances.SinusoidDisturbance(amplitude_right=0.2, amplitude_left=-0.15, omega=0.7),
-        reference=references.FigureEight(amplitude=5.0, omega=0.1, center_x=0.0, center_y=0.0),
-        initial=InitialState(x=0.3, y=-0.4, theta=2.0), controller=ctrl)
-
-
-def not_strongly_controllable_scenario(controller: str | Controller = "mixed_gain", horizon: float = 60.0) -> Scenario:
-    """Faults that take the robot out of strong controllability (BP + (BP)^T indefinite, Remark 1).
-
-    See :func:`wmr_ftc.stress.not_strongly_controllable`."""
-    from .stress import not_strongly_controllable
-
-    return not_strongly_controllable(controller, horizon=horizon)
-
-
-PRESETS: dict[str, Callable[..., Scenario]] = {
-    "paper": paper_scenario,
-    "figure-eight": figure_eight_scenario,
-    "not-strongly-controllable": not_strongly_controllable_scenario,
-}
-
-
-def get_preset(name: str, **kwargs: Any) -> Scenario:
-    """A preset scenario by name (see :data:`PRESETS`)."""
-    if name not in PRESETS:
-        raise ConfigError(f"`scenario`: expected one of {sorted(PRESETS)}, got {name!r}{closest(name, PRESETS)}")
-    return PRESETS[name](**kwargs)
 
 
 @lru_cache(maxsize=1)
@@ -161,18 +112,26 @@ def scenario_from_dict(data: dict[str, Any]) -> Scenario:
         raise ConfigError("; ".join(_describe(e) for e in errors[:5])) from None
 
 
+@lru_cache(maxsize=1)
+def _sampled_adapter() -> TypeAdapter:
+    return TypeAdapter(SampledData)
+
+
+def sampled_from_dict(data: Any) -> SampledData:
+    """Validate a parsed ``[sampled]`` table alone (as :func:`scenario_from_dict` validates it
+    inside a scenario, with the same messages)."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"`sampled`: expected a table, got {type(data).__name__}")
+    try:
+        return _sampled_adapter().validate_json(json.dumps(data, allow_nan=True))
+    except ValidationError as exc:
+        errors = [{**e, "loc": ("sampled", *e.get("loc", ()))} for e in exc.errors(include_url=False)]
+        raise ConfigError("; ".join(_describe(e) for e in errors[:5])) from None
+
+
 def scenario_from_toml(text: str, *, source: str = "<string>") -> Scenario:
     """Parse and validate a TOML scenario document."""
     return scenario_from_dict(parse_toml(text, source))
-
-
-def load_scenario(path: str | Path) -> Scenario:
-    """Load a scenario TOML file, or a preset by name (``"paper"``)."""
-    path_str = str(path)
-    if path_str in PRESETS and not Path(path_str).exists():
-        return get_preset(path_str)
-    text = read_input_text(path, "scenario file")
-    return scenario_from_toml(text, source=path_str)
 
 
 def scenario_to_dict(scn: Scenario) -> dict[str, Any]:

@@ -27,9 +27,10 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .campaign import STATUS_INFEASIBLE, STATUS_INVALID, check_store, read_manifest, read_store, stored_spec
-from .results import BARRIER_STALL
-from .scenario_reference import key_label
+from ..results import BARRIER_STALL
+from ..scenario_reference import key_label
+from .store import check_store, read_manifest, read_store, stored_spec
+from .worker import STATUS_INFEASIBLE, STATUS_INVALID
 
 CONFIDENCE = 0.95
 BOOTSTRAP_RESAMPLES = 2000

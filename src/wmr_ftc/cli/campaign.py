@@ -6,24 +6,19 @@ import argparse
 import sys
 from pathlib import Path
 
-from .cli import EXIT_FAILURE, EXIT_OK
-from .errors import ConfigError
+from ..campaign.replay import REPLAY_RTOL, replay
+from ..campaign.report import write_report
+from ..campaign.runner import run_campaign
+from ..campaign.spec import load_spec
+from ..campaign.store import VersionMismatch, repair_store, require_campaign_extra, resume_command
+from ..errors import ConfigError
+from ..scenario_format import scenario_to_toml
+from .common import EXIT_FAILURE, EXIT_OK, int_at_least, positive_float, subgroup
 
-
-
-def _require_extra() -> None:
-    """Campaigns need dask.distributed and pyarrow (the ``campaign`` extra): say so, no traceback."""
-    import importlib.util
-
-    missing = [name for name in ("distributed", "pyarrow") if importlib.util.find_spec(name) is None]
-    if missing:
-        raise ConfigError(f"`campaign`: needs {', '.join(missing)}, not installed; "
-                          "install the extra: pip install 'wmr-ftc[campaign]'")
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    _require_extra()
-    from .campaign import VersionMismatch, load_spec, run_campaign
+    require_campaign_extra()
 
     spec = load_spec(Path(args.spec))
     if args.runs is not None:
@@ -47,14 +42,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    _require_extra()
-    from .campaign_report import write_report
+    require_campaign_extra()
 
     report = write_report(Path(args.dir), worst=args.worst)
     print(report.headline)
     print(f"wrote {report.path}" + (f" and {len(report.figures)} figures" if report.figures else ""))
     if report.unverified:
-        from .campaign import resume_command
 
         print(f"wmr-ftc: {len(report.unverified)} chunks failed verification and were left out of the report; "
               f"resume to quarantine and re-run them: {resume_command(Path(args.dir))}", file=sys.stderr)
@@ -63,8 +56,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def _cmd_repair(args: argparse.Namespace) -> int:
-    _require_extra()
-    from .campaign import load_spec, repair_store
+    require_campaign_extra()
 
     spec = load_spec(Path(args.spec)) if args.spec else None
     summary = repair_store(Path(args.dir), spec)
@@ -73,9 +65,7 @@ def _cmd_repair(args: argparse.Namespace) -> int:
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
-    _require_extra()
-    from .campaign import REPLAY_RTOL, replay
-    from .scenarios import scenario_to_toml
+    require_campaign_extra()
 
     rep = replay(Path(args.dir), args.run, args.controller, engine=args.engine)
     status = rep.replayed.get("status")
@@ -94,8 +84,6 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
 
 def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
-    from .cli import int_at_least, positive_float, subgroup
-
     grp = subgroup(sub, groups, "campaign", "Monte Carlo and sweep campaigns")
 
     run = grp.add_parser("run", help="run (or resume) a campaign spec into a result store")

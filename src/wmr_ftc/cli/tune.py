@@ -6,11 +6,11 @@ import argparse
 import sys
 from pathlib import Path
 
+from ..studies.tune import load_tune_spec, require_optuna, tune
+from .common import EXIT_FAILURE, EXIT_OK, int_at_least
+
 
 def _cmd_tune(args: argparse.Namespace) -> int:
-    from .cli import EXIT_FAILURE, EXIT_OK
-    from .tune import load_tune_spec, require_optuna, tune
-
     require_optuna()
     spec = load_tune_spec(Path(args.spec)).with_budgets(trials=args.trials, runs_per_trial=args.runs_per_trial,
                                                          verify_runs=args.verify_runs)
@@ -23,8 +23,6 @@ def _cmd_tune(args: argparse.Namespace) -> int:
 
 
 def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
-    from .cli import int_at_least
-
     p = sub.add_parser("tune", help="design envelopes and gains for a sampled-data deployment (optuna study, "
                                     "held-out verification, report)",
                        epilog="exit status: 0 a tuned design reached the spec's accept_lower_bound on the held-out "

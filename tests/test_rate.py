@@ -8,9 +8,9 @@ import json
 import pytest
 
 from wmr_ftc import faults, paper_scenario, scenario_to_toml
-from wmr_ftc.cli import main
+from wmr_ftc.cli.main import main
 from wmr_ftc.errors import ConfigError
-from wmr_ftc.rate_cli import minimum_rate, rate_study, study_horizon
+from wmr_ftc.studies.rate import minimum_rate, rate_study, study_horizon
 
 
 def test_minimum_rate_bisection():

@@ -19,20 +19,19 @@ is studied as such and says so. Writes ``rate.md``, ``rate.json``, ``rate_margin
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import math
-from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 
-from ._io import write_json
-from .controllers import COMPARED
-from .errors import ConfigError
-from .faults import first_fault_start
-from .scenario import Scenario
-from .sampled import SampledData, min_envelope_margin, simulate_sampled
+from ..controllers import COMPARED
+from ..engines.sampled import simulate_sampled
+from ..errors import ConfigError
+from ..faults import first_fault_start
+from ..metrics import envelope_margin, window_metrics
+from ..presets import paper_scenario
+from ..scenario import SampledData, Scenario
 
 # sensor noise of the "with noise" study (std): pose x, y (m), heading (rad), wheel speeds (rad/s)
 NOISE = {"noise_x": 1e-5, "noise_y": 1e-5, "noise_theta": 1e-4, "noise_wheel": 0.01}
@@ -89,8 +88,6 @@ def rate_study(*, noise: bool, horizon: float | None = None, seed: int = 0, scen
                progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Run the study (see the module documentation) on ``scenario`` (default: the paper's) for
     each compared law, the scenario's gains kept; returns JSON-ready data."""
-    from .metrics import window_metrics
-    from .scenarios import paper_scenario
 
     base = paper_scenario() if scenario is None else scenario
     horizon, first_fault = study_horizon(base, 60.0 if scenario is None and horizon is None else horizon)
@@ -111,7 +108,7 @@ def rate_study(*, noise: bool, horizon: float | None = None, seed: int = 0, scen
             sweep = []
             for rate in SWEEP_RATES:
                 res = simulate_sampled(scn, _settings(rate, scale, seed))
-                sweep.append({"rate_hz": rate, "status": res.status, "margin": min_envelope_margin(res),
+                sweep.append({"rate_hz": rate, "status": res.status, "margin": envelope_margin(res),
                               "violation_time": res.violation_time, "violated": res.violated_constraint})
             m = found["min_rate_hz"]
             found["monotone_in_sweep"] = m is None or all(s["status"] == "success" for s in sweep if s["rate_hz"] >= m)
@@ -126,7 +123,7 @@ def rate_study(*, noise: bool, horizon: float | None = None, seed: int = 0, scen
                 study.append({"noise_scale": level, "status": res.status, "t_end": t_end,
                               "violated": res.violated_constraint,
                               "u_tv_per_s": w["u_tv_per_s"], "u_peak": w["u_peak"],
-                              "margin": min_envelope_margin(res)})
+                              "margin": envelope_margin(res)})
             entry["noise_study"] = {"rate_hz": NOISE_STUDY_RATE, "levels": study}
             say(f"{law}: noise study done")
         out["controllers"][law] = entry
@@ -237,39 +234,4 @@ def figures(study: dict[str, Any]) -> dict[str, Any]:
     return figs
 
 
-def _cmd_rate(args: argparse.Namespace) -> int:
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    from .scenarios import load_scenario
-
-    study = rate_study(noise=args.noise, horizon=args.horizon, seed=args.seed, scenario=load_scenario(args.scenario),
-                       progress=None if args.quiet else print)
-    write_json(out / "rate.json", study)
-    text = report_markdown(study)
-    (out / "rate.md").write_text(text, encoding="utf-8")
-    for name, fig in figures(study).items():
-        fig.savefig(out / f"{name}.png", dpi=120)
-        fig.savefig(out / f"{name}.pdf")
-    print(text)
-    print(f"wrote {out}/rate.md, rate.json, rate_margin.png" + (", rate_noise.png" if args.noise else ""))
-    return 0
-
-
-def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
-    from .cli import int_at_least, positive_float, subgroup
-
-    grp = subgroup(sub, groups, "stress", "stress tests")
-    p = grp.add_parser("rate", help="lowest control rate keeping the envelopes, per controller (sampled-data)")
-    p.add_argument("scenario", nargs="?", default="paper",
-                   help="scenario TOML file or preset name (default: paper)")
-    p.add_argument("--out", default="stress-rate", help="output directory (default stress-rate)")
-    p.add_argument("--noise", action="store_true",
-                   help="also with sensor noise, and the noise-level study of the control fluctuation")
-    p.add_argument("--horizon", type=positive_float, default=None,
-                   help="seconds (default: the scenario's horizon); must end after the first fault")
-    p.add_argument("--seed", type=int_at_least(0), default=0, help="noise seed (default 0)")
-    p.add_argument("--quiet", action="store_true", help="no progress lines")
-    p.set_defaults(func=_cmd_rate)
-
-
-__all__ = ["NOISE", "minimum_rate", "rate_study", "report_markdown", "figures", "register_cli", "study_horizon"]
+__all__ = ["NOISE", "minimum_rate", "rate_study", "report_markdown", "figures", "study_horizon"]

@@ -55,11 +55,19 @@ from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
+import tomli_w
 
-from . import laws
-from ._io import write_json
-from ._validate import finite, integer
-from .errors import ConfigError, InfeasibleInitialState
+from .. import laws
+from .._io import write_json
+from .._validate import finite, integer
+from ..campaign.spec import run_scenario_data, sample_run, spec_from_dict, spec_header
+from ..controllers import LAWS, Controller
+from ..envelopes import Envelope, Envelopes
+from ..errors import ConfigError, InfeasibleInitialState
+from ..scenario import encode_law_blocks
+from ..scenario_format import sampled_from_dict, scenario_from_dict, scenario_to_toml
+from ..simulation import simulate, simulate_batch
+from .rate import RATE_LOW, minimum_rate
 
 # ----------------------------------------------------------------------------- constants
 DEFAULT_TRIALS = 200
@@ -286,12 +294,9 @@ def _parse_search(raw: Any, k0_mode: str) -> tuple[SearchParam, ...]:
 
 def tune_spec_from_dict(data: Mapping[str, Any], *, base_dir: str | Path = ".") -> TuneSpec:
     """Validate a parsed tune spec document (see the module documentation)."""
-    from .campaign import spec_from_dict, spec_header
-    from .sampled import load_sampled
 
     tune, base, base_source, name = spec_header(data, "tune", _TOP_KEYS, _TUNE_KEYS, base_dir=base_dir,
                                                 needs="at least `base`")
-    from .controllers import LAWS
 
     law = tune.get("law", base.get("controller", {}).get("law", "mixed_gain"))
     if law not in LAWS:
@@ -335,7 +340,7 @@ def tune_spec_from_dict(data: Mapping[str, Any], *, base_dir: str | Path = ".") 
     if raw_sampled is None:
         raise ConfigError("`sampled`: missing (the deployment: `rate_hz`, `delay`, `noise_*`, `encoder_cpr`, "
                           "`u_max`, ...; a tuning designs for a sampled-data loop)")
-    deployment = load_sampled(raw_sampled).to_dict()
+    deployment = sampled_from_dict(raw_sampled).to_dict()
     base = copy.deepcopy(base)
     base["sampled"] = deployment
 
@@ -460,8 +465,6 @@ def _check_horizon(campaign: Any) -> None:
 
 
 def _check_range(campaign: Any, p: SearchParam) -> None:
-    from .scenarios import scenario_from_dict
-
     if p.same_as is not None or p.key in MARGIN_KEYS:
         return
     for value in (p.low, p.high):
@@ -505,7 +508,6 @@ def base_design(spec: TuneSpec) -> dict[str, float]:
 def _initial_states(spec: TuneSpec, campaign: Any) -> list[dict[str, Any]]:
     """Scenario data whose initial states and references k0 is derived over: the base, the
     tuning runs and the corners of the sampled initial-state keys' supports."""
-    from .campaign import run_scenario_data, sample_run
 
     states = [campaign.scenario_data]
     for run in range(campaign.runs):
@@ -532,8 +534,6 @@ class _PoseStart:
 
 
 def _pose_starts(states: Sequence[dict[str, Any]]) -> list[_PoseStart]:
-    from .scenarios import scenario_from_dict
-
     out = []
     for data in states:
         data = copy.deepcopy(data)
@@ -572,9 +572,6 @@ def derive_k0(design: Mapping[str, float], starts: Sequence[_PoseStart], margin:
 def _max_z34(design: Mapping[str, float], k0: float, k20: float, starts: Sequence[_PoseStart],
              law: str) -> tuple[float, float]:
     """max over the starts of |z3(0)|, |z4(0)| (eqs 16, 17) with k(0) = k0, k2(0) = k20."""
-    from .controllers import Controller
-    from .envelopes import Envelope, Envelopes
-    from .scenario import encode_law_blocks
 
     envs = Envelopes(k=Envelope(k0, design["envelopes.k.k_inf"], design["envelopes.k.mu"]),
                      k2=Envelope(k20, design["envelopes.k2.k_inf"], design["envelopes.k2.mu"]),
@@ -615,7 +612,6 @@ def design_scenario_data(data: dict[str, Any], design: Mapping[str, float]) -> d
 def design_scenario(spec: TuneSpec, design: Mapping[str, float], *, name: str | None = None) -> Any:
     """The base scenario (with the overrides and the deployment) under ``design``: a
     :class:`~wmr_ftc.scenario.Scenario` ready for ``simulate``."""
-    from .scenarios import scenario_from_dict
 
     data = design_scenario_data(spec.campaign.scenario_data, design)
     data["name"] = name or f"{spec.name}-tuned"
@@ -718,7 +714,6 @@ def _row(run: int, summary: Mapping[str, Any]) -> dict[str, Any]:
 
 def run_data(campaign: Any) -> list[tuple[int, dict[str, Any]]]:
     """(run index, scenario data without the design) of every run of ``campaign``."""
-    from .campaign import run_scenario_data, sample_run
 
     return [(run, run_scenario_data(campaign, sample_run(campaign, run), "design")) for run in range(campaign.runs)]
 
@@ -734,8 +729,6 @@ def evaluate_design(design: Mapping[str, float], runs: Sequence[tuple[int, dict[
     (the trial is then scored on the runs done). ``sampled``: replace deployment keys
     (the accuracy table's noise grid).
     """
-    from .batch import simulate_batch
-    from .scenarios import scenario_from_dict
 
     started = time.perf_counter()
     rows: list[dict[str, Any]] = []
@@ -1052,7 +1045,6 @@ def minimum_rate_of(spec: TuneSpec, design: Mapping[str, float], runs: Sequence[
     """The lowest control rate (<= the deployment's) at which ``design`` holds on ``runs``
     (:func:`wmr_ftc.rate_cli.minimum_rate`, geometric bisection), with the deployment's
     noise or (``noise=False``) noise-free and with exact wheel speeds."""
-    from .rate_cli import RATE_LOW, minimum_rate
 
     quiet = {} if noise else {"noise_x": 0.0, "noise_y": 0.0, "noise_theta": 0.0, "noise_wheel": 0.0,
                               "encoder_cpr": 0}
@@ -1172,7 +1164,6 @@ def tune(spec: TuneSpec, out: str | Path, *, workers: int | None = None, verify_
          accuracy: bool = True, figures: bool = True, progress: Callable[[str], None] | None = None) -> TuneReport:
     """Tune, verify, tabulate and report into ``out`` (``report.md``, ``tuned.toml``,
     ``tune.json``, ``study.db``, figures). Running it again on ``out`` resumes the study."""
-    from .scenarios import scenario_to_toml
 
     say = progress or (lambda _m: None)
     out = Path(out)
@@ -1183,8 +1174,6 @@ def tune(spec: TuneSpec, out: str | Path, *, workers: int | None = None, verify_
                           "choose a new or empty directory")
     workers = workers if workers is not None else spec.workers
     study, summary = run_tuning(spec, out, workers=workers, progress=progress)
-    import tomli_w
-
     (out / SPEC_COPY).write_text("# The normalised tune spec (base scenario and deployment inlined).\n"
                                  + tomli_w.dumps(_drop_none(spec.document)), encoding="utf-8")
     records = trial_records(study)
@@ -1280,15 +1269,12 @@ def _figures(spec: TuneSpec, out: Path, records: Sequence[Mapping[str, Any]], pa
     fig.savefig(out / "pareto.png", dpi=120)
     files.append("pareto.png")
     if tuned is not None and tuned_eval is not None:
-        from .campaign import run_scenario_data, sample_run
-        from .simulate import simulate
 
         camp = verification_campaign(spec)
         pick = _representative(spec, camp, tuned_eval)
         data = run_scenario_data(camp, sample_run(camp, pick), "design")
         d = design_scenario_data(data, tuned)
         d["name"] = f"{spec.name}-tuned-run{pick}"
-        from .scenarios import scenario_from_dict
 
         try:
             res = simulate(scenario_from_dict(d))
@@ -1327,7 +1313,6 @@ def _figures(spec: TuneSpec, out: Path, records: Sequence[Mapping[str, Any]], pa
 def _representative(spec: TuneSpec, camp: Any, ev: DesignEvaluation) -> int:
     """The held-out run with the median envelope margin among those whose faults both start
     inside the horizon (and that the design could start)."""
-    from .campaign import run_scenario_data, sample_run
 
     horizon = spec.horizon
     rows = [r for r in ev.rows if r["status"] != "infeasible"] or list(ev.rows)

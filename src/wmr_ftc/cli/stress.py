@@ -1,4 +1,5 @@
-"""``wmr-ftc stress theorem`` and ``wmr-ftc stress breakdown``: thin commands over :mod:`wmr_ftc.stress`."""
+"""``wmr-ftc stress theorem | breakdown | rate``: thin commands over :mod:`wmr_ftc.studies`
+(theorem, breakdown, rate)."""
 
 from __future__ import annotations
 
@@ -8,15 +9,17 @@ import dataclasses
 import time
 from pathlib import Path
 
-from ._io import write_json
-from .cli import EXIT_FAILURE, EXIT_OK, int_at_least, positive_float, subgroup
-from .errors import ConfigError
+from .._io import write_json
+from ..controllers import LAWS
+from ..errors import ConfigError
+from ..presets import load_scenario
+from ..scenario_format import scenario_to_toml
+from ..studies import admissible, breakdown, theorem
+from ..studies.rate import figures, rate_study, report_markdown
+from .common import EXIT_FAILURE, EXIT_OK, int_at_least, positive_float, subgroup
 
 
 def _cmd_theorem(args: argparse.Namespace) -> int:
-    from . import stress
-    from .scenarios import scenario_to_toml
-
     started = time.perf_counter()
     counts: collections.Counter = collections.Counter()
     by_verdict: dict[str, list] = collections.defaultdict(list)
@@ -24,15 +27,15 @@ def _cmd_theorem(args: argparse.Namespace) -> int:
     done = 0
     while done < args.cases:
         n = min(args.batch, args.cases - done)
-        scns = stress.sample_admissible(args.seed, n, start=done, space=args.space, horizon=args.horizon)
+        scns = admissible.sample_admissible(args.seed, n, start=done, space=args.space, horizon=args.horizon)
         if args.tau_max is not None:
-            scns = [stress.with_tau_max(s, args.tau_max) for s in scns]
-        for o in stress.check_theorem(scns, engine=args.engine, workers=args.workers):
-            counts[stress.VERDICT_LABELS[o.verdict]] += 1
+            scns = [theorem.with_tau_max(s, args.tau_max) for s in scns]
+        for o in theorem.check_theorem(scns, engine=args.engine, workers=args.workers):
+            counts[theorem.VERDICT_LABELS[o.verdict]] += 1
             by_verdict[o.verdict].append(o)
         done += n
         print(f"{done}/{args.cases} cases: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())), flush=True)
-    findings, stalls = by_verdict[stress.BROKEN], by_verdict[stress.STALLED]
+    findings, stalls = by_verdict[theorem.BROKEN], by_verdict[theorem.STALLED]
     for o in findings:
         print(f"FINDING {o.scenario.name}: {o.message}")
     for o in stalls:
@@ -49,12 +52,12 @@ def _cmd_theorem(args: argparse.Namespace) -> int:
         write_json(out / "theorem.json", {
             "cases": args.cases, "seed": args.seed, "space": args.space, "horizon": args.horizon,
             "tau_max": args.tau_max, "counts": dict(counts),
-            "verdicts": {v: len(by_verdict[v]) for v in stress.VERDICTS},
+            "verdicts": {v: len(by_verdict[v]) for v in theorem.VERDICTS},
             "wall_time_s": time.perf_counter() - started,
             "findings": [{"name": o.scenario.name, "message": o.message, "constraint": o.violated_constraint,
                           "time": o.violation_time} for o in findings],
             "barrier_stalls": [{"name": o.scenario.name, "message": o.message, **(o.stall or {})} for o in stalls],
-            "artefacts": [{"name": o.scenario.name, "message": o.message} for o in by_verdict[stress.ARTEFACT]]})
+            "artefacts": [{"name": o.scenario.name, "message": o.message} for o in by_verdict[theorem.ARTEFACT]]})
         print(f"wrote {out}/theorem.json" + (f", {len(findings)} counterexample TOML files" if findings else "")
               + (f", {len(stalls)} near-barrier TOML files in near-barrier/" if stalls else ""))
     print(f"{args.cases} admissible cases in {time.perf_counter() - started:.1f} s")
@@ -62,42 +65,54 @@ def _cmd_theorem(args: argparse.Namespace) -> int:
 
 
 def _cmd_breakdown(args: argparse.Namespace) -> int:
-    from . import stress
-
     controllers = args.controllers.split(",")
-    families = args.families.split(",") if args.families else list(stress.FAMILIES)
-    from .controllers import LAWS
+    families = args.families.split(",") if args.families else list(breakdown.FAMILIES)
 
     for c in controllers:
         if c not in LAWS:
             raise ConfigError(f"`--controllers`: expected names from {sorted(LAWS)}, got {c!r}")
     for f in families:
-        if f not in stress.FAMILIES:
-            raise ConfigError(f"`--families`: expected names from {sorted(stress.FAMILIES)}, got {f!r}")
-    from .scenarios import load_scenario
+        if f not in breakdown.FAMILIES:
+            raise ConfigError(f"`--families`: expected names from {sorted(breakdown.FAMILIES)}, got {f!r}")
 
     scenario = load_scenario(args.scenario)
     if args.horizon is not None:
         scenario = dataclasses.replace(scenario, horizon=args.horizon)
-    onset = stress.breakdown_onset(scenario, args.onset)
-    searches = stress.breakdown(controllers, families, iterations=args.iterations, scenario=scenario, onset=onset,
+    onset = breakdown.breakdown_onset(scenario, args.onset)
+    searches = breakdown.breakdown(controllers, families, iterations=args.iterations, scenario=scenario, onset=onset,
                                 engine=args.engine, workers=args.workers, progress=print)
-    rows = stress.breakdown_table(searches)
+    rows = breakdown.breakdown_table(searches)
     table = (f"# Breakdown on scenario `{scenario.name}`: faults from t = {onset:g} s, horizon {scenario.horizon:g} s"
-             "\n\n" + stress.breakdown_markdown(rows))
+             "\n\n" + breakdown.breakdown_markdown(rows))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "breakdown.md").write_text(table, encoding="utf-8")
     write_json(out / "breakdown.json", rows)
-    fig = stress.breakdown_figure(rows)
+    fig = breakdown.breakdown_figure(rows)
     fig.savefig(out / "breakdown.png", dpi=120)
     print(table)
     print(f"wrote {out}/breakdown.md, breakdown.json, breakdown.png")
     return EXIT_OK
 
 
+def _cmd_rate(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    study = rate_study(noise=args.noise, horizon=args.horizon, seed=args.seed, scenario=load_scenario(args.scenario),
+                       progress=None if args.quiet else print)
+    write_json(out / "rate.json", study)
+    text = report_markdown(study)
+    (out / "rate.md").write_text(text, encoding="utf-8")
+    for name, fig in figures(study).items():
+        fig.savefig(out / f"{name}.png", dpi=120)
+        fig.savefig(out / f"{name}.pdf")
+    print(text)
+    print(f"wrote {out}/rate.md, rate.json, rate_margin.png" + (", rate_noise.png" if args.noise else ""))
+    return 0
+
+
 def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
-    """Add ``stress theorem`` and ``stress breakdown`` to the ``stress`` group."""
+    """Add ``stress theorem``, ``stress breakdown`` and ``stress rate`` to the ``stress`` group."""
     grp = subgroup(sub, groups, "stress", "stress tests")
     th = grp.add_parser("theorem", help="Theorem 1 on random admissible scenarios (mixed_gain)")
     th.add_argument("--cases", type=int_at_least(1), default=1000, help="random admissible scenarios to run")
@@ -132,3 +147,15 @@ def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
                     help="default: the compiled engine")
     bd.add_argument("--workers", type=int_at_least(1), default=None, help="threads (default: one per CPU)")
     bd.set_defaults(func=_cmd_breakdown)
+
+    p = grp.add_parser("rate", help="lowest control rate keeping the envelopes, per controller (sampled-data)")
+    p.add_argument("scenario", nargs="?", default="paper",
+                   help="scenario TOML file or preset name (default: paper)")
+    p.add_argument("--out", default="stress-rate", help="output directory (default stress-rate)")
+    p.add_argument("--noise", action="store_true",
+                   help="also with sensor noise, and the noise-level study of the control fluctuation")
+    p.add_argument("--horizon", type=positive_float, default=None,
+                   help="seconds (default: the scenario's horizon); must end after the first fault")
+    p.add_argument("--seed", type=int_at_least(0), default=0, help="noise seed (default 0)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(func=_cmd_rate)

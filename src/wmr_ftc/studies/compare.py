@@ -11,7 +11,6 @@ an empty window. Writes ``compare.md``, ``compare.json`` and the overlay figures
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,13 +18,14 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from . import metrics
-from ._io import write_json
-from .controllers import COMPARED, get_controller
-from .errors import ConfigError
-from .results import SimulationResult
-from .scenario import Scenario
-from .simulate import simulate
+from .. import metrics
+from .._io import write_json
+from ..controllers import COMPARED, get_controller
+from ..errors import ConfigError
+from ..plotting import PEAK_WINDOW_S, running_peak
+from ..results import SimulationResult
+from ..scenario import Scenario
+from ..simulation import simulate
 
 INCONCLUSIVE = "inconclusive"
 _RATIOS = (("e", "k", "e/k"), ("z2", "k2", "|z2|/k2"), ("z3", "k3", "|z3|/k3"), ("z4", "k4", "|z4|/k4"))
@@ -164,8 +164,6 @@ def figures(cmp: Comparison) -> dict[str, Any]:
     (running peak over 0.5 s, log scale, as :func:`wmr_ftc.plotting.plot_control_overlay`)."""
     from matplotlib.figure import Figure
 
-    from .plotting import PEAK_WINDOW_S, running_peak
-
     colors = ("tab:blue", "tab:red", "tab:green", "tab:orange", "tab:purple", "tab:brown")
     onset_style = {"color": "tab:gray", "linestyle": ":", "linewidth": 0.8}
     out: dict[str, Any] = {}
@@ -223,28 +221,4 @@ def write(cmp: Comparison, out: Path, *, formats: Sequence[str] = ("png", "pdf")
     return written
 
 
-# ----------------------------------------------------------------------------- CLI
-def _cmd_compare(args: argparse.Namespace) -> int:
-    from .scenarios import load_scenario
-
-    cmp = compare(load_scenario(args.scenario), args.laws, engine=args.engine)
-    write(cmp, Path(args.out))
-    print(cmp.markdown())
-    print(f"wrote {args.out}/compare.md, compare.json, compare_envelopes, compare_u, compare_tau (.png, .pdf)")
-    return 0
-
-
-def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
-    p = sub.add_parser("compare", help="one scenario under several laws: paired metrics, overlay figures",
-                       description="Runs SCENARIO once per law (only controller.law differs) and writes a "
-                       "table of paired metrics and overlay figures. Exit 0 when every run was simulated, "
-                       "whether or not it kept the envelopes (that is the table's finding); 2 for bad input.")
-    p.add_argument("scenario", help="scenario TOML file, or a preset name (wmr-ftc scenario list)")
-    p.add_argument("--laws", default=",".join(COMPARED), help="comma-separated law names")
-    p.add_argument("--out", default="compare", help="output directory")
-    p.add_argument("--engine", default="reference", choices=("reference", "compiled"),
-                   help="scipy solve_ivp (reference) or the numba engine (compiled)")
-    p.set_defaults(func=_cmd_compare)
-
-
-__all__ = ["Comparison", "compare", "figures", "write", "register_cli"]
+__all__ = ["Comparison", "compare", "figures", "write"]

@@ -8,20 +8,21 @@ measured metrics by the rules stated in each row, whichever way they come out.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
-import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from . import metrics
-from ._io import write_json
-from .controllers import COMPARED
-from .results import BARRIER_STALL, ENVELOPE_VIOLATION, STEP_BUDGET, SimulationResult
-from .scenario import Scenario
-from .scenarios import paper_scenario
-from .simulate import simulate
+from .. import metrics, plotting
+from .._io import write_json
+from ..controllers import COMPARED
+from ..plotting import paper_figures
+from ..presets import paper_scenario
+from ..results import BARRIER_STALL, ENVELOPE_VIOLATION, STEP_BUDGET, SimulationResult
+from ..scenario import Scenario
+from ..simulation import simulate
 
 HOLDS, FAILS, INCONCLUSIVE = "holds", "does not hold", "inconclusive"
 # claim (d): the comparative law "fluctuates" if its total variation per second after
@@ -187,7 +188,6 @@ def reproduce(out: Path, *, horizon: float = 60.0, engine: str = "reference", pr
         summaries = {law: metrics.summarize(results[law]) for law in laws_to_run}
         written: list[Path] = []
         if figures:
-            from .plotting import paper_figures
 
             bar.update(task, description="drawing figures")
             written = paper_figures({law: results[law] for law in COMPARED}, out / "figures")
@@ -221,7 +221,6 @@ def simulate_to_dir(scenario: Scenario, out: Path, *, engine: str = "reference",
     document = {"scenario": scenario.name, "horizon_s": scenario.horizon, "controllers": {scenario.controller.law: summary}}
     write_json(out / "metrics.json", document)
     if figures and len(result.t) > 1:
-        from . import plotting
 
         plotting.result_figures(result, out / "figures")
     return result

@@ -1,0 +1,75 @@
+"""What every command of ``wmr-ftc`` shares: the exit codes, the parser class (usage errors
+are exit 2, every option's default in its help), argument types, and sub-command groups.
+"""
+
+from __future__ import annotations
+
+import argparse
+import errno
+import sys
+from typing import Callable
+
+from ..errors import ConfigError
+
+EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
+EXITS = ("exit status: 0 success; 1 a simulation ran but did not succeed (envelope violation, step budget, "
+         "integration failure: the message says which and when), or the environment failed (disk, cluster, "
+         "memory, pipe); 2 bad input; 130/143 interrupted (SIGINT/SIGTERM); one line on stderr")
+# an OSError with one of these errnos is a path that cannot be (bad input, exit 2); any
+# other is the environment's (exit 1)
+BAD_PATH_ERRNOS = frozenset({errno.ENOENT, errno.ENOTDIR, errno.ENAMETOOLONG, errno.EISDIR, errno.EEXIST, errno.ELOOP,
+                             errno.EINVAL})
+class HelpFormatter(argparse.HelpFormatter):
+    """Help text with each option's default, unless the text already states it."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        if (action.option_strings and action.default not in (None, False, argparse.SUPPRESS)
+                and "default" not in text):
+            text += " (default: %(default)s)"
+        return text
+
+
+class Parser(argparse.ArgumentParser):
+    def __init__(self, *args, **kwargs) -> None:
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
+
+    def error(self, message: str) -> None:  # argparse's usage errors: exit 2, one message
+        self.print_usage(sys.stderr)
+        raise ConfigError(message)
+
+
+# Argument parsers for every sub-command: argparse reports ArgumentTypeError as
+# "argument NAME: MESSAGE" and exits 2.
+def positive_float(text: str) -> float:
+    """A finite number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
+    if not 0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return value
+
+
+def int_at_least(minimum: int) -> Callable[[str], int]:
+    """A parser of integers >= minimum."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {text!r}")
+        return value
+    return parse
+
+
+def subgroup(sub: argparse._SubParsersAction, groups: dict, name: str, help: str) -> argparse._SubParsersAction:
+    """The sub-command group ``name`` (e.g. ``stress``), created on first request, so that
+    several modules can add commands to one group."""
+    if name not in groups:
+        group = sub.add_parser(name, help=help)
+        groups[name] = group.add_subparsers(dest=f"{name}_command", required=True, parser_class=Parser)
+    return groups[name]

@@ -1,0 +1,30 @@
+"""``wmr-ftc compare SCENARIO --laws ...``: one scenario under several laws (:mod:`wmr_ftc.studies.compare`)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ..controllers import COMPARED
+from ..presets import load_scenario
+from ..studies.compare import compare, write
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    cmp = compare(load_scenario(args.scenario), args.laws, engine=args.engine)
+    write(cmp, Path(args.out))
+    print(cmp.markdown())
+    print(f"wrote {args.out}/compare.md, compare.json, compare_envelopes, compare_u, compare_tau (.png, .pdf)")
+    return 0
+
+
+def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
+    p = sub.add_parser("compare", help="one scenario under several laws: paired metrics, overlay figures",
+                       description="Runs SCENARIO once per law (only controller.law differs) and writes a "
+                       "table of paired metrics and overlay figures. Exit 0 when every run was simulated, "
+                       "whether or not it kept the envelopes (that is the table's finding); 2 for bad input.")
+    p.add_argument("scenario", help="scenario TOML file, or a preset name (wmr-ftc scenario list)")
+    p.add_argument("--laws", default=",".join(COMPARED), help="comma-separated law names")
+    p.add_argument("--out", default="compare", help="output directory")
+    p.add_argument("--engine", default="reference", choices=("reference", "compiled"),
+                   help="scipy solve_ivp (reference) or the numba engine (compiled)")
+    p.set_defaults(func=_cmd_compare)
