@@ -1,4 +1,4 @@
-"""Exception types of wmr-ftc.
+"""Exception types of wmr-ftc, and the helpers that write their messages (field_error, elide, did_you_mean).
 
 Bad input raises :class:`ConfigError` (a ``ValueError``) with a message that names the
 field in backticks, the expected and the received value; a numerical failure is data

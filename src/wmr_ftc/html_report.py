@@ -195,7 +195,7 @@ def _table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
 
 
 def campaign_figures(out: str | Path) -> tuple[dict[str, Any], Any, Any]:
-    """(figures by div id, the :class:`~wmr_ftc.campaign_report.CampaignReport`, the spec)."""
+    """(figures by div id, the :class:`~wmr_ftc.campaign.report.CampaignReport`, the spec)."""
     import warnings
 
     go, _ = _plotly()

@@ -77,7 +77,7 @@ CONSTRAINT_NAMES = ("0 < e < k (6)", "|z2| < k2 (11)", "|z3| < k3 (18)", "|z4| <
 # array: tuples are values, so a call costs no reference counting (numba increments and
 # decrements an array's reference count at every non-inlined call that receives it, which
 # was about half the cost of an RHS evaluation). The array functions further below keep
-# their signatures (the reference engine, realtime.py, sampled.py and the parts call them)
+# their signatures (the reference engine, realtime.py, engines/sampled.py and the parts call them)
 # and read the same blocks out of the array first: the equations are written once, here,
 # on the blocks.
 #

@@ -13,7 +13,7 @@ the safety policy below. On a robot the actuator faults P(t) of eq (2) are unkno
 is the point of the paper's controller), so u *is* the command: send it to the motor
 drivers as the effort/torque set-point of each wheel; the faulty actuators then deliver
 tau = P(t) u themselves. (In simulation the plant applies P(t); see
-:mod:`wmr_ftc.sampled`.)
+:mod:`wmr_ftc.engines.sampled`.)
 
 Safety policy (:class:`SafetyPolicy`)
 -------------------------------------

@@ -137,7 +137,7 @@ class Solver:
 
 @dataclass(frozen=True)
 class SampledData:
-    """Sampled-data control (TOML section ``[sampled]``; simulated by :mod:`wmr_ftc.sampled`).
+    """Sampled-data control (TOML section ``[sampled]``; simulated by :mod:`wmr_ftc.engines.sampled`).
 
     rate_hz : control rate, Hz (> 0).
     delay : one-sample computation delay (u_k applied on [t_k+1, t_k+2)).

@@ -277,7 +277,7 @@ def _unit_comment(section: str, key: str) -> str:
 
 
 def commented_toml(data: dict[str, Any]) -> str:
-    """A scenario document (the dict of :func:`wmr_ftc.scenarios.scenario_to_dict`) as TOML
+    """A scenario document (the dict of :func:`wmr_ftc.scenario_format.scenario_to_dict`) as TOML
     with ``kind`` first in each table, the kinds and units in comments; it parses back to the
     same data (only comments and key order differ from ``tomli_w``'s output)."""
     lines: list[str] = []

@@ -67,7 +67,7 @@ def simulate(scenario: Scenario, *, engine: str | EngineRun = "reference", rtol:
     scenario : Scenario
     engine : ``"reference"`` (scipy solve_ivp), ``"compiled"`` (numba), or an engine callable.
         A scenario with a ``sampled`` section runs under sampled-data control
-        (:func:`wmr_ftc.sampled.simulate_sampled`) whichever engine is named.
+        (:func:`wmr_ftc.engines.sampled.simulate_sampled`) whichever engine is named.
     rtol, atol : override ``scenario.solver.rtol`` / ``atol`` (defaults 1e-8, 1e-10; within
         [1e-14, 1e-3] and [1e-20, 1e-3], :func:`wmr_ftc.scenario.check_tolerances`).
 

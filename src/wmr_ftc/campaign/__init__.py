@@ -4,7 +4,8 @@ resumable Parquet store.
 Modules, from the bottom up: :mod:`.spec` (distributions, validation, pairing),
 :mod:`.worker` (a chunk of runs -> rows), :mod:`.store` (Parquet, manifest, lock,
 quarantine, repair), :mod:`.runner` (the Dask client side), :mod:`.replay`, :mod:`.report`.
-This ``__init__`` only re-exports the entry points.
+This ``__init__`` only re-exports the entry points (never a name that is also a
+submodule's: ``wmr_ftc.campaign.replay`` is the module, its function is ``replay.replay``).
 
 A campaign spec (TOML) names a base scenario, the controllers to compare, the number of
 runs, a master seed and the distributions of the sampled scenario keys::
@@ -51,11 +52,11 @@ a time (``DIR/.lock``).
 
 from __future__ import annotations
 
-from .replay import REPLAY_ATOL, REPLAY_RTOL, ReplayReport, replay
+from .replay import REPLAY_ATOL, REPLAY_RTOL, ReplayReport
 from .report import write_report
 from .runner import CampaignSummary, run_campaign
 from .spec import CampaignSpec, load_spec, spec_from_dict, spec_from_toml
 from .store import read_store, repair_store
 
 __all__ = ["REPLAY_ATOL", "REPLAY_RTOL", "CampaignSpec", "CampaignSummary", "ReplayReport", "load_spec", "read_store",
-           "repair_store", "replay", "run_campaign", "spec_from_dict", "spec_from_toml", "write_report"]
+           "repair_store", "run_campaign", "spec_from_dict", "spec_from_toml", "write_report"]

@@ -11,7 +11,7 @@ from ..errors import ConfigError, elide
 from ..simulation import simulate
 from .spec import sample_run
 from .store import RUNS_DIR, _read_verified, chunk_name, resume_command, stored_spec
-from .worker import STATUS_ERROR, _error_message, _not_simulated, _scenario_or_row, result_row, run_data
+from .worker import STATUS_ERROR, _error_message, _not_simulated, _scenario_or_row, result_row
 
 
 # ----------------------------------------------------------------------------- replay
@@ -68,7 +68,7 @@ def replay(out: str | Path, run: int, controller: str, *, engine: str = "referen
     replayed: dict[str, Any] = {"run": run, "controller": controller, "law": stored["law"], "chunk": chunk,
                                 "grid_point": stored["grid_point"]}
     replayed.update({f"sample.{k}": v for k, v in values.items()})
-    scenario = _scenario_or_row(run_data(spec, run, values, controller), replayed)
+    scenario = _scenario_or_row(spec, run, values, controller, replayed)
     result = None
     if scenario is not None:
         try:

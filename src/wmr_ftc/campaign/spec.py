@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -20,6 +21,7 @@ from .._validate import finite, integer, known_keys
 from ..controllers import LAWS
 from ..errors import ConfigError, InfeasibleInitialState, elide
 from ..presets import PRESETS, get_preset, load_scenario
+from ..scenario import Scenario
 from ..scenario_format import scenario_from_dict, scenario_to_dict
 
 
@@ -229,6 +231,23 @@ class CampaignSpec:
         data = copy.deepcopy(dict(self.base))
         _merge(data, self.overrides, "overrides")
         return data
+
+    @functools.cached_property
+    def base_scenarios(self) -> dict[str, Scenario | None]:
+        """The base scenario (overrides applied) under each controller, validated once per
+        spec; None where it is no valid scenario by itself (an infeasible initial state that
+        the sampled values may make feasible), or where a sampled key is a ``kind`` (its
+        section's class changes): those runs are built from plain data."""
+        if any(key == "kind" or key.endswith(".kind") for key, _ in self.samples):
+            return {c.name: None for c in self.controllers}
+        data = self.scenario_data
+        out: dict[str, Scenario | None] = {}
+        for ctrl in self.controllers:
+            try:
+                out[ctrl.name] = scenario_from_dict(_with_controller(data, ctrl))
+            except ConfigError:
+                out[ctrl.name] = None
+        return out
 
     @property
     def grid_keys(self) -> tuple[str, ...]:
@@ -637,8 +656,44 @@ def run_data(spec: CampaignSpec, run: int, values: Mapping[str, Any], controller
     return data
 
 
-def run_scenario(spec: CampaignSpec, run: int, controller: str):
-    """The validated :class:`~wmr_ftc.scenario.Scenario` of one stored run (raises
-    ConfigError / InfeasibleInitialState as the campaign recorded)."""
+def with_values(scenario: Scenario, values: Mapping[str, Any], **top: Any) -> Scenario:
+    """``scenario`` with the dotted keys of ``values`` (``faults.right.onset``) and the top-level
+    fields ``top`` set: one :func:`dataclasses.replace` per section touched, so each section
+    (and the scenario) validates itself once; numbers are coerced to the field's type."""
+    tree: dict[str, Any] = {}
+    for key, value in values.items():
+        node = tree
+        parts = key.split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = value
+    return _replaced(scenario, {**tree, **top})
 
-    return scenario_from_dict(run_data(spec, run, sample_run(spec, run), controller))
+
+def _replaced(obj: Any, changes: Mapping[str, Any]) -> Any:
+    kwargs = {}
+    for name, change in changes.items():
+        old = getattr(obj, name)
+        kwargs[name] = _replaced(old, change) if isinstance(change, dict) else _coerce(old, change)
+    return dataclasses.replace(obj, **kwargs)
+
+
+def run_scenario(spec: CampaignSpec, run: int, controller: str, values: Mapping[str, Any] | None = None) -> Scenario:
+    """The validated :class:`~wmr_ftc.scenario.Scenario` of one run (raises ConfigError /
+    InfeasibleInitialState as the campaign records them).
+
+    The sampled values go straight into the spec's validated base scenario
+    (:func:`with_values`); a run whose values make no valid scenario is built again from
+    plain data, so that its error message is the scenario format's, naming the full key."""
+    values = sample_run(spec, run) if values is None else values
+    if controller not in spec.controller_names:
+        raise ConfigError(f"`controller`: expected one of {', '.join(spec.controller_names)}, got {controller!r}")
+    base = spec.base_scenarios[controller]
+    if base is not None:
+        try:
+            return with_values(base, values, name=f"{spec.name}-run{run}-{controller}")
+        except ConfigError:
+            pass
+    return scenario_from_dict(run_data(spec, run, values, controller))
+
+

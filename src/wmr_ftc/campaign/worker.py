@@ -11,9 +11,9 @@ import numpy as np
 
 from ..errors import ConfigError, InfeasibleInitialState
 from ..metrics import summarize, window_metrics
-from ..scenario_format import scenario_from_dict
+from ..scenario import Scenario
 from ..simulation import simulate, simulate_batch
-from .spec import CampaignSpec, grid_index, run_data, sample_run
+from .spec import CampaignSpec, grid_index, run_scenario, sample_run
 
 
 # scenarios per call of the batch API inside a chunk (bounds a worker's memory: a 60 s
@@ -120,12 +120,12 @@ class ChunkResult:
     wall_s: float
 
 
-def _scenario_or_row(data: dict[str, Any], row: dict[str, Any]) -> Any:
-    """The validated scenario (``row["status"] = None``: to be simulated), or None with
+def _scenario_or_row(spec: CampaignSpec, run: int, values: Mapping[str, Any], controller: str,
+                     row: dict[str, Any]) -> Scenario | None:
+    """The run's validated scenario (``row["status"] = None``: to be simulated), or None with
     ``row`` marked infeasible or invalid."""
-
     try:
-        scenario = scenario_from_dict(data)
+        scenario = run_scenario(spec, run, controller, values)
     except InfeasibleInitialState as exc:
         _not_simulated(row, STATUS_INFEASIBLE, str(exc))
         return None
@@ -155,7 +155,7 @@ def run_chunk(spec: CampaignSpec, chunk: int) -> ChunkResult:
             row: dict[str, Any] = {"run": run, "controller": ctrl.name, "law": ctrl.law, "chunk": chunk,
                                    "grid_point": run % spec.grid_points if point else -1}
             row.update({f"sample.{k}": v for k, v in values.items()})
-            scenario = _scenario_or_row(run_data(spec, run, values, ctrl.name), row)
+            scenario = _scenario_or_row(spec, run, values, ctrl.name, row)
             if scenario is not None:
                 scenarios.append(scenario)
             cases.append(row)

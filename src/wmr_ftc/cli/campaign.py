@@ -100,9 +100,9 @@ def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.add_argument("--liveness-timeout", type=positive_float, default=None, metavar="S",
                      help="stop (exit 1) after S seconds without a live worker or scheduler "
-                          "(default: wmr_ftc.campaign.LIVENESS_TIMEOUT_S, 60 s)")
+                          "(default: wmr_ftc.campaign.runner.LIVENESS_TIMEOUT_S, 60 s)")
     run.add_argument("--connect-timeout", type=positive_float, default=None, metavar="S",
-                     help="seconds to reach --scheduler (default: wmr_ftc.campaign.CONNECT_TIMEOUT_S, 20 s)")
+                     help="seconds to reach --scheduler (default: wmr_ftc.campaign.runner.CONNECT_TIMEOUT_S, 20 s)")
     run.set_defaults(func=_cmd_run)
 
     fix = grp.add_parser("repair", help="verify a store; rebuild a lost manifest or spec.toml, quarantine bad chunks")

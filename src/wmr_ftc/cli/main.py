@@ -1,4 +1,4 @@
-"""The ``wmr-ftc`` command: thin sub-commands over the library.
+"""The ``wmr-ftc`` command: the parser over every command group, the exit codes, one-line errors.
 
 Exit codes (``EXITS``): 0 success; 1 a simulation that ran but did not succeed (envelope
 violation, step budget, integration failure: the message says which and when), or a failure

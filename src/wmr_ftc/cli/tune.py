@@ -1,4 +1,4 @@
-"""``wmr-ftc tune SPEC.toml --out DIR``: a thin command over :mod:`wmr_ftc.tune`."""
+"""``wmr-ftc tune SPEC.toml --out DIR``: a thin command over :mod:`wmr_ftc.studies.tune`."""
 
 from __future__ import annotations
 

@@ -59,6 +59,8 @@ MIN_STEP_ULPS = 10.0
 BRACKET_STEPS = 10.0
 
 # why an engine stopped
+# the message of every run that completed with every envelope held (engines add their setting)
+HELD_MESSAGE = "the run completed; every envelope held"
 STOP_COMPLETED = "completed"            # the horizon was reached
 STOP_EVENT = "event"                    # an event located a sign change of a margin between accepted states
 STOP_BUDGET = "budget"                  # the step budget ran out
@@ -148,7 +150,7 @@ def decide(params: np.ndarray, reason: str, t_end: float, y_last: np.ndarray | N
         raise ValueError(f"`reason`: expected one of {REASONS}, got {reason!r}")
     solver = _solver(engine, method, rtol)
     if reason == STOP_COMPLETED:
-        return Outcome(SUCCESS, "the run completed; every envelope held")
+        return Outcome(SUCCESS, HELD_MESSAGE)
     if reason == STOP_EVENT:
         name = laws.CONSTRAINT_NAMES[int(event or 0)]
         t = float(t_end if t_event is None else t_event)

@@ -20,8 +20,8 @@ Methods
     (measured by ``benchmarks/run.py``: DOP853 needs about a tenth of the RHS evaluations
     of RK45 there, see ``benchmarks/README.md``).
 
-Step control is scipy's (``scipy/integrate/_ivp/rk.py``): the same Butcher tableaux (read
-from scipy), the same initial-step selection (Hairer, Nørsett & Wanner, II.4), the same
+Step control is scipy's (``scipy/integrate/_ivp/rk.py``): the same Butcher tableaux
+(:mod:`wmr_ftc.engines.tableaux`, checked against scipy's), the same initial-step selection (Hairer, Nørsett & Wanner, II.4), the same
 error norms (RMS of ``err / (atol + rtol max(|y|, |y_new|))``; DOP853's combined 5th/3rd
 order norm), the same SAFETY, MIN_FACTOR and MAX_FACTOR, and the same smallest step
 (10 ulp of t), so the two engines take nearly the same steps and agree to the tolerance.
@@ -49,8 +49,6 @@ from typing import Any, Callable
 
 import numba
 import numpy as np
-from scipy.integrate._ivp import dop853_coefficients as _dop
-from scipy.integrate._ivp.rk import RK45 as _RK45
 
 from .. import laws
 from .._jit import jit
@@ -59,6 +57,7 @@ from ..metrics import windows
 from ..results import SUCCESS, SimulationResult, build_result
 from ..scenario import Scenario
 from . import _outcome as _stop
+from . import tableaux
 
 DEFAULT_METHOD = "DOP853"
 METHODS = ("RK45", "DOP853")
@@ -103,32 +102,32 @@ class _Tableau:
     def __init__(self, name: str) -> None:
         self.name = name
         if name == "RK45":
-            ns = _RK45.n_stages  # 6, plus the FSAL stage
+            ns = tableaux.RK45_N_STAGES  # 6, plus the FSAL stage
             self.dop = False
-            self.error_order = _RK45.error_estimator_order  # 4
+            self.error_order = tableaux.RK45_ERROR_ORDER  # 4
             a = np.zeros((ns + 1, ns + 1))
-            a[:ns, :ns - 1] = _RK45.A
-            a[ns, :ns] = _RK45.B  # the FSAL stage: y_new (as DOP853's row 12 of A)
+            a[:ns, :ns - 1] = tableaux.RK45_A
+            a[ns, :ns] = tableaux.RK45_B  # the FSAL stage: y_new (as DOP853's row 12 of A)
             c = np.zeros(ns + 1)
-            c[:ns] = _RK45.C
+            c[:ns] = tableaux.RK45_C
             c[ns] = 1.0
-            self.A, self.C, self.B = a, c, np.array(_RK45.B, dtype=float)
-            self.E = np.array(_RK45.E, dtype=float)
+            self.A, self.C, self.B = a, c, np.array(tableaux.RK45_B, dtype=float)
+            self.E = np.array(tableaux.RK45_E, dtype=float)
             self.E3 = np.zeros(ns + 1)
             self.E5 = np.zeros(ns + 1)
             self.D = np.zeros((4, ns + 1))
-            self.P = np.array(_RK45.P, dtype=float)  # (7, 4)
+            self.P = np.array(tableaux.RK45_P, dtype=float)  # (7, 4)
         elif name == "DOP853":
-            ns = _dop.N_STAGES  # 12, plus FSAL, plus 3 dense-output stages
+            ns = tableaux.DOP853_N_STAGES  # 12, plus FSAL, plus 3 dense-output stages
             self.dop = True
-            self.error_order = 7
-            self.A = np.array(_dop.A, dtype=float)          # (16, 16)
-            self.C = np.array(_dop.C, dtype=float)          # (16,)
-            self.B = np.array(_dop.B, dtype=float)          # (12,)
+            self.error_order = tableaux.DOP853_ERROR_ORDER
+            self.A = np.array(tableaux.DOP853_A, dtype=float)    # (16, 16)
+            self.C = np.array(tableaux.DOP853_C, dtype=float)    # (16,)
+            self.B = np.array(tableaux.DOP853_B, dtype=float)    # (12,)
             self.E = np.zeros(ns + 1)
-            self.E3 = np.array(_dop.E3, dtype=float)        # (13,)
-            self.E5 = np.array(_dop.E5, dtype=float)
-            self.D = np.array(_dop.D, dtype=float)          # (4, 16)
+            self.E3 = np.array(tableaux.DOP853_E3, dtype=float)  # (13,)
+            self.E5 = np.array(tableaux.DOP853_E5, dtype=float)
+            self.D = np.array(tableaux.DOP853_D, dtype=float)    # (4, 16)
             self.P = np.zeros((ns + 1, 4))
         else:  # pragma: no cover - guarded by _resolve_method
             raise ValueError(name)
@@ -887,7 +886,7 @@ def run_summary(scenario: Scenario, *, rtol: float, atol: float, method: str | N
     dict
         Exactly the keys of :func:`~wmr_ftc.metrics.summarize` with their meanings; with
         the default ``sample_dt`` the same samples, so the values equal those of
-        ``summarize(run(...))`` up to rounding (tested in ``tests/test_summary.py``).
+        ``summarize(run(...))`` up to rounding (tested in ``tests/engines/test_compiled_summary.py``).
         ``nfev`` counts the same evaluations as :func:`run`'s.
     """
 

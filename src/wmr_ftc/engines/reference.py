@@ -66,7 +66,7 @@ def run(scenario: Scenario, *, rtol: float, atol: float, method: str | None = No
     edges = [0.0, *scenario.breakpoints(), scenario.horizon]
     y0 = scenario.initial.as_array()
     ts, ys = [], []
-    status, message = SUCCESS, "the run completed; every envelope held"
+    status, message = SUCCESS, _outcome.HELD_MESSAGE
     violation_time = violated = None
     extra: dict = {}
     started = time.perf_counter()

@@ -47,6 +47,7 @@ from ..errors import ConfigError
 from ..realtime import DIAG0, DIAG_NAMES, MEM_SIZE, SafetyPolicy, rt_reset, rt_step
 from ..results import ENVELOPE_VIOLATION, SUCCESS, SimulationResult, build_result, violation_message
 from ..scenario import SampledData, Scenario
+from ._outcome import HELD_MESSAGE
 
 BISECTION_ITERATIONS = 40
 
@@ -248,7 +249,7 @@ def simulate_sampled(scenario: Scenario, sampled: SampledData, *, max_step: floa
     if not isinstance(scenario, Scenario):
         raise ConfigError(f"`scenario`: expected a wmr_ftc.Scenario, got {type(scenario).__name__}")
     if not isinstance(sampled, SampledData):
-        raise ConfigError(f"`sampled`: expected a wmr_ftc.sampled.SampledData, got {type(sampled).__name__}")
+        raise ConfigError(f"`sampled`: expected a wmr_ftc.SampledData, got {type(sampled).__name__}")
     if max_step is not None:
         sampled = dataclasses.replace(sampled, max_step=max_step)
     period = sampled.period
@@ -278,7 +279,7 @@ def simulate_sampled(scenario: Scenario, sampled: SampledData, *, max_step: floa
         message = violation_message(violated, violation_time) + f" under sampled-data control at {sampled.rate_hz:g} Hz"
     else:
         status, violated, violation_time = SUCCESS, None, None
-        message = f"the run completed; every envelope held under sampled-data control at {sampled.rate_hz:g} Hz"
+        message = f"{HELD_MESSAGE} under sampled-data control at {sampled.rate_hz:g} Hz"
     diag = {name: float(mem[DIAG0 + i]) for i, name in enumerate(DIAG_NAMES)}
     events = {key: int(diag[key]) for key in ("steps", "n_clamped", "n_nonfinite", "n_limited", "n_held",
                                                 "n_bad_output")}

@@ -1043,7 +1043,7 @@ def verified_entry(label: str, ev: DesignEvaluation, confidence: float) -> dict[
 def minimum_rate_of(spec: TuneSpec, design: Mapping[str, float], runs: Sequence[tuple[int, dict[str, Any]]], *,
                     noise: bool = True, workers: int | None = None) -> dict[str, Any]:
     """The lowest control rate (<= the deployment's) at which ``design`` holds on ``runs``
-    (:func:`wmr_ftc.rate_cli.minimum_rate`, geometric bisection), with the deployment's
+    (:func:`wmr_ftc.studies.rate.minimum_rate`, geometric bisection), with the deployment's
     noise or (``noise=False``) noise-free and with exact wheel speeds."""
 
     quiet = {} if noise else {"noise_x": 0.0, "noise_y": 0.0, "noise_theta": 0.0, "noise_wheel": 0.0,
@@ -1469,7 +1469,7 @@ def report_markdown(spec: TuneSpec, data: Mapping[str, Any], files: Sequence[str
 
             lines += [f"Minimum control rate of the tuned design (geometric bisection up to the deployment's "
                       f"{dep['rate_hz']:g} Hz, on {min(RATE_RUNS, spec.verify_runs)} held-out runs, "
-                      f"`wmr_ftc.rate_cli.minimum_rate`): with the deployment's noise and encoders "
+                      f"`wmr_ftc.studies.rate.minimum_rate`): with the deployment's noise and encoders "
                       f"{fmt_rate(rate['with_noise'])}; noise-free with exact wheel speeds "
                       f"{fmt_rate(rate['noise_free'])}.", ""]
         if "tuned_run.png" in files:

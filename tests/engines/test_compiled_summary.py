@@ -155,7 +155,7 @@ _NRT_PROBE = textwrap.dedent("""
     import numba
     import numpy as np
     from wmr_ftc import laws
-    from wmr_ftc.scenarios import figure_eight_scenario
+    from wmr_ftc.presets import figure_eight_scenario
 
     def nrt_calls(dispatcher):
         (sig,) = dispatcher.signatures

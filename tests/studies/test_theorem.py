@@ -19,7 +19,7 @@ from wmr_ftc import laws
 from wmr_ftc.results import BARRIER_STALL, ENVELOPE_VIOLATION, STATUSES, STEP_BUDGET, SUCCESS
 from wmr_ftc.presets import load_scenario, paper_scenario
 
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "scenarios"
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "scenarios"
 BATCH = 20
 EXAMPLES_PER_RUN = 12  # 240 admissible cases in CI
 # A stiff case may exhaust the step budget (inconclusive, reported); it must stay the exception.

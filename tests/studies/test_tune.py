@@ -16,7 +16,7 @@ from wmr_ftc.errors import ConfigError  # noqa: E402
 from wmr_ftc.studies.tune import (_initial_states, _pose_starts, complete_design, load_tune_spec, trial_records,
                                   tune, tune_spec_from_dict, wilson)
 
-EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "tune" / "paper_200hz.toml"
+EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "tune" / "paper_200hz.toml"
 
 SMALL = {
     "tune": {"name": "small", "base": "paper", "seed": 3, "trials": 3, "runs_per_trial": 3, "verify_runs": 5,

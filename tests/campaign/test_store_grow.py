@@ -10,7 +10,7 @@ import pytest
 pytest.importorskip("distributed")
 pytest.importorskip("pyarrow")
 
-from test_campaign import rows, same_rows, write_spec  # noqa: E402
+from campaign_setup import rows, same_rows, write_spec  # noqa: E402
 
 from wmr_ftc.campaign.spec import load_spec
 from wmr_ftc.campaign.store import read_store
