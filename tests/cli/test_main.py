@@ -8,9 +8,9 @@ import sys
 
 import pytest
 
+import wmr_ftc
 from wmr_ftc.cli.main import main
 from wmr_ftc.scenario_format import scenario_to_toml
-import wmr_ftc
 
 
 def test_reproduce_end_to_end(tmp_path, capsys):

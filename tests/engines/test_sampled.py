@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from wmr_ftc import laws, paper_scenario, simulate
-from wmr_ftc.errors import ConfigError
 from wmr_ftc.engines.sampled import simulate_sampled
+from wmr_ftc.errors import ConfigError
 from wmr_ftc.metrics import envelope_margin
 from wmr_ftc.scenario import SampledData
 from wmr_ftc.scenario_format import sampled_from_dict

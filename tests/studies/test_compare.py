@@ -10,9 +10,9 @@ import pytest
 import wmr_ftc
 from wmr_ftc import metrics
 from wmr_ftc.cli.main import main
-from wmr_ftc.studies.compare import INCONCLUSIVE, compare
 from wmr_ftc.errors import ConfigError
 from wmr_ftc.presets import paper_scenario
+from wmr_ftc.studies.compare import INCONCLUSIVE, compare
 
 
 def test_each_law_runs_the_same_scenario_with_only_the_law_changed():

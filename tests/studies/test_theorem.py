@@ -3,21 +3,20 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import tracemalloc
 from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, Phase, given, settings
-from hypothesis import strategies as st
+from hypothesis import HealthCheck, Phase, given, settings, strategies as st
 
 import wmr_ftc
-from wmr_ftc.studies import admissible, theorem
-from wmr_ftc import presets
-from wmr_ftc import laws
-from wmr_ftc.results import BARRIER_STALL, ENVELOPE_VIOLATION, STATUSES, STEP_BUDGET, SUCCESS
+from wmr_ftc import laws, presets
 from wmr_ftc.presets import load_scenario, paper_scenario
+from wmr_ftc.results import BARRIER_STALL, ENVELOPE_VIOLATION, STATUSES, STEP_BUDGET, SUCCESS
+from wmr_ftc.studies import admissible, theorem
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "scenarios"
 BATCH = 20
@@ -274,3 +273,24 @@ def test_theorem1_with_saturated_actuators(tau_max, record_property):
     record_property(f"held_at_tau_max_{tau_max:g}", f"{held}/{len(outcomes)}")
     assert any(o.finding for o in outcomes), "every case held with saturated actuators"
     assert held < len(outcomes)
+
+
+def test_admissible_cases_on_the_users_scenario_keep_its_robot_reference_envelopes_and_law():
+    base = presets.not_strongly_controllable_scenario("fixed_gain", horizon=3.0)
+    cases = admissible.sample_admissible(5, 8, base=base)
+    for scn in cases:   # each one validated itself: (7), (12), (19) and Assumption 1 hold
+        assert (scn.robot, scn.reference, scn.envelopes, scn.controller) == (base.robot, base.reference,
+                                                                              base.envelopes, base.controller)
+        assert scn.horizon == 3.0 and scn.solver == admissible.PROPERTY_SOLVER
+    assert len({(s.faults, s.initial) for s in cases}) == len(cases)      # what the theorem quantifies over varies
+    assert admissible.sample_admissible(5, 8, base=base) == cases          # and is seeded
+
+
+def test_stress_theorem_on_a_scenario_file(tmp_path, capsys):
+    from wmr_ftc.cli.main import main
+
+    path = tmp_path / "mine.toml"
+    path.write_text(wmr_ftc.scenario_to_toml(paper_scenario(horizon=2.0)), encoding="utf-8")
+    assert main(["stress", "theorem", str(path), "--cases", "2", "--out", str(tmp_path / "out")]) == 0
+    record = json.loads((tmp_path / "out" / "theorem.json").read_text())
+    assert record["scenario"] == "paper" and record["verdicts"]["held"] == 2

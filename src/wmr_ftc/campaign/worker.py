@@ -99,7 +99,6 @@ def result_row(result: Any) -> dict[str, Any]:
         row = flatten_summary(summary)
         row.update(_combined_window(whole))
     else:
-
         row = flatten_summary(summarize(result))
         row.update(_combined(result))
     row["held"] = row["status"] == "success"

@@ -48,7 +48,6 @@ def _cmd_report(args: argparse.Namespace) -> int:
     print(report.headline)
     print(f"wrote {report.path}" + (f" and {len(report.figures)} figures" if report.figures else ""))
     if report.unverified:
-
         print(f"wmr-ftc: {len(report.unverified)} chunks failed verification and were left out of the report; "
               f"resume to quarantine and re-run them: {resume_command(Path(args.dir))}", file=sys.stderr)
         return EXIT_FAILURE

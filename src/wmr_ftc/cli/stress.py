@@ -24,10 +24,12 @@ def _cmd_theorem(args: argparse.Namespace) -> int:
     counts: collections.Counter = collections.Counter()
     by_verdict: dict[str, list] = collections.defaultdict(list)
     out = Path(args.out) if args.out else None
+    base = None if args.scenario is None else load_scenario(args.scenario)
     done = 0
     while done < args.cases:
         n = min(args.batch, args.cases - done)
-        scns = admissible.sample_admissible(args.seed, n, start=done, space=args.space, horizon=args.horizon)
+        scns = admissible.sample_admissible(args.seed, n, start=done, space=args.space, horizon=args.horizon,
+                                            base=base)
         if args.tau_max is not None:
             scns = [theorem.with_tau_max(s, args.tau_max) for s in scns]
         for o in theorem.check_theorem(scns, engine=args.engine, workers=args.workers):
@@ -51,6 +53,7 @@ def _cmd_theorem(args: argparse.Namespace) -> int:
                                                                           encoding="utf-8")
         write_json(out / "theorem.json", {
             "cases": args.cases, "seed": args.seed, "space": args.space, "horizon": args.horizon,
+            "scenario": None if base is None else base.name,
             "tau_max": args.tau_max, "counts": dict(counts),
             "verdicts": {v: len(by_verdict[v]) for v in theorem.VERDICTS},
             "wall_time_s": time.perf_counter() - started,
@@ -114,11 +117,19 @@ def _cmd_rate(args: argparse.Namespace) -> int:
 def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
     """Add ``stress theorem``, ``stress breakdown`` and ``stress rate`` to the ``stress`` group."""
     grp = subgroup(sub, groups, "stress", "stress tests")
-    th = grp.add_parser("theorem", help="Theorem 1 on random admissible scenarios (mixed_gain)")
+    th = grp.add_parser("theorem", help="Theorem 1 on random admissible scenarios (mixed_gain, or SCENARIO's)",
+                        description="Without SCENARIO: random robots, references, envelopes, gains, faults, "
+                        "disturbances and initial states inside Theorem 1's hypotheses. With SCENARIO (a preset "
+                        "name or a TOML file): its robot, reference, envelopes, controller and horizon, with "
+                        "random faults (Assumption 1), bounded disturbances and admissible initial states "
+                        "((7), (12), (19)).")
+    th.add_argument("scenario", nargs="?", default=None,
+                    help="scenario TOML file or preset name whose robot, reference, envelopes and controller "
+                         "are kept (default: all random)")
     th.add_argument("--cases", type=int_at_least(1), default=1000, help="random admissible scenarios to run")
     th.add_argument("--seed", type=int_at_least(0), default=0, help="master seed of the scenario sampler")
     th.add_argument("--horizon", type=positive_float, default=None,
-                    help="seconds (default: random in the space's range)")
+                    help="seconds (default: SCENARIO's horizon, else random in the space's range)")
     th.add_argument("--space", choices=("wide", "ci"), default="wide",
                     help="the admissible space: wide, or ci (robots with authority, smaller initial errors)")
     th.add_argument("--batch", type=int_at_least(1), default=200, help="scenarios simulated per batch")

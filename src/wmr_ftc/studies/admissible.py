@@ -29,6 +29,7 @@ The mathematics is only in :mod:`wmr_ftc.laws`; this module builds data and runs
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any, Callable, Protocol, Sequence
@@ -250,8 +251,24 @@ def admissible_initial_state(src: Source, reference, envelopes: Envelopes, contr
 
 
 def build_admissible(src: Source, *, space: Space | str = CI, horizon: float | None = None,
-                     law: str = "mixed_gain", solver: Solver | None = None, name: str = "admissible") -> Scenario:
-    """One random scenario inside the hypotheses of Theorem 1 (Assumptions 1-2, (7), (12), (19))."""
+                     law: str = "mixed_gain", solver: Solver | None = None, name: str = "admissible",
+                     base: Scenario | None = None) -> Scenario:
+    """One random scenario inside the hypotheses of Theorem 1 (Assumptions 1-2, (7), (12), (19)).
+
+    With ``base`` (the user's scenario), what Theorem 1 is about stays the user's: the robot,
+    the reference, the envelopes, the controller (law and gains) and the horizon (unless
+    ``horizon`` is given) come from ``base``; what the theorem quantifies over is drawn: the
+    faults (Assumption 1), a bounded disturbance and an initial state satisfying (7), (12),
+    (19). ``space`` and ``law`` are then unused."""
+    if base is not None:
+        t_end = base.horizon if horizon is None else float(horizon)
+        return dataclasses.replace(
+            base, name=name, horizon=t_end,
+            faults=Faults(right=random_profile(src, t_end), left=random_profile(src, t_end)),
+            disturbance=random_disturbance(src),
+            initial=admissible_initial_state(src, base.reference, base.envelopes, base.controller,
+                                             SPACES[space] if isinstance(space, str) else space),
+            solver=PROPERTY_SOLVER if solver is None else solver)
     space = SPACES[space] if isinstance(space, str) else space
     t_end = src.uniform(*space.horizon) if horizon is None else float(horizon)
     reference = random_reference(src, space)

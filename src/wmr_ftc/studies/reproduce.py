@@ -188,7 +188,6 @@ def reproduce(out: Path, *, horizon: float = 60.0, engine: str = "reference", pr
         summaries = {law: metrics.summarize(results[law]) for law in laws_to_run}
         written: list[Path] = []
         if figures:
-
             bar.update(task, description="drawing figures")
             written = paper_figures({law: results[law] for law in COMPARED}, out / "figures")
             bar.advance(task)
@@ -221,7 +220,6 @@ def simulate_to_dir(scenario: Scenario, out: Path, *, engine: str = "reference",
     document = {"scenario": scenario.name, "horizon_s": scenario.horizon, "controllers": {scenario.controller.law: summary}}
     write_json(out / "metrics.json", document)
     if figures and len(result.t) > 1:
-
         plotting.result_figures(result, out / "figures")
     return result
 

@@ -1269,7 +1269,6 @@ def _figures(spec: TuneSpec, out: Path, records: Sequence[Mapping[str, Any]], pa
     fig.savefig(out / "pareto.png", dpi=120)
     files.append("pareto.png")
     if tuned is not None and tuned_eval is not None:
-
         camp = verification_campaign(spec)
         pick = _representative(spec, camp, tuned_eval)
         data = run_scenario_data(camp, sample_run(camp, pick), "design")
