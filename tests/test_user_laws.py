@@ -19,9 +19,10 @@ from wmr_ftc.controllers import Controller
 from wmr_ftc.envelopes import Envelope, Envelopes
 from wmr_ftc.errors import ConfigError, UnsupportedByEngine
 from wmr_ftc.realtime import RealTimeController
-from wmr_ftc.sampled import simulate_sampled
+from wmr_ftc.engines.sampled import simulate_sampled
 from wmr_ftc.scenario import InitialState, SampledData
-from wmr_ftc.scenarios import paper_scenario, scenario_from_toml, scenario_to_toml
+from wmr_ftc.presets import paper_scenario
+from wmr_ftc.scenario_format import scenario_from_toml, scenario_to_toml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # user_law_examples (also under --import-mode=importlib)
 
@@ -292,6 +293,7 @@ def test_a_campaign_runs_a_user_law(tmp_path):
     if importlib.util.find_spec("distributed") is None or importlib.util.find_spec("pyarrow") is None:
         pytest.skip("campaigns need dask.distributed and pyarrow")
     from wmr_ftc.campaign import load_spec, read_store, run_campaign
+    from wmr_ftc.campaign.spec import run_scenario
 
     spec = tmp_path / "spec.toml"
     spec.write_text(f"""
@@ -315,8 +317,6 @@ high = 0.80
     assert summary.complete
     table = read_store(tmp_path / "store").to_pylist()
     assert sorted({r["controller"] for r in table}) == ["kanayama", "kanayama_kv8", "mixed_gain"]
-    from wmr_ftc.campaign import run_scenario
-
     for row in table:
         alone = wmr_ftc.simulate(run_scenario(load_spec(spec), row["run"], row["controller"]), engine="compiled")
         assert row["status"] == alone.status
@@ -325,7 +325,7 @@ high = 0.80
 
 
 def test_compare_takes_a_user_law(tmp_path):
-    from wmr_ftc.compare import compare
+    from wmr_ftc.studies.compare import compare
 
     cmp = compare(paper_scenario(horizon=1.0), f"mixed_gain,{KANAYAMA}", engine="compiled")
     status = dict(cmp.rows())["status"]
@@ -335,7 +335,7 @@ def test_compare_takes_a_user_law(tmp_path):
 
 
 def test_cli_compare_with_an_unimportable_law_exits_2(capsys):
-    from wmr_ftc.cli import main
+    from wmr_ftc.cli.main import main
 
     code = main(["compare", "paper", "--laws", "mixed_gain,no_such_module_xyz:law", "--engine", "compiled"])
     assert code == 2

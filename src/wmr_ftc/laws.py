@@ -80,7 +80,7 @@ CONSTRAINT_NAMES = ("0 < e < k (6)", "|z2| < k2 (11)", "|z3| < k3 (18)", "|z4| <
 # array: tuples are values, so a call costs no reference counting (numba increments and
 # decrements an array's reference count at every non-inlined call that receives it, which
 # was about half the cost of an RHS evaluation). The array functions further below keep
-# their signatures (the reference engine, realtime.py, sampled.py and the parts call them)
+# their signatures (the reference engine, realtime.py, engines/sampled.py and the parts call them)
 # and read the same blocks out of the array first: the equations are written once, here,
 # on the blocks.
 #
@@ -713,7 +713,6 @@ def clamped_control_law_with(law, params: np.ndarray, t: float, x: float, y: flo
     moves such a measurement, one error at a time and along that error only, until every
     normalised error is at most ``1 - eps``, then evaluates :func:`control_law` (the
     equations themselves are not repeated here):
-
     1. e / k > 1 - eps: the position is moved along the error direction to
        e = (1 - eps) k, which keeps z2 and s2 (they depend on the direction only);
     2. |z2| / k2 > 1 - eps: the heading is turned to |z2| = (1 - eps) k2 keeping the
