@@ -18,8 +18,10 @@ import sys
 import time
 from pathlib import Path
 
-from wmr_ftc.studies.tune import complete_design, evaluate_design, load_tune_spec, run_data
-from wmr_ftc.studies.tune import _anchor, _initial_states, _pose_starts  # noqa: PLC2701 - benchmark of the internals
+from wmr_ftc.studies.tune.design import complete_design, evaluate_design, run_data
+from wmr_ftc.studies.tune.spec import load_tune_spec
+from wmr_ftc.studies.tune.study import _anchor
+from wmr_ftc.studies.tune.design import _initial_states, _pose_starts  # noqa: PLC2701 - benchmark of the internals
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -33,7 +35,7 @@ def main() -> None:
     if len(sys.argv) > 3:
         from wmr_ftc.presets import load_scenario
         from wmr_ftc.scenario_format import scenario_to_dict
-        from wmr_ftc.studies.tune import SEARCHABLE
+        from wmr_ftc.studies.tune.spec import SEARCHABLE
 
         tuned = scenario_to_dict(load_scenario(sys.argv[3]))
         design = {}
@@ -56,7 +58,7 @@ def main() -> None:
     print(f"speed-up of 2 threads over 1: {out[1] / out[2]:.2f}x")
     from wmr_ftc.engines.sampled import simulate_sampled
     from wmr_ftc.scenario_format import scenario_from_dict
-    from wmr_ftc.studies.tune import design_scenario_data
+    from wmr_ftc.studies.tune.design import design_scenario_data
 
     data = design_scenario_data(runs[0][1], design)
     data["sampled"].update(quiet)

@@ -23,8 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from .campaign.report import (BOOTSTRAP_RESAMPLES, HIST_METRICS, PAIRED_METRICS, _analyse, _columns, _g, _pct,
-                              grid_values, heatmap_grid)
+from .campaign.analysis import BOOTSTRAP_RESAMPLES, HIST_METRICS, PAIRED_METRICS, _analyse, _columns, _g, _pct
+from .campaign.figures import grid_values, heatmap_grid
 from .campaign.store import read_store, require_campaign_extra, stored_spec
 from .errors import ConfigError
 from .plotting import _law_label
@@ -195,7 +195,7 @@ def _table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
 
 
 def campaign_figures(out: str | Path) -> tuple[dict[str, Any], Any, Any]:
-    """(figures by div id, the :class:`~wmr_ftc.campaign.report.CampaignReport`, the spec)."""
+    """(figures by div id, the :class:`~wmr_ftc.campaign.analysis.CampaignReport`, the spec)."""
     import warnings
 
     go, _ = _plotly()

@@ -10,8 +10,8 @@ import pytest
 pytest.importorskip("pyarrow")
 import pyarrow as pa  # noqa: E402
 
-from wmr_ftc.campaign.report import (HIST_METRICS, _columns, bootstrap_median_ci, heatmap_figure, histogram_figure,
-                                     long_tailed, wilson_interval)
+from wmr_ftc.campaign.analysis import HIST_METRICS, _columns, bootstrap_median_ci, wilson_interval
+from wmr_ftc.campaign.figures import heatmap_figure, histogram_figure, long_tailed
 
 
 def synthetic(n: int = 40) -> dict:
@@ -84,21 +84,6 @@ values = [0.7, 0.8]
     frame = fig.bbox
     assert frame.x0 <= box.x0 and box.x1 <= frame.x1 and frame.y0 <= box.y0 and box.y1 <= frame.y1
     assert (tmp_path / "h.pdf").read_bytes()[:4] == b"%PDF"
-
-
-def test_rate_plot_covers_the_failures():
-    from wmr_ftc.studies.rate import SWEEP_RATES, figures
-
-    assert min(SWEEP_RATES) <= 10.0                                  # failures are at 13-17 Hz
-    sweep = [{"rate_hz": r, "status": "success" if r >= 15 else "envelope_violation",
-              "margin": 0.5 if r >= 15 else -0.1, "violation_time": None if r >= 15 else 3.0, "violated": None}
-             for r in SWEEP_RATES]
-    study = {"scenario": "paper", "controllers": {"mixed_gain": {"noise-free": {"sweep": sweep}}}}
-    ax = figures(study)["rate_margin"].axes[0]
-    lo, hi = ax.get_xlim()
-    assert lo < min(SWEEP_RATES) and hi > max(SWEEP_RATES)
-    marks = [ln for ln in ax.get_lines() if str(ln.get_label()).endswith("violated")]
-    assert len(marks) == 1 and list(marks[0].get_xdata()) == [r for r in SWEEP_RATES if r < 15]
 
 
 def test_scipy_statistics_match_the_formulas():

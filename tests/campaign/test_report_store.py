@@ -13,8 +13,9 @@ pytest.importorskip("pyarrow")
 from wmr_ftc.campaign import store as campaign_store  # noqa: E402
 from wmr_ftc.campaign.spec import sample_run, spec_from_toml
 from wmr_ftc.campaign.store import read_store
-from wmr_ftc.campaign.report import (_columns, analyse, bootstrap_median_ci, heatmap_figure, heatmap_grid,
-                                     sweep_line_figure, wilson_interval, write_report)
+from wmr_ftc.campaign.analysis import _columns, analyse, bootstrap_median_ci, wilson_interval
+from wmr_ftc.campaign.figures import heatmap_figure, heatmap_grid, sweep_line_figure
+from wmr_ftc.campaign.report import write_report
 from wmr_ftc.cli.main import main  # noqa: E402
 
 

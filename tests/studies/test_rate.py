@@ -10,7 +10,7 @@ import pytest
 from wmr_ftc import faults, paper_scenario, scenario_to_toml
 from wmr_ftc.cli.main import main
 from wmr_ftc.errors import ConfigError
-from wmr_ftc.studies.rate import minimum_rate, rate_study, study_horizon
+from wmr_ftc.studies.rate import SWEEP_RATES, figures, minimum_rate, rate_study, study_horizon
 
 
 def test_minimum_rate_bisection():
@@ -60,3 +60,16 @@ def test_a_scenario_without_faults_is_studied_as_such():
     assert study_horizon(healthy, None) == (0.5, None)
     study = rate_study(noise=False, scenario=healthy)
     assert study["first_fault_s"] is None
+
+
+def test_rate_plot_covers_the_failures():
+    assert min(SWEEP_RATES) <= 10.0                                  # failures are at 13-17 Hz
+    sweep = [{"rate_hz": r, "status": "success" if r >= 15 else "envelope_violation",
+              "margin": 0.5 if r >= 15 else -0.1, "violation_time": None if r >= 15 else 3.0, "violated": None}
+             for r in SWEEP_RATES]
+    study = {"scenario": "paper", "controllers": {"mixed_gain": {"noise-free": {"sweep": sweep}}}}
+    ax = figures(study)["rate_margin"].axes[0]
+    lo, hi = ax.get_xlim()
+    assert lo < min(SWEEP_RATES) and hi > max(SWEEP_RATES)
+    marks = [ln for ln in ax.get_lines() if str(ln.get_label()).endswith("violated")]
+    assert len(marks) == 1 and list(marks[0].get_xdata()) == [r for r in SWEEP_RATES if r < 15]

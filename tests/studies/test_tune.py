@@ -13,8 +13,10 @@ import pytest
 pytest.importorskip("optuna")
 
 from wmr_ftc.errors import ConfigError  # noqa: E402
-from wmr_ftc.studies.tune import (_initial_states, _pose_starts, complete_design, load_tune_spec, trial_records,
-                                  tune, tune_spec_from_dict, wilson)
+from wmr_ftc.studies.tune.design import _initial_states, _pose_starts, complete_design
+from wmr_ftc.studies.tune.spec import load_tune_spec, tune_spec_from_dict
+from wmr_ftc.studies.tune.study import trial_records, wilson
+from wmr_ftc.studies.tune.run import tune
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "tune" / "paper_200hz.toml"
 
@@ -102,7 +104,7 @@ def test_derived_k0_meets_the_initial_conditions_with_the_margin():
     z2 = (ex * math.sin(th) - ey * math.cos(th)) / e0
     assert design["envelopes.k2.k0"] == pytest.approx(abs(z2) / 0.6, rel=1e-6)
     from wmr_ftc import laws
-    from wmr_ftc.studies.tune import design_scenario
+    from wmr_ftc.studies.tune.design import design_scenario
 
     scn = design_scenario(spec, design)
     s = laws.control_law(scn.encode(), 0.0, *scn.initial.as_array())

@@ -3,7 +3,8 @@ resumable Parquet store.
 
 Modules, from the bottom up: :mod:`.spec` (distributions, validation, pairing),
 :mod:`.worker` (a chunk of runs -> rows), :mod:`.store` (Parquet, manifest, lock,
-quarantine, repair), :mod:`.runner` (the Dask client side), :mod:`.replay`, :mod:`.report`.
+quarantine, repair), :mod:`.runner` (the Dask client side), :mod:`.replay`, :mod:`.analysis` (statistics),
+:mod:`.figures`, :mod:`.report` (report.md).
 This ``__init__`` only re-exports the entry points (never a name that is also a
 submodule's: ``wmr_ftc.campaign.replay`` is the module, its function is ``replay.replay``).
 

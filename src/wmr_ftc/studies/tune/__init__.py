@@ -1,0 +1,54 @@
+"""Design for a real robot: search the envelopes and gains that a sampled-data deployment
+(loop rate, delay, sensor noise, encoders, actuator limits) keeps under a fault distribution.
+
+Modules, from the bottom up: :mod:`.spec` (the tune spec, :func:`load_tune_spec`),
+:mod:`.design` (a design's scenario and its evaluation on a paired batch of runs,
+:func:`evaluate_design`), :mod:`.study` (the optuna study :func:`run_tuning`, the held-out
+verification :func:`verify`, the accuracy-vs-noise table :func:`accuracy_table`),
+:mod:`.report` (figures and ``report.md``) and :mod:`.run` (:func:`tune`, which does all of
+it into a directory). This ``__init__`` only re-exports.
+
+A spec (TOML)::
+
+    [tune]
+    name = "paper-200hz"
+    base = "paper"            # a preset or a scenario file (relative to the spec)
+    seed = 1
+    trials = 200              # budgets (also --trials, --runs-per-trial, --verify-runs)
+    runs_per_trial = 50
+    verify_runs = 1000
+    objectives = ["k_end", "tau_peak"]   # k(T): the accuracy promised at the end of the runs
+
+    [sampled]                 # the deployment (the scenario's [sampled] keys)
+    rate_hz = 200.0
+    delay = true
+
+    [overrides]               # fixed changes to the base, campaign syntax
+    [sample."faults.right.onset"]   # the fault / disturbance distribution, campaign syntax
+    dist = "uniform"
+    low = 5.0
+    high = 40.0
+
+    [search]                  # the design space
+    "controller.lambda3" = { low = 5.0, high = 80.0, log = true }
+    "envelopes.k4.k_inf" = { same_as = "envelopes.k3.k_inf" }
+
+    [k0]
+    mode = "derived"          # or "searched"
+    margin = 0.2
+
+Runs are drawn with the campaign sampler (:mod:`wmr_ftc.campaign`): run i of every trial is
+the same sampled scenario (the same faults, disturbance, initial state and noise seed), so
+trials are compared on common random numbers; verification uses another seed (fresh runs).
+"""
+
+from __future__ import annotations
+
+from .design import (DesignEvaluation, base_design, complete_design, derive_k0, design_scenario, evaluate_design,
+                     run_data)
+from .run import TuneReport, tune
+from .spec import OBJECTIVES, SEARCHABLE, SearchParam, TuneSpec, load_tune_spec, tune_spec_from_dict
+from .study import (accuracy_table, minimum_rate_of, pareto_front, require_optuna, run_tuning, trial_records, verify,
+                    wilson)
+
+__all__ = ["TuneSpec", "SearchParam", "load_tune_spec", "tune_spec_from_dict", "base_design", "derive_k0", "complete_design", "design_scenario", "evaluate_design", "DesignEvaluation", "run_data", "run_tuning", "trial_records", "pareto_front", "verify", "wilson", "minimum_rate_of", "accuracy_table", "tune", "TuneReport", "OBJECTIVES", "SEARCHABLE", "require_optuna"]
