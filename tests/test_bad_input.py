@@ -50,6 +50,8 @@ def test_bad_scenario_text(label, text, match):
     ("theta = 0.7584", "theta = 2.5", r"condition \(12\)"),
     ("v1 = 0.0", "v1 = 50.0", r"condition \(19\)"),
 ])
+
+
 def test_infeasible_initial_state(field, value, condition):
     with pytest.raises(InfeasibleInitialState, match=condition):
         scenario_from_toml(_sub(field, value))
@@ -76,6 +78,8 @@ def test_unknown_preset():
     (["nonsense"], "invalid choice"),
     (["scenario", "check", "/nonexistent/file.toml"], "cannot read"),
 ])
+
+
 def test_cli_bad_arguments_exit_2(argv, match, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err

@@ -116,6 +116,8 @@ def test_cli_export_netcdf_and_mat(result, tmp_path, capsys):
     (["export", "{tmp}/none.npz", "--format", "csv"], r"`.*none\.npz`: cannot read a result file"),
     (["export", "{tmp}/r.npz", "--format", "xlsx"], r"argument --format: invalid choice: 'xlsx'"),
 ])
+
+
 def test_cli_export_bad_input(result, tmp_path, capsys, argv, message):
     import re
 
@@ -155,6 +157,8 @@ def test_campaign_store_as_dataset_and_pandas(tmp_path):
     (["export", "{npz}", "--format", "netcdf"], ("xarray",), "export"),
     (["report", "{npz}", "--html"], ("plotly", "plotly.graph_objects", "plotly.io"), "html"),
 ])
+
+
 def test_missing_extra_is_one_message_naming_it(result, tmp_path, capsys, monkeypatch, argv, modules, extra):
     import sys
 

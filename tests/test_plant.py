@@ -84,6 +84,8 @@ def test_fukao_parameters_are_strongly_controllable_under_the_paper_faults():
     ("m_c", -1.0, r"`robot.m_c`: expected a number > 0"),
     ("I_c", math.nan, r"`robot.I_c`: expected a finite number"),
 ])
+
+
 def test_bad_robot_params(field, value, match):
     with pytest.raises(wmr_ftc.ConfigError, match=match):
         RobotParams(**{field: value})

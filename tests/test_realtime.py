@@ -99,6 +99,8 @@ BAD = [
 
 @pytest.mark.parametrize("policy", [SafetyPolicy(), SafetyPolicy(on_envelope="hold", on_nonfinite="hold"),
                                     SafetyPolicy(epsilon=1e-9), SafetyPolicy(u_max=50.0)])
+
+
 @pytest.mark.parametrize("case", BAD, ids=[c[0] for c in BAD])
 def test_unusable_measurement_gives_finite_flagged_output(case, policy):
     _, t, pose, speeds, flag = case
@@ -233,6 +235,8 @@ def test_absurd_time_without_u_max_is_flagged_not_a_huge_torque():
     ({"wheel_speeds": (0.0, True)}, r"`wheel_speeds.v2`: expected a finite number, got True"),
     ({"wheel_speeds": 3.0}, r"`wheel_speeds`: expected 2 numbers"),
 ])
+
+
 def test_reset_raises_config_error_only(kwargs, match):
     ctrl = RealTimeController(paper_scenario())
     with pytest.raises(ConfigError, match=match):
@@ -259,6 +263,8 @@ def test_step_allocates_nothing_that_stays():
     ({"u_max": -1.0}, "policy.u_max"), ({"max_time": 0.0}, "policy.max_time"),
     ({"max_abs_state": True}, "policy.max_abs_state"),
 ])
+
+
 def test_policy_validation(kwargs, match):
     with pytest.raises(ConfigError, match=match):
         SafetyPolicy(**kwargs)

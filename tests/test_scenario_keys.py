@@ -60,6 +60,8 @@ def test_every_key_of_every_section_has_a_meaning():
     ("faults.right.stp", r"`faults.right.kind`: expected one of .*got 'stp' \(did you mean `step`\?\)"),
     ("robots", r"`section`: expected one of .*got 'robots' \(did you mean `robot`\?\)"),
 ])
+
+
 def test_unknown_section_or_kind(section, match):
     with pytest.raises(ConfigError, match=match):
         scenario_keys.keys(section)
@@ -76,6 +78,8 @@ def test_unknown_section_or_kind(section, match):
     ('[controller]\nlaw = "mixed-gain"', r"`controller.law`: .*got 'mixed-gain' \(did you mean `mixed_gain`\?\)"),
     ('[reference]\nkind = "circel"', r"`reference.kind`: .*got 'circel' \(did you mean `circle`\?\)"),
 ])
+
+
 def test_unknown_key_lists_the_accepted_keys_and_the_closest(toml, match):
     with pytest.raises(ConfigError, match=match):
         scenario_from_toml(toml)

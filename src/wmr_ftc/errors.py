@@ -67,7 +67,6 @@ def field_error(field: str, expected: str, received: object, *, hint: str = "") 
     return ConfigError(message)
 
 
-
 def did_you_mean(received: object, choices: Iterable[str]) -> str:
     """``"did you mean `x`?"`` for the choice closest to ``received``, or ``""``."""
     if not isinstance(received, str):

@@ -15,8 +15,6 @@ from wmr_ftc.cli.main import main  # noqa: E402
 from wmr_ftc.errors import ConfigError  # noqa: E402
 
 
-
-
 def test_replay_matches_stored_metrics(baseline, capsys):
     out, _ = baseline
     rep = replay(out, 4, "variable_gain")

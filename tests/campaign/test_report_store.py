@@ -19,8 +19,6 @@ from wmr_ftc.campaign.report import write_report
 from wmr_ftc.cli.main import main  # noqa: E402
 
 
-
-
 def test_statistics():
     lo, hi = wilson_interval(10, 10)
     assert hi == 1.0 and lo == pytest.approx(0.7225, abs=1e-4)

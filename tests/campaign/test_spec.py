@@ -66,6 +66,8 @@ from wmr_ftc.scenario_format import scenario_from_dict
     ("[campaign]\nbase='paper'\ncontrollers=['mixed_gain']\nruns=2\nseed=true\n",
      r"`campaign.seed`: expected an integer >= 0, got True"),
 ])
+
+
 def test_spec_validation_errors(change, message):
     with pytest.raises(ConfigError, match=message):
         spec_from_toml(change)
@@ -77,6 +79,8 @@ def test_spec_validation_errors(change, message):
     (["replay", "OUT", "--run", "-1", "--controller", "mixed_gain"],
      "argument --run: expected an integer >= 0, got '-1'"),
 ])
+
+
 def test_cli_number_arguments(tmp_path, capsys, argv, message):
     argv = [str(write_spec(tmp_path)) if a == "SPEC" else str(tmp_path / "out") if a == "OUT" else a for a in argv]
     assert main(["campaign", *argv]) == 2

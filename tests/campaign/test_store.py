@@ -272,6 +272,8 @@ def _threads(run):
     (lambda tmp: tmp / "afile.txt" / "sub", 2, r"afile.txt/sub`: Not a directory \(NotADirectoryError ENOTDIR\)"),
     (lambda tmp: tmp / ("x" * 5000), 2, r"…x+ \(\d+ characters\)`: File name too long"),
 ])
+
+
 def test_bad_output_paths(tmp_path, capsys, make_out, code, match):
     (tmp_path / "afile.txt").write_text("")
     spec_path = write_spec(tmp_path)
@@ -296,6 +298,8 @@ def test_read_only_output_exits_1(tmp_path, monkeypatch, capsys):
     ("", 2, r"`--scheduler`: expected a Dask scheduler address"),
     ("tcp://127.0.0.1:1", 1, r"`--scheduler`: cannot reach the Dask scheduler at tcp://127.0.0.1:1 within 1 s"),
 ])
+
+
 def test_bad_scheduler_fails_in_seconds(tmp_path, capsys, address, code, match):
     argv = ["campaign", "run", str(write_spec(tmp_path)), "--out", str(tmp_path / "s"), "--quiet",
             "--scheduler", address, "--connect-timeout", "1"]
@@ -393,6 +397,8 @@ def _spec_text(**replace) -> str:
     (SPEC.format(runs=6, engine="compiled").replace('name = "faults"', 'name = "' + "y" * 1_000_000 + '"'),
      r"`campaign.name`: expected a string of at most 4096 characters, got 1000000 characters"),
 ])
+
+
 def test_input_limits(text, match):
     with pytest.raises(ConfigError, match=match) as info:
         spec_from_toml(text)

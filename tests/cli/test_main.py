@@ -59,6 +59,8 @@ def test_simulate_command(tmp_path, capsys):
     (["scenario", "show", "nope"], "`scenario`: expected one of"),
     (["frobnicate"], "invalid choice"),
 ])
+
+
 def test_bad_input_exits_2(argv, match, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err

@@ -165,6 +165,8 @@ def _exact(t):
     ("RK45", 5, 4, (0.2, 0.1, 0.05, 0.025)),
     ("DOP853", 8, 7, (0.4, 0.2, 0.1, 0.05)),
 ])
+
+
 def test_measured_convergence_order(method, order, dense_order, steps):
     """Fixed steps of the same kernel on a problem with a known solution: the error at the
     end point falls as h^order, the dense output at mid-step points at least as h^dense_order."""

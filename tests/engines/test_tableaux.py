@@ -37,6 +37,8 @@ def test_dop853_fsal_row_is_b():
 
 @pytest.mark.parametrize("a, b, c, order", [(tb.RK45_A, tb.RK45_B, tb.RK45_C, 5),
                                             (tb.DOP853_A[:12, :12], tb.DOP853_B, tb.DOP853_C[:12], 8)])
+
+
 def test_order_conditions(a, b, c, order):
     # consistency: every row of A sums to its node (A 1 = c)
     assert np.allclose(np.hstack([a, np.zeros((a.shape[0], len(c) - a.shape[1]))]).sum(axis=1), c, atol=1e-14)

@@ -63,6 +63,8 @@ def test_breakdown_runs_on_a_user_scenario_with_its_gains(tmp_path):
     (["--horizon", "20", "--families", "p_one_wheel"], "got 20 s (a fault that starts at or after the horizon"),
     (["--horizon", "25", "--onset", "30"], "got 30 s"),
 ])
+
+
 def test_a_search_the_faults_cannot_reach_is_refused(argv, match, capsys, tmp_path):
     assert main(["stress", "breakdown", "--out", str(tmp_path / "bd"), *argv]) == 2
     err = capsys.readouterr().err

@@ -51,6 +51,8 @@ def test_a_violating_law_is_a_row_not_an_error():
     ("mixed_gain,mixed_gain", r"`laws`: expected distinct names"),
     (" , ", r"`laws`: expected at least one law name"),
 ])
+
+
 def test_bad_law_lists(laws, match):
     with pytest.raises(ConfigError, match=match):
         compare(paper_scenario(horizon=1.0), laws)

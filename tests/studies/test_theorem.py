@@ -63,6 +63,8 @@ def _assert_transient_only(outcomes):
 
 @settings(max_examples=EXAMPLES_PER_RUN, derandomize=True, deadline=None, database=None,
           suppress_health_check=list(HealthCheck), phases=[Phase.explicit, Phase.generate])
+
+
 @given(st.integers(0, 2**31 - 1))
 def test_theorem1_on_admissible_scenarios(seed):
     """BATCH admissible scenarios (seeded numpy sampler, one batched simulation) per example.
@@ -89,8 +91,12 @@ def test_theorem1_strictly():
 
 @settings(max_examples=20, derandomize=True, deadline=None, database=None,
           suppress_health_check=list(HealthCheck), phases=[Phase.explicit, Phase.generate])
+
+
 @given(admissible.admissible_scenarios(space="ci", horizon=8.0,
                                    solver=dataclasses.replace(admissible.PROPERTY_SOLVER, max_steps=5_000)))
+
+
 def test_theorem1_hypothesis_strategy(scenario):
     """The hypothesis-native strategy; hypothesis favours the corners of the space, where stiff
     cases end inconclusive (step budget), which is allowed here."""
@@ -160,6 +166,8 @@ def _outcome(status, tight=None):
     (ENVELOPE_VIOLATION, BARRIER_STALL, theorem.STALLED),
     (ENVELOPE_VIOLATION, STEP_BUDGET, theorem.UNDECIDED_BUDGET),
 ])
+
+
 def test_only_a_confirmed_crossing_is_a_finding(status, tight, verdict):
     o = _outcome(status, tight)
     assert o.verdict == verdict

@@ -81,6 +81,8 @@ def test_example_spec_is_the_issue_target():
     ({"sample.faults.right.onset": {"dist": "uniform", "low": 0.5, "high": 3.0}}, r"past the horizon"),
     ({"overrides.faults.left": {"kind": "step", "onset": 5.0, "level": 0.5}}, r"`faults.left.onset`"),
 ])
+
+
 def test_bad_specs_name_the_key(changes, match):
     with pytest.raises(ConfigError, match=match):
         tune_spec_from_dict(small(**changes))

@@ -13,8 +13,7 @@ from ..campaign.spec import load_spec
 from ..campaign.store import VersionMismatch, repair_store, require_campaign_extra, resume_command
 from ..errors import ConfigError
 from ..scenario_format import scenario_to_toml
-from .common import EXIT_FAILURE, EXIT_OK, int_at_least, positive_float, subgroup
-
+from .common import EXIT_FAILURE, EXIT_OK, add_engine_argument, int_at_least, positive_float, subgroup
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -118,7 +117,6 @@ def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
     rpl.add_argument("dir", help="campaign directory")
     rpl.add_argument("--run", type=int_at_least(0), required=True, help="run index")
     rpl.add_argument("--controller", required=True, help="controller name as in the spec")
-    rpl.add_argument("--engine", default="reference", choices=("reference", "compiled"),
-                     help="engine of the replay (the stored row used the spec's)")
+    add_engine_argument(rpl, default="reference", help="engine of the replay (the stored row used the spec's)")
     rpl.add_argument("--scenario-out", default=None, help="also write the run's scenario as a TOML file")
     rpl.set_defaults(func=_cmd_replay)

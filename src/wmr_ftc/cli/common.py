@@ -9,6 +9,7 @@ import errno
 import sys
 from typing import Callable
 
+from ..engines import ENGINES
 from ..errors import ConfigError
 
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
@@ -19,6 +20,8 @@ EXITS = ("exit status: 0 success; 1 a simulation ran but did not succeed (envelo
 # other is the environment's (exit 1)
 BAD_PATH_ERRNOS = frozenset({errno.ENOENT, errno.ENOTDIR, errno.ENAMETOOLONG, errno.EISDIR, errno.EEXIST, errno.ELOOP,
                              errno.EINVAL})
+
+
 class HelpFormatter(argparse.HelpFormatter):
     """Help text with each option's default, unless the text already states it."""
 
@@ -73,3 +76,9 @@ def subgroup(sub: argparse._SubParsersAction, groups: dict, name: str, help: str
         group = sub.add_parser(name, help=help)
         groups[name] = group.add_subparsers(dest=f"{name}_command", required=True, parser_class=Parser)
     return groups[name]
+
+
+def add_engine_argument(parser: argparse.ArgumentParser, default: str | None = "reference",
+                        help: str = "scipy solve_ivp (reference) or the numba engine (compiled)") -> None:
+    """``--engine reference|compiled`` (the names of :data:`wmr_ftc.engines.ENGINES`)."""
+    parser.add_argument("--engine", default=default, choices=tuple(ENGINES), help=help)

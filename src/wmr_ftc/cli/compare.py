@@ -8,6 +8,8 @@ from pathlib import Path
 from ..controllers import COMPARED
 from ..presets import load_scenario
 from ..studies.compare import compare, write
+from .common import add_engine_argument
+
 
 def _cmd_compare(args: argparse.Namespace) -> int:
     cmp = compare(load_scenario(args.scenario), args.laws, engine=args.engine)
@@ -25,6 +27,5 @@ def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
     p.add_argument("scenario", help="scenario TOML file, or a preset name (wmr-ftc scenario list)")
     p.add_argument("--laws", default=",".join(COMPARED), help="comma-separated law names")
     p.add_argument("--out", default="compare", help="output directory")
-    p.add_argument("--engine", default="reference", choices=("reference", "compiled"),
-                   help="scipy solve_ivp (reference) or the numba engine (compiled)")
+    add_engine_argument(p)
     p.set_defaults(func=_cmd_compare)

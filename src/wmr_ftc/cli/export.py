@@ -8,6 +8,7 @@ from pathlib import Path
 from ..export import FORMATS, WRITERS, export
 from ..results import SimulationResult
 
+
 def _cmd_export(args: argparse.Namespace) -> int:
     result = SimulationResult.load(args.result)
     out = Path(args.out) if args.out else Path(args.result).with_suffix(FORMATS[args.format])

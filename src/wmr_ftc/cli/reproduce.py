@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from ..studies.reproduce import reproduce
-from .common import EXIT_OK, positive_float
+from .common import EXIT_OK, add_engine_argument, positive_float
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
@@ -19,8 +19,7 @@ def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
     rep = sub.add_parser("reproduce", help="reproduce the paper's Section 5 (figures, metrics.json, claims.md)")
     rep.add_argument("--out", required=True, help="output directory")
     rep.add_argument("--horizon", type=positive_float, default=60.0, help="simulated seconds")
-    rep.add_argument("--engine", default="reference", choices=("reference", "compiled"),
-                     help="scipy solve_ivp (reference) or the numba engine (compiled)")
+    add_engine_argument(rep)
     rep.add_argument("--quiet", action="store_true", help="no progress display")
     rep.set_defaults(func=_cmd_reproduce)
 

@@ -16,7 +16,7 @@ from ..presets import load_scenario
 from ..scenario_format import scenario_to_toml
 from ..studies import admissible, breakdown, theorem
 from ..studies.rate import figures, rate_study, report_markdown
-from .common import EXIT_FAILURE, EXIT_OK, int_at_least, positive_float, subgroup
+from .common import EXIT_FAILURE, EXIT_OK, add_engine_argument, int_at_least, positive_float, subgroup
 
 
 def _cmd_theorem(args: argparse.Namespace) -> int:
@@ -133,8 +133,7 @@ def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
     th.add_argument("--space", choices=("wide", "ci"), default="wide",
                     help="the admissible space: wide, or ci (robots with authority, smaller initial errors)")
     th.add_argument("--batch", type=int_at_least(1), default=200, help="scenarios simulated per batch")
-    th.add_argument("--engine", choices=("reference", "compiled"), default=None,
-                    help="default: the compiled engine")
+    add_engine_argument(th, default=None, help="default: the compiled engine")
     th.add_argument("--workers", type=int_at_least(1), default=None, help="threads (default: one per CPU)")
     th.add_argument("--tau-max", type=positive_float, default=None, dest="tau_max",
                     help="saturate every actuator at |tau| <= TAU_MAX N·m (default: unsaturated, as in Theorem 1)")
@@ -154,8 +153,7 @@ def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
     bd.add_argument("--onset", type=float, default=None,
                     help="seconds; when the searched faults start (default: the scenario's first fault, "
                     "else a third of the horizon)")
-    bd.add_argument("--engine", choices=("reference", "compiled"), default=None,
-                    help="default: the compiled engine")
+    add_engine_argument(bd, default=None, help="default: the compiled engine")
     bd.add_argument("--workers", type=int_at_least(1), default=None, help="threads (default: one per CPU)")
     bd.set_defaults(func=_cmd_breakdown)
 
