@@ -43,7 +43,7 @@ NONDETERMINISTIC_COLUMNS = ("wall_time_s",)
 # ----------------------------------------------------------------------------- distributions
 @dataclass(frozen=True)
 class Distribution:
-    """A sampled key's distribution (see the module docstring for the kinds)."""
+    """A sampled key's distribution (the kinds: see :mod:`wmr_ftc.campaign`)."""
 
     dist: str
     params: Mapping[str, Any]
