@@ -227,7 +227,12 @@ class CampaignSpec:
     # ---- derived
     @property
     def scenario_data(self) -> dict[str, Any]:
-        """The base scenario with the overrides applied (plain data)."""
+        """The base scenario with the overrides applied (plain data, a fresh copy to change)."""
+        return copy.deepcopy(self._scenario_data)
+
+    @functools.cached_property
+    def _scenario_data(self) -> dict[str, Any]:
+        # merged once per spec; read, never changed (sample_run reads each run's leaf types here)
         data = copy.deepcopy(dict(self.base))
         _merge(data, self.overrides, "overrides")
         return data
@@ -627,7 +632,7 @@ def sample_run(spec: CampaignSpec, run: int) -> dict[str, Any]:
     if not 0 <= run < spec.runs:
         raise ConfigError(f"`run`: expected a run index in [0, {spec.runs - 1}], got {run}")
     position = iter(grid_index(spec, run))
-    base = spec.scenario_data
+    base = spec._scenario_data
     values: dict[str, Any] = {}
     for key, dist in spec.samples:
         if dist.dist == "grid":
