@@ -170,6 +170,23 @@ def test_function_level_imports_are_optional_or_heavy_libraries():
     assert not offenders, "\n".join(offenders)
 
 
+def test_no_package_reexports_a_name_of_its_own_submodule():
+    # `from .app import main` in cli/__init__ is fine; a function `cli.main` beside a module
+    # `cli/main.py` would make `import wmr_ftc.cli.main as m` return the function
+    clashes = []
+    for name, path in MODULES.items():
+        if path.name != "__init__.py":
+            continue
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        for node in tree.body:
+            if isinstance(node, ast.ImportFrom):
+                for alias in node.names:
+                    bound = alias.asname or alias.name
+                    if f"{name}.{bound}" in MODULES and not (node.level == 1 and node.module is None):
+                        clashes.append(f"{name}: re-exports {bound!r}, also the submodule {name}.{bound}")
+    assert not clashes, "\n".join(clashes)
+
+
 def test_every_module_imports_in_a_fresh_interpreter_in_dependency_order():
     order = [m for m in TopologicalSorter(graph()).static_order() if m in MODULES]
     code = "import importlib, sys\nfor name in sys.argv[1:]:\n    importlib.import_module(name)\n"

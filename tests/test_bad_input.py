@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from wmr_ftc import ConfigError, InfeasibleInitialState
-from wmr_ftc.cli.main import main
+from wmr_ftc.cli import main
 from wmr_ftc.presets import get_preset, load_scenario
 from wmr_ftc.scenario_format import scenario_from_toml, scenario_to_toml
 

@@ -11,7 +11,7 @@ import pytest
 
 import wmr_ftc
 from wmr_ftc import export, laws
-from wmr_ftc.cli.main import main
+from wmr_ftc.cli import main
 from wmr_ftc.errors import ConfigError
 from wmr_ftc.results import STATE_NAMES, SimulationResult
 

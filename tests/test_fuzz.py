@@ -16,7 +16,7 @@ from pathlib import Path
 
 import tomli_w
 
-from wmr_ftc.cli.main import main
+from wmr_ftc.cli import main
 from wmr_ftc.presets import get_preset
 from wmr_ftc.scenario_format import scenario_to_toml
 

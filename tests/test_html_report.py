@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 import wmr_ftc
-from wmr_ftc.cli.main import main
+from wmr_ftc.cli import main
 
 pytest.importorskip("plotly")
 from wmr_ftc import html_report  # noqa: E402

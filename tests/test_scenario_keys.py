@@ -11,7 +11,7 @@ import pytest
 
 import wmr_ftc
 from wmr_ftc import faults, scenario_keys
-from wmr_ftc.cli.main import main
+from wmr_ftc.cli import main
 from wmr_ftc.errors import ConfigError, did_you_mean
 from wmr_ftc.presets import PRESETS, get_preset
 from wmr_ftc.scenario_format import scenario_from_toml, scenario_to_dict, scenario_to_toml

@@ -11,7 +11,7 @@ pytest.importorskip("pyarrow")
 from wmr_ftc.campaign import replay as campaign_replay
 from wmr_ftc.campaign.worker import STATUS_ERROR
 from wmr_ftc.campaign.replay import replay
-from wmr_ftc.cli.main import main  # noqa: E402
+from wmr_ftc.cli import main  # noqa: E402
 from wmr_ftc.errors import ConfigError  # noqa: E402
 
 

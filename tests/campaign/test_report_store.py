@@ -16,7 +16,7 @@ from wmr_ftc.campaign.store import read_store
 from wmr_ftc.campaign.analysis import _columns, analyse, bootstrap_median_ci, wilson_interval
 from wmr_ftc.campaign.figures import heatmap_figure, heatmap_grid, sweep_line_figure
 from wmr_ftc.campaign.report import write_report
-from wmr_ftc.cli.main import main  # noqa: E402
+from wmr_ftc.cli import main  # noqa: E402
 
 
 def test_statistics():

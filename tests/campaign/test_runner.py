@@ -28,7 +28,7 @@ from wmr_ftc.campaign.spec import load_spec, sample_run, spec_from_toml
 from wmr_ftc.campaign.worker import STATUS_ERROR, STATUS_INFEASIBLE, run_chunk
 from wmr_ftc.campaign.store import read_store, store_lock, versions
 from wmr_ftc.campaign.runner import run_campaign
-from wmr_ftc.cli.main import main  # noqa: E402
+from wmr_ftc.cli import main  # noqa: E402
 from wmr_ftc.errors import ConfigError  # noqa: E402
 
 from campaign_setup import rows, same_rows, write_spec

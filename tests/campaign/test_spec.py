@@ -8,7 +8,7 @@ from campaign_setup import REPO, write_spec
 
 from wmr_ftc.campaign.spec import load_spec, run_data, run_scenario, sample_run, spec_from_toml
 from wmr_ftc.campaign.worker import run_chunk
-from wmr_ftc.cli.main import main
+from wmr_ftc.cli import main
 from wmr_ftc.errors import ConfigError
 from wmr_ftc.scenario_format import scenario_from_dict
 

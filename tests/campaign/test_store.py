@@ -27,7 +27,7 @@ from wmr_ftc.campaign import store as campaign_store  # noqa: E402
 from wmr_ftc.campaign.runner import KILL_AFTER_CHUNKS_ENV, KILL_SIGNAL_ENV, run_campaign
 from wmr_ftc.campaign.store import check_store, read_manifest, read_store, stored_spec
 from wmr_ftc.campaign.spec import load_spec, spec_from_toml
-from wmr_ftc.cli.main import main  # noqa: E402
+from wmr_ftc.cli import main  # noqa: E402
 from wmr_ftc.errors import CampaignInterrupted, ConfigError, EnvironmentFailure  # noqa: E402
 
 SPEC = """

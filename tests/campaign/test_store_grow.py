@@ -15,7 +15,7 @@ from campaign_setup import rows, same_rows, write_spec  # noqa: E402
 from wmr_ftc.campaign.spec import load_spec
 from wmr_ftc.campaign.store import read_store
 from wmr_ftc.campaign.runner import run_campaign  # noqa: E402
-from wmr_ftc.cli.main import main  # noqa: E402
+from wmr_ftc.cli import main  # noqa: E402
 
 
 def _run(spec, out):

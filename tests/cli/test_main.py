@@ -9,7 +9,7 @@ import sys
 import pytest
 
 import wmr_ftc
-from wmr_ftc.cli.main import main
+from wmr_ftc.cli import main
 from wmr_ftc.scenario_format import scenario_to_toml
 
 

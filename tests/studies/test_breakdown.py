@@ -13,7 +13,7 @@ import pytest
 
 import wmr_ftc
 from wmr_ftc import faults, laws
-from wmr_ftc.cli.main import main
+from wmr_ftc.cli import main
 from wmr_ftc.errors import ConfigError
 from wmr_ftc.presets import paper_scenario
 from wmr_ftc.scenario import Faults
@@ -122,7 +122,7 @@ def test_saturation_and_reversed_polarity_reach_the_torque():
 
 
 def test_breakdown_command_small(tmp_path, capsys):
-    from wmr_ftc.cli.main import main
+    from wmr_ftc.cli import main
 
     rc = main(["stress", "breakdown", "--out", str(tmp_path), "--iterations", "1", "--horizon", "25",
                "--families", "dropout", "--controllers", "mixed_gain,fixed_gain"])
@@ -135,7 +135,7 @@ def test_breakdown_command_small(tmp_path, capsys):
 
 
 def test_theorem_command_small(tmp_path, capsys):
-    from wmr_ftc.cli.main import main
+    from wmr_ftc.cli import main
 
     rc = main(["stress", "theorem", "--cases", "10", "--space", "ci", "--horizon", "8", "--out", str(tmp_path)])
     assert rc in (0, 1)

@@ -9,7 +9,7 @@ import pytest
 
 import wmr_ftc
 from wmr_ftc import metrics
-from wmr_ftc.cli.main import main
+from wmr_ftc.cli import main
 from wmr_ftc.errors import ConfigError
 from wmr_ftc.presets import paper_scenario
 from wmr_ftc.studies.compare import INCONCLUSIVE, compare

@@ -8,7 +8,7 @@ import json
 import pytest
 
 from wmr_ftc import faults, paper_scenario, scenario_to_toml
-from wmr_ftc.cli.main import main
+from wmr_ftc.cli import main
 from wmr_ftc.errors import ConfigError
 from wmr_ftc.studies.rate import SWEEP_RATES, figures, minimum_rate, rate_study, study_horizon
 

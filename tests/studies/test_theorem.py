@@ -295,7 +295,7 @@ def test_admissible_cases_on_the_users_scenario_keep_its_robot_reference_envelop
 
 
 def test_stress_theorem_on_a_scenario_file(tmp_path, capsys):
-    from wmr_ftc.cli.main import main
+    from wmr_ftc.cli import main
 
     path = tmp_path / "mine.toml"
     path.write_text(wmr_ftc.scenario_to_toml(paper_scenario(horizon=2.0)), encoding="utf-8")

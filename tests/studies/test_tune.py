@@ -186,7 +186,7 @@ def test_a_promise_beyond_the_horizon_is_not_simulated(tmp_path):
 
 
 def test_cli_bad_input_exits_2(tmp_path, capsys):
-    from wmr_ftc.cli.main import main
+    from wmr_ftc.cli import main
 
     bad = tmp_path / "bad.toml"
     bad.write_text('[tune]\nbase = "paper"\ntrails = 3\n')
@@ -199,7 +199,7 @@ def test_cli_bad_input_exits_2(tmp_path, capsys):
 def test_cli_runs_with_budgets(tmp_path, capsys):
     import tomli_w
 
-    from wmr_ftc.cli.main import main
+    from wmr_ftc.cli import main
 
     spec = tmp_path / "s.toml"
     spec.write_text(tomli_w.dumps(small()))
