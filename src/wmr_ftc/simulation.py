@@ -1,7 +1,6 @@
-"""The entry points of a run: :func:`simulate` (one scenario) and :func:`simulate_batch`
-(many, in parallel threads; ``throw`` is handled here, once, for both).
-
-Batches: Many scenarios at once, in parallel on the local cores.
+"""The entry points of a run: :func:`simulate` (one scenario, on any engine; ``throw`` is
+handled here, once, for every engine and the sampled-data loop) and :func:`simulate_batch`
+(many scenarios at once, in parallel on the local cores).
 
 The compiled engine's whole run (:func:`wmr_ftc.engines.compiled._kernel`, the signals
 pass, and with ``summary=True`` the metrics accumulated inside the integrator by
