@@ -98,7 +98,6 @@ def _row(onset: float = 0.0, pre: float = 1.0, level: float = 1.0, amplitude: fl
 @dataclass(frozen=True)
 class Healthy(_Profile):
     """p(t) = 1: a healthy actuator."""
-
     kind: Literal["healthy"] = "healthy"
 
     def encode(self) -> np.ndarray:
@@ -108,7 +107,6 @@ class Healthy(_Profile):
 @dataclass(frozen=True)
 class Constant(_Profile):
     """p(t) = level for all t."""
-
     level: float = 1.0
     kind: Literal["constant"] = "constant"
 
@@ -122,7 +120,6 @@ class Constant(_Profile):
 @dataclass(frozen=True)
 class Step(_Profile):
     """Abrupt partial loss: p = before for t < onset, then level."""
-
     onset: float = 0.0
     level: float = 1.0
     before: float = 1.0
@@ -143,7 +140,6 @@ class Step(_Profile):
 @dataclass(frozen=True)
 class Ramp(_Profile):
     """Gradual loss: p goes linearly from ``before`` to ``level`` over [onset, onset + duration]."""
-
     onset: float = 0.0
     duration: float = 1.0
     level: float = 1.0
@@ -171,7 +167,6 @@ class Sinusoid(_Profile):
     omega=1)`` (right wheel) and ``Sinusoid(onset=40, offset=0.4, amplitude=0.1,
     omega=0.5, phase=-pi/2)`` (left wheel: 0.4 - 0.1 cos(0.5 t)).
     """
-
     offset: float = 1.0
     amplitude: float = 0.0
     omega: float = 1.0
@@ -196,7 +191,6 @@ class Sinusoid(_Profile):
 @dataclass(frozen=True)
 class Stuck(_Profile):
     """Beyond Assumption 1: after onset the wheel ignores u and delivers a constant torque."""
-
     onset: float = 0.0
     torque: float = 0.0
     kind: Literal["stuck"] = "stuck"
@@ -215,7 +209,6 @@ class Stuck(_Profile):
 @dataclass(frozen=True)
 class Bias(_Profile):
     """Beyond the paper's fault model: after onset tau = level u + torque (additive bias)."""
-
     onset: float = 0.0
     torque: float = 0.0
     level: float = 1.0
@@ -236,7 +229,6 @@ class Bias(_Profile):
 @dataclass(frozen=True)
 class Dropout(_Profile):
     """Beyond Assumption 1: after onset, p = 0 for the last ``fraction`` of every ``period``."""
-
     onset: float = 0.0
     period: float = 1.0
     fraction: float = 0.5

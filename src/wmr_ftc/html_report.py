@@ -168,7 +168,6 @@ def run_figures(result: SimulationResult) -> dict[str, Any]:
 
 def run_report_html(result: SimulationResult, *, source: str = "") -> str:
     """One self-contained HTML page of a run (see :func:`run_figures`)."""
-
     figs = run_figures(result)
     ok = result.status == "success"
     n = len(result.t)
@@ -260,7 +259,6 @@ def campaign_figures(out: str | Path) -> tuple[dict[str, Any], Any, Any]:
 
 def campaign_report_html(out: str | Path) -> str:
     """One self-contained HTML page of a campaign store (see :func:`campaign_figures`)."""
-
     figs, report, spec = campaign_figures(out)
     body = [f"<h1>wmr-ftc campaign: {html.escape(spec.name)}</h1>",
             f"<p>{html.escape(report.headline)}</p>", _fig_html(figs.pop("held"), "held")]

@@ -29,7 +29,6 @@ class _Reference:
 @dataclass(frozen=True)
 class Circle(_Reference):
     """c + R (cos(omega t + phase), sin(omega t + phase)); the paper's: R = 5, omega = 0.1, phase = pi/4."""
-
     radius: float = 5.0
     omega: float = 0.1
     phase: float = math.pi / 4
@@ -49,7 +48,6 @@ class Circle(_Reference):
 @dataclass(frozen=True)
 class FigureEight(_Reference):
     """Lemniscate of Gerono: c + (a sin s, a sin s cos s), s = omega t + phase."""
-
     amplitude: float = 5.0
     omega: float = 0.1
     phase: float = 0.0
@@ -70,7 +68,6 @@ class FigureEight(_Reference):
 @dataclass(frozen=True)
 class Line(_Reference):
     """(x0 + vx t, y0 + vy t)."""
-
     x0: float = 0.0
     y0: float = 0.0
     vx: float = 0.5

@@ -87,7 +87,6 @@ class SimulationResult:
     def to_xarray(self) -> Any:
         """The run as an :class:`xarray.Dataset` (see :func:`wmr_ftc.export.to_xarray`;
         needs the ``export`` extra)."""
-
         return to_xarray(self)
 
     def save(self, path: str | Path, *, compact: bool = False) -> Path:
@@ -98,7 +97,6 @@ class SimulationResult:
         :func:`wmr_ftc.laws.closed_loop_signals`, as the engines did; exact with the same
         package version, which the file records.
         """
-
         meta = {"format": FILE_FORMAT, "compact": bool(compact), "status": self.status, "message": self.message,
                 "violation_time": self.violation_time, "violated_constraint": self.violated_constraint,
                 "provenance": self.provenance, "signal_names": list(laws.SIGNAL_NAMES),
@@ -115,7 +113,6 @@ class SimulationResult:
     @classmethod
     def load(cls, path: str | Path) -> "SimulationResult":
         """Read a result written by :meth:`save` (this format or format 1)."""
-
         try:
             data = np.load(Path(path), allow_pickle=False)
         except (OSError, ValueError, EOFError) as exc:

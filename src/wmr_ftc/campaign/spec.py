@@ -338,9 +338,7 @@ def spec_from_toml(text: str, *, base_dir: str | Path = ".", source: str = "<str
 def _resolve_base(base: Any, base_dir: Path, field: str = "campaign.base") -> tuple[dict[str, Any], str]:
     """A spec's ``base``: an inlined scenario table, a preset name or a scenario file, as
     (scenario data, source); errors name ``field``."""
-
     if isinstance(base, dict):  # an inlined scenario (a store's normalised spec.toml)
-
         try:
             scenario_from_dict(base)
         except InfeasibleInitialState:
@@ -574,7 +572,6 @@ def _set(data: dict[str, Any], key: str, value: Any) -> None:
 
 def _probe(spec: CampaignSpec) -> None:
     """Reject a spec whose base or whose sampled values cannot make a valid scenario."""
-
     base = spec.scenario_data
     try:
         scenario_from_dict(_with_controller(base, spec.controllers[0]))

@@ -159,7 +159,6 @@ def read_manifest(out: str | Path) -> dict[str, Any]:
 
 def _manifest_checksum(manifest: Mapping[str, Any]) -> str:
     """sha256 of the manifest as written (strict JSON, keys sorted), its checksum left out."""
-
     data = {k: v for k, v in manifest.items() if k != "checksum"}
     text = json.dumps(_finite(data), sort_keys=True, separators=(",", ":"), allow_nan=False)
     return hashlib.sha256(text.encode()).hexdigest()

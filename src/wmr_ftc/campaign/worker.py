@@ -32,7 +32,6 @@ def _simulate_sub_batch(scenarios: Sequence[Any], engine: str, summary: bool = F
     campaign's parallelism is Dask's). Should the batch raise, its runs are re-run one by one
     (in full) and each exception becomes that run's entry: a crashed run is data, never a
     crashed campaign."""
-
     try:
         return list(simulate_batch(scenarios, engine=engine, workers=1, summary=summary, whole_run=summary))
     except Exception:  # noqa: BLE001 - find the run(s) that raised
@@ -68,7 +67,6 @@ def flatten_summary(summary: Mapping[str, Any]) -> dict[str, Any]:
 
 def _combined(result: Any) -> dict[str, Any]:
     """Whole-run metrics over both wheels: the quantities the paired comparison uses."""
-
     if len(result.t) < 2:
         return {}
     return _combined_window(window_metrics(result, 0.0, float(result.t[-1]), closed=True))

@@ -889,7 +889,6 @@ def run_summary(scenario: Scenario, *, rtol: float, atol: float, method: str | N
         ``summarize(run(...))`` up to rounding (tested in ``tests/engines/test_compiled_summary.py``).
         ``nfev`` counts the same evaluations as :func:`run`'s.
     """
-
     params = encode_for_engine(scenario)
     tab = _resolve_method(method)
     wins = windows(scenario)

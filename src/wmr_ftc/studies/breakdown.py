@@ -135,7 +135,6 @@ def breakdown(controllers: Iterable[str] = COMPARED, families: Iterable[str] | N
     ``onset`` (:func:`breakdown_onset`; 20 s on the paper scenario). All searches advance
     together, one batch of simulations per iteration. A run counts as survived only with
     status ``success``; a step-budget exhaustion counts as not survived (its status is recorded)."""
-
     base = paper_scenario() if scenario is None else scenario
     if horizon is not None:
         base = dataclasses.replace(base, horizon=float(horizon))

@@ -88,7 +88,6 @@ def rate_study(*, noise: bool, horizon: float | None = None, seed: int = 0, scen
                progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Run the study (see the module documentation) on ``scenario`` (default: the paper's) for
     each compared law, the scenario's gains kept; returns JSON-ready data."""
-
     base = paper_scenario() if scenario is None else scenario
     horizon, first_fault = study_horizon(base, 60.0 if scenario is None and horizon is None else horizon)
     say = progress or (lambda _msg: None)

@@ -27,7 +27,6 @@ TIGHT_RTOL, TIGHT_ATOL = 1e-10, 1e-12
 def simulate_many(scenarios: Sequence[Scenario], *, engine: str | None = None, workers: int | None = None,
                   rtol: float | None = None, atol: float | None = None) -> list[SimulationResult]:
     """:func:`wmr_ftc.simulate_batch` on the compiled engine unless another is named."""
-
     return list(simulate_batch(list(scenarios), engine=engine or DEFAULT_ENGINE, workers=workers,
                                rtol=rtol, atol=atol))
 

@@ -37,7 +37,6 @@ def base_design(spec: TuneSpec) -> dict[str, float]:
 def _initial_states(spec: TuneSpec, campaign: Any) -> list[dict[str, Any]]:
     """Scenario data whose initial states and references k0 is derived over: the base, the
     tuning runs and the corners of the sampled initial-state keys' supports."""
-
     states = [campaign.scenario_data]
     for run in range(campaign.runs):
         states.append(run_scenario_data(campaign, sample_run(campaign, run), "design"))
@@ -101,7 +100,6 @@ def derive_k0(design: Mapping[str, float], starts: Sequence[_PoseStart], margin:
 def _max_z34(design: Mapping[str, float], k0: float, k20: float, starts: Sequence[_PoseStart],
              law: str) -> tuple[float, float]:
     """max over the starts of |z3(0)|, |z4(0)| (eqs 16, 17) with k(0) = k0, k2(0) = k20."""
-
     envs = Envelopes(k=Envelope(k0, design["envelopes.k.k_inf"], design["envelopes.k.mu"]),
                      k2=Envelope(k20, design["envelopes.k2.k_inf"], design["envelopes.k2.mu"]),
                      k3=Envelope(LOOSE_K, design["envelopes.k3.k_inf"], design["envelopes.k3.mu"]),
@@ -141,7 +139,6 @@ def design_scenario_data(data: dict[str, Any], design: Mapping[str, float]) -> d
 def design_scenario(spec: TuneSpec, design: Mapping[str, float], *, name: str | None = None) -> Any:
     """The base scenario (with the overrides and the deployment) under ``design``: a
     :class:`~wmr_ftc.scenario.Scenario` ready for ``simulate``."""
-
     data = design_scenario_data(spec.campaign.scenario_data, design)
     data["name"] = name or f"{spec.name}-tuned"
     return scenario_from_dict(data)
@@ -243,7 +240,6 @@ def _row(run: int, summary: Mapping[str, Any]) -> dict[str, Any]:
 
 def run_data(campaign: Any) -> list[tuple[int, dict[str, Any]]]:
     """(run index, scenario data without the design) of every run of ``campaign``."""
-
     return [(run, run_scenario_data(campaign, sample_run(campaign, run), "design")) for run in range(campaign.runs)]
 
 
@@ -258,7 +254,6 @@ def evaluate_design(design: Mapping[str, float], runs: Sequence[tuple[int, dict[
     (the trial is then scored on the runs done). ``sampled``: replace deployment keys
     (the accuracy table's noise grid).
     """
-
     started = time.perf_counter()
     rows: list[dict[str, Any]] = []
     stopped = False

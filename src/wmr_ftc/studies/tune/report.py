@@ -113,7 +113,6 @@ def _figures(spec: TuneSpec, out: Path, records: Sequence[Mapping[str, Any]], pa
 def _representative(spec: TuneSpec, camp: Any, ev: DesignEvaluation) -> int:
     """The held-out run with the median envelope margin among those whose faults both start
     inside the horizon (and that the design could start)."""
-
     horizon = spec.horizon
     rows = [r for r in ev.rows if r["status"] != "infeasible"] or list(ev.rows)
 

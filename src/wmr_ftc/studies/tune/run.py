@@ -38,7 +38,6 @@ def tune(spec: TuneSpec, out: str | Path, *, workers: int | None = None, verify_
          accuracy: bool = True, figures: bool = True, progress: Callable[[str], None] | None = None) -> TuneReport:
     """Tune, verify, tabulate and report into ``out`` (``report.md``, ``tuned.toml``,
     ``tune.json``, ``study.db``, figures). Running it again on ``out`` resumes the study."""
-
     say = progress or (lambda _m: None)
     out = Path(out)
     if out.exists() and not out.is_dir():

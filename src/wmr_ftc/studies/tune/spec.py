@@ -235,7 +235,6 @@ def _parse_search(raw: Any, k0_mode: str) -> tuple[SearchParam, ...]:
 
 def tune_spec_from_dict(data: Mapping[str, Any], *, base_dir: str | Path = ".") -> TuneSpec:
     """Validate a parsed tune spec document (the format: see :mod:`wmr_ftc.studies.tune`)."""
-
     tune, base, base_source, name = spec_header(data, "tune", _TOP_KEYS, _TUNE_KEYS, base_dir=base_dir,
                                                 needs="at least `base`")
 

@@ -298,7 +298,6 @@ def minimum_rate_of(spec: TuneSpec, design: Mapping[str, float], runs: Sequence[
     """The lowest control rate (<= the deployment's) at which ``design`` holds on ``runs``
     (:func:`wmr_ftc.studies.rate.minimum_rate`, geometric bisection), with the deployment's
     noise or (``noise=False``) noise-free and with exact wheel speeds."""
-
     quiet = {} if noise else {"noise_x": 0.0, "noise_y": 0.0, "noise_theta": 0.0, "noise_wheel": 0.0,
                               "encoder_cpr": 0}
 
