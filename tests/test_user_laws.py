@@ -335,7 +335,7 @@ def test_compare_takes_a_user_law(tmp_path):
 
 
 def test_cli_compare_with_an_unimportable_law_exits_2(capsys):
-    from wmr_ftc.cli.main import main
+    from wmr_ftc.cli import main
 
     code = main(["compare", "paper", "--laws", "mixed_gain,no_such_module_xyz:law", "--engine", "compiled"])
     assert code == 2
