@@ -63,11 +63,16 @@ try:  # the Theorem 1 sampler (may move to wmr_ftc.studies.theorem)
     from wmr_ftc.stress import WIDE, sample_admissible
 except ImportError:  # pragma: no cover - after the move
     from wmr_ftc.studies.theorem import WIDE, sample_admissible  # type: ignore[no-redef]
+try:  # the campaign's own runs (wmr_ftc.campaign may become a package: same names)
+    from wmr_ftc.campaign import load_spec, run_scenario
+except ImportError:  # pragma: no cover
+    load_spec = run_scenario = None
 LAWS = ("mixed_gain", "variable_gain", "fixed_gain")   # wmr_ftc.COMPARED
 # ----------------------------------------------------------------- settings
 LOOSE = (1e-6, 1e-7, 1e-8)
 REF_RTOL = 1e-12
 SELF_CHECK_RTOL = 1e-11
+REF_SETTLED = 1e-5         # a reference whose metrics move more than this from rtol 1e-11 to 1e-12 decides nothing
 ATOL_OVER_RTOL = 1e-2
 FLOOR_FRACTION = 1e-3
 DECISION = 1e-4            # issue 10: a looser campaign default must keep every metric within this
@@ -111,10 +116,16 @@ def scenarios(cases: int, seed: int):
     return out
 
 
-def run_all(scns, rtol: float, workers: int):
+def run_all(labels, scns, rtol: float, workers: int, cache: dict):
+    """Summaries of ``scns`` at ``rtol``; those already in ``cache`` (same label, same rtol) are reused."""
+    have = cache.setdefault(f"{rtol:g}", {})
+    todo = [i for i, label in enumerate(labels) if label not in have]
     started = time.perf_counter()
-    sums = simulate_batch(scns, summary=True, whole_run=True, workers=workers, rtol=rtol, atol=atol_of(rtol))
-    return sums, time.perf_counter() - started
+    sums = simulate_batch([scns[i] for i in todo], summary=True, whole_run=True, workers=workers, rtol=rtol,
+                          atol=atol_of(rtol)) if todo else []
+    for i, summary in zip(todo, sums):
+        have[labels[i]] = summary
+    return [have[label] for label in labels], time.perf_counter() - started, len(todo)
 
 
 def path_check(workers: int) -> float:
@@ -132,7 +143,7 @@ def path_check(workers: int) -> float:
     return worst
 
 
-def compare(labels, ref_sums, loose_sums, floors):
+def compare(labels, ref_sums, loose_sums, floors, skip=None):
     """Errors per family, status flips and structure mismatches of ``loose_sums`` against
     ``ref_sums``; runs whose reference is inconclusive (step budget, stall, failure) are
     set aside (``undecided``)."""
@@ -140,7 +151,12 @@ def compare(labels, ref_sums, loose_sums, floors):
     discrete = defaultdict(int)        # family -> mismatches
     discrete_n = defaultdict(int)
     flips, structural, undecided = [], [], []
+    skip = skip or {}
     for label, ref, loose in zip(labels, ref_sums, loose_sums):
+        if label in skip:
+            undecided.append({"run": label, "reference": ref["status"], "loose": loose["status"],
+                              "why": skip[label]})
+            continue
         if ref["status"] in INCONCLUSIVE:
             undecided.append({"run": label, "reference": ref["status"], "loose": loose["status"]})
             continue
@@ -173,11 +189,11 @@ def compare(labels, ref_sums, loose_sums, floors):
     return per_family, discrete, discrete_n, flips, structural, undecided
 
 
-def floors_of(ref_sums):
+def floors_of(ref_sums, labels=None, skip=None):
     """FLOOR_FRACTION x the median |value| of each float family over the decided references."""
     values = defaultdict(list)
-    for s in ref_sums:
-        if s["status"] in INCONCLUSIVE:
+    for j, s in enumerate(ref_sums):
+        if s["status"] in INCONCLUSIVE or (skip and labels[j] in skip):
             continue
         for key, v in flat(s).items():
             if key in COST_KEYS or not isinstance(v, float) or v == 0.0 or not math.isfinite(v):
@@ -190,13 +206,29 @@ def p99(values):
     return float(np.percentile(values, 99)) if values else float("nan")
 
 
-def group_report(labels, ref_sums, loose, walls):
-    floors = floors_of(ref_sums)
-    out = {"runs": len(labels), "floors": floors,
+def run_error(label, ref, other, floors):
+    """Largest relative error of any float metric of one run (inf for another status)."""
+    fam, _, _, flips, _, undecided = compare([label], [ref], [other], floors)
+    if flips or undecided:
+        return math.inf
+    return max((e for v in fam.values() for e, *_ in v), default=0.0)
+
+
+def group_report(labels, ref_sums, loose, walls, self_sums):
+    floors0 = floors_of(ref_sums)
+    # the reference must be settled: rtol 1e-11 and 1e-12 agree to REF_SETTLED on every metric
+    settle = {label: run_error(label, r, c, floors0) for label, r, c in zip(labels, ref_sums, self_sums)
+              if r["status"] not in INCONCLUSIVE}
+    skip = {label: f"reference not settled (1e-11 vs 1e-12: {err:.1e})" for label, err in settle.items()
+            if err > REF_SETTLED}
+    floors = floors_of(ref_sums, labels, skip)
+    out = {"runs": len(labels), "floors": floors, "reference_settle_err": settle,
+           "reference_unsettled": sorted(skip), "reference_settle_max_of_settled": max(
+               (e for label, e in settle.items() if label not in skip), default=0.0),
            "reference_statuses": dict(sorted(_count(s["status"] for s in ref_sums).items())), "tolerances": {}}
     for rtol in LOOSE:
         sums = loose[rtol]
-        fam, disc, disc_n, flips, structural, undecided = compare(labels, ref_sums, sums, floors)
+        fam, disc, disc_n, flips, structural, undecided = compare(labels, ref_sums, sums, floors, skip)
         # against the single-run default 1e-8 (what a looser campaign default would change)
         vs_default = [{"run": l, "at_1e-8": d["status"], "loose": s["status"]}
                       for l, d, s in zip(labels, loose[1e-8], sums) if d["status"] != s["status"]]
@@ -217,7 +249,6 @@ def group_report(labels, ref_sums, loose, walls):
             "statuses": dict(sorted(_count(s["status"] for s in sums).items())),
             "nfev_over_1e-8_median": statistics.median(nfev_ratio) if nfev_ratio else None,
             "nfev_total": sum(s["nfev"] for s in sums),
-            "batch_wall_s_all_groups": walls[rtol],
         }
     return out
 
@@ -228,7 +259,10 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0, help="master seed of the admissible sampler (default 0)")
     ap.add_argument("--workers", type=int, default=2, help="simulate_batch threads (default 2)")
     ap.add_argument("--out", default=None, help="JSON file to write (default: none)")
-    ap.add_argument("--raw", default=None, help="also write every summary (per run and tolerance) to this JSON file")
+    ap.add_argument("--raw", default=None,
+                    help="every summary (per run and tolerance) is kept in this JSON file and reused on a rerun")
+    ap.add_argument("--campaign", default=None, help="also the first --campaign-runs runs of this campaign spec")
+    ap.add_argument("--campaign-runs", type=int, default=30, help="runs of --campaign (x its controllers; default 30)")
     args = ap.parse_args()
 
     load = os.getloadavg()
@@ -239,45 +273,50 @@ def main() -> int:
     print(f"# summary path vs summarize(simulate()) at rtol 1e-8: max rel diff {path_err:.1e}", file=sys.stderr)
 
     items = scenarios(args.cases, args.seed)
+    if args.campaign:
+        spec = load_spec(args.campaign)
+        items += [(f"campaign-{spec.name}-run{run}/{name}", run_scenario(spec, run, name))
+                  for run in range(args.campaign_runs) for name in spec.controller_names]
     labels = [label for label, _ in items]
     scns = [scn for _, scn in items]
-    ref_sums, ref_wall = run_all(scns, REF_RTOL, args.workers)
-    print(f"# reference rtol {REF_RTOL:g}: {len(scns)} runs in {ref_wall:.1f} s", file=sys.stderr)
-    loose, walls = {}, {}
-    for rtol in LOOSE:
-        loose[rtol], walls[rtol] = run_all(scns, rtol, args.workers)
-        print(f"# rtol {rtol:g}: {walls[rtol]:.1f} s", file=sys.stderr)
-    # the reference's own error: rtol 1e-11 against 1e-12 on the paper scenario
-    paper_idx = [i for i, label in enumerate(labels) if label.startswith("paper/")]
-    self_sums, _ = run_all([scns[i] for i in paper_idx], SELF_CHECK_RTOL, args.workers)
-    self_fam, *_ = compare([labels[i] for i in paper_idx], [ref_sums[i] for i in paper_idx], self_sums,
-                           floors_of([ref_sums[i] for i in paper_idx]))
-    self_err = max((e for v in self_fam.values() for e, *_ in v), default=0.0)
+    cache = json.loads(Path(args.raw).read_text()) if args.raw and Path(args.raw).exists() else {}
+
+    def save():
+        if args.raw:
+            Path(args.raw).write_text(json.dumps(cache, default=str) + "\n")
+
+    sums, walls, computed = {}, {}, {}
+    for rtol in (REF_RTOL, SELF_CHECK_RTOL, *LOOSE):
+        sums[rtol], walls[rtol], computed[rtol] = run_all(labels, scns, rtol, args.workers, cache)
+        save()
+        print(f"# rtol {rtol:g}: {computed[rtol]} of {len(scns)} runs computed in {walls[rtol]:.1f} s", file=sys.stderr)
+    ref_sums, self_sums = sums[REF_RTOL], sums[SELF_CHECK_RTOL]
+    loose = {r: sums[r] for r in LOOSE}
     load_end = os.getloadavg()
 
-    groups = {"paper scenario": paper_idx,
-              "admissible scenarios": [i for i in range(len(labels)) if i not in paper_idx]}
-    if not groups["admissible scenarios"]:
-        del groups["admissible scenarios"]
+    groups = {"paper scenario": [i for i, label in enumerate(labels) if label.startswith("paper/")],
+              "campaign runs": [i for i, label in enumerate(labels) if label.startswith("campaign-")],
+              "admissible scenarios": [i for i, label in enumerate(labels) if label.startswith("admissible-")]}
+    groups = {name: idx for name, idx in groups.items() if idx}
     report = {
         "command": "python benchmarks/tolerance.py " + " ".join(sys.argv[1:]),
         "cases": args.cases, "seed": args.seed, "space": WIDE.name, "workers": args.workers, "laws": LAWS,
         "runs": len(scns), "loose_rtols": LOOSE, "atol_over_rtol": ATOL_OVER_RTOL, "reference_rtol": REF_RTOL,
         "reference_atol": atol_of(REF_RTOL), "floor_fraction": FLOOR_FRACTION, "decision_threshold": DECISION,
         "summary_path_vs_summarize_max_rel": path_err,
-        "reference_self_check": {"rtol": SELF_CHECK_RTOL, "max_rel_err_paper": self_err},
-        "reference_wall_s": ref_wall, "reference_nfev_total": sum(s["nfev"] for s in ref_sums),
+        "reference_settled_threshold": REF_SETTLED, "self_check_rtol": SELF_CHECK_RTOL,
+        "campaign": args.campaign, "campaign_runs": args.campaign_runs if args.campaign else 0,
+        "batch_wall_s": {f"{r:g}": walls[r] for r in walls}, "runs_computed": {f"{r:g}": computed[r] for r in computed},
+        "reference_nfev_total": sum(s["nfev"] for s in ref_sums),
         "groups": {name: group_report([labels[i] for i in idx], [ref_sums[i] for i in idx],
-                                      {r: [loose[r][i] for i in idx] for r in LOOSE}, walls)
+                                      {r: [loose[r][i] for i in idx] for r in LOOSE}, walls,
+                                      [self_sums[i] for i in idx])
                    for name, idx in groups.items()},
         "load_average": {"start": load, "end": load_end},
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
                     "wmr_ftc": wmr_ftc.__version__},
     }
     print(markdown(report))
-    if args.raw:
-        Path(args.raw).write_text(json.dumps({"labels": labels, "reference": ref_sums, "paper_self_check": self_sums,
-                                              **{f"{r:g}": loose[r] for r in LOOSE}}, default=str) + "\n")
     if args.out:
         Path(args.out).write_text(json.dumps(report, indent=1, default=str) + "\n")
     return 0
@@ -294,13 +333,15 @@ def markdown(report) -> str:
     keys = [f"{r:g}" for r in LOOSE]
     lines = [f"Reference rtol {REF_RTOL:g}; atol = rtol x {ATOL_OVER_RTOL:g}; relative error = |m - m_ref| / "
              f"max(|m_ref|, floor), floor = {FLOOR_FRACTION:g} x the family's median |m_ref|. "
-             f"Reference self-check (rtol {SELF_CHECK_RTOL:g} vs {REF_RTOL:g}, paper, 3 laws): "
-             f"{report['reference_self_check']['max_rel_err_paper']:.1e}. Summary path vs "
-             f"summarize(simulate()) at 1e-8: {report['summary_path_vs_summarize_max_rel']:.1e}.", ""]
+             f"A reference counts only where it is settled: rtol {SELF_CHECK_RTOL:g} and {REF_RTOL:g} agree to "
+             f"{REF_SETTLED:g} on every metric (and its status decides: not a step budget, stall or failure). "
+             f"Summary path vs summarize(simulate()) at 1e-8: {report['summary_path_vs_summarize_max_rel']:.1e}.", ""]
     for name, g in report["groups"].items():
         res = g["tolerances"]
         families = sorted(set().union(*(set(res[k]["families"]) | set(res[k]["discrete"]) for k in keys)))
-        lines += [f"### {name}: {g['runs']} runs (reference statuses {g['reference_statuses']})", "",
+        lines += [f"### {name}: {g['runs']} runs (reference statuses {g['reference_statuses']}; "
+                  f"{len(g['reference_unsettled'])} references not settled; the settled ones agree with rtol "
+                  f"{SELF_CHECK_RTOL:g} to {g['reference_settle_max_of_settled']:.1e})", "",
                   "| metric | floor | " + " | ".join(f"rtol {k}: max / p99" for k in keys) + " |",
                   "|---|---:|" + "---:|" * len(keys)]
         for fam in families:
@@ -320,7 +361,7 @@ def markdown(report) -> str:
         lines.append("| **every metric** | | " + " | ".join(f"**{worst[k]:.1e}**" for k in keys) + " |")
         row("status flips vs reference", lambda r: str(len(r["flips"])))
         row("status changes vs rtol 1e-8", lambda r: str(len(r["status_changes_vs_1e-8"])))
-        row("reference undecided (set aside)", lambda r: str(len(r["undecided_reference"])))
+        row("runs set aside (reference undecided or not settled)", lambda r: str(len(r["undecided_reference"])))
         row("non-success runs", lambda r: f"{r['non_success']} {dict(r['statuses'])}")
         row("window layout mismatches", lambda r: str(len(r["structural_mismatches"])))
         row("RHS evaluations / those at 1e-8 (median)", lambda r: f"{r['nfev_over_1e-8_median']:.2f}")
@@ -328,11 +369,12 @@ def markdown(report) -> str:
         for k in keys:
             ok = worst[k] <= DECISION and not res[k]["flips"]
             lines.append(f"- rtol {k}: every metric within {DECISION:g} and no status flip: {'yes' if ok else 'NO'}"
-                         + "".join(f"; flip {f['run']} {f['reference']} -> {f['loose']}" for f in res[k]["flips"]))
+                         + "".join(f"; flip {f['run']} {f['reference']} -> {f['loose']}" for f in res[k]["flips"])
+                         + "".join(f"; vs 1e-8: {c['run']} {c['at_1e-8']} -> {c['loose']}"
+                                   for c in res[k]["status_changes_vs_1e-8"]))
         lines.append("")
-    lines.append("Batch wall time, all groups: " + ", ".join(
-        f"rtol {k}: {next(iter(report['groups'].values()))['tolerances'][k]['batch_wall_s_all_groups']:.1f} s"
-        for k in keys) + f", reference: {report['reference_wall_s']:.1f} s.")
+    lines.append("Runs computed in this invocation / batch wall time: " + ", ".join(
+        f"rtol {k}: {report['runs_computed'][k]} / {report['batch_wall_s'][k]:.1f} s" for k in report["batch_wall_s"]))
     return "\n".join(lines)
 
 
