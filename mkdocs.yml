@@ -14,6 +14,7 @@ nav:
   - Scenario format: scenario-format.md
   - Engines and accuracy: engines.md
   - Campaigns: campaigns.md
+  - Campaign tolerance and speed: tolerance.md
   - Stress studies: stress.md
   - "Theorem 1: barrier stalls and saturation": theorem1.md
   - Sampled-data and real-time use: sampled-realtime.md

@@ -218,7 +218,7 @@ def group_report(labels, ref_sums, loose, walls, self_sums):
     floors0 = floors_of(ref_sums)
     # the reference must be settled: rtol 1e-11 and 1e-12 agree to REF_SETTLED on every metric
     settle = {label: run_error(label, r, c, floors0) for label, r, c in zip(labels, ref_sums, self_sums)
-              if r["status"] not in INCONCLUSIVE}
+              if r["status"] not in INCONCLUSIVE and c is not None}
     skip = {label: f"reference not settled (1e-11 vs 1e-12: {err:.1e})" for label, err in settle.items()
             if err > REF_SETTLED}
     floors = floors_of(ref_sums, labels, skip)
@@ -287,9 +287,16 @@ def main() -> int:
 
     sums, walls, computed = {}, {}, {}
     for rtol in (REF_RTOL, SELF_CHECK_RTOL, *LOOSE):
-        sums[rtol], walls[rtol], computed[rtol] = run_all(labels, scns, rtol, args.workers, cache)
+        idx = range(len(scns))
+        if rtol == SELF_CHECK_RTOL:  # the settle check only where the reference decided something
+            idx = [i for i in idx if sums[REF_RTOL][i]["status"] not in INCONCLUSIVE]
+        got, walls[rtol], computed[rtol] = run_all([labels[i] for i in idx], [scns[i] for i in idx], rtol,
+                                                   args.workers, cache)
+        sums[rtol] = [None] * len(scns)
+        for i, summary in zip(idx, got):
+            sums[rtol][i] = summary
         save()
-        print(f"# rtol {rtol:g}: {computed[rtol]} of {len(scns)} runs computed in {walls[rtol]:.1f} s", file=sys.stderr)
+        print(f"# rtol {rtol:g}: {computed[rtol]} of {len(idx)} runs computed in {walls[rtol]:.1f} s", file=sys.stderr)
     ref_sums, self_sums = sums[REF_RTOL], sums[SELF_CHECK_RTOL]
     loose = {r: sums[r] for r in LOOSE}
     load_end = os.getloadavg()
@@ -299,7 +306,8 @@ def main() -> int:
               "admissible scenarios": [i for i, label in enumerate(labels) if label.startswith("admissible-")]}
     groups = {name: idx for name, idx in groups.items() if idx}
     report = {
-        "command": "python benchmarks/tolerance.py " + " ".join(sys.argv[1:]),
+        "command": "python benchmarks/tolerance.py " + " ".join(Path(a).name if a == args.raw else a
+                                                                 for a in sys.argv[1:]),
         "cases": args.cases, "seed": args.seed, "space": WIDE.name, "workers": args.workers, "laws": LAWS,
         "runs": len(scns), "loose_rtols": LOOSE, "atol_over_rtol": ATOL_OVER_RTOL, "reference_rtol": REF_RTOL,
         "reference_atol": atol_of(REF_RTOL), "floor_fraction": FLOOR_FRACTION, "decision_threshold": DECISION,
