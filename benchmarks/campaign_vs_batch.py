@@ -153,12 +153,17 @@ def main() -> int:
           f"({spec.n_chunks} chunks), {args.workers} workers; scenarios built in {build_s:.2f} s "
           f"({1e3 * build_s / sims:.2f} ms each); load {log['load']['start']}", file=sys.stderr)
     for rnd in range(args.rounds):
-        entry = {"load_before": load()}
-        entry["bare_s"], sums = bare(scns, args.workers)
+        entry = {"load_before": load(), "order": "dask first" if rnd % 2 else "bare first"}
+        if rnd % 2 == 0:   # alternate the order, so that a drift of the load hits both ways alike
+            entry["bare_s"], sums = bare(scns, args.workers)
         entry["dask"] = {}
         mismatch = 0
         for cs in chunk_sizes:
+            if rnd % 2 and "bare_s" not in entry and cs != chunk_sizes[0]:
+                entry["bare_s"], sums = bare(scns, args.workers)
             d = dask_warm(dataclasses.replace(spec, chunk_size=cs), client, args.workers)
+            if "bare_s" not in entry:
+                entry["bare_s"], sums = bare(scns, args.workers)
             rows = d.pop("rows")
             mismatch += sum(1 for key, s in zip(keys, sums)
                             if rows.get(key) != (s["status"], s["envelope_margin"], s["nfev"]))
@@ -184,15 +189,18 @@ def main() -> int:
              f"{sims / bare_s:.1f} | – |"]
     for cs in chunk_sizes:
         dask_s = statistics.median(r["dask"][cs]["wall_s"] for r in log["rounds"])
+        ratio = statistics.median(r["dask"][cs]["wall_s"] / r["bare_s"] for r in log["rounds"])
         lines.append(f"| `run_campaign`, warm {args.workers}-worker LocalCluster, store, chunk_size {cs} | {dask_s:.2f} | "
-                     f"{spec.runs / dask_s:.1f} | {sims / dask_s:.1f} | {100 * (dask_s / bare_s - 1):+.1f} % |")
+                     f"{spec.runs / dask_s:.1f} | {sims / dask_s:.1f} | {100 * (ratio - 1):+.1f} % |")
     if not args.no_cli:
         cli_s = statistics.median(r["cli_s"] for r in log["rounds"])
+        ratio = statistics.median(r["cli_s"] / r["bare_s"] for r in log["rounds"])
         lines.append(f"| `wmr-ftc campaign run --workers {args.workers}` (whole command) | {cli_s:.2f} | "
-                     f"{spec.runs / cli_s:.1f} | {sims / cli_s:.1f} | {100 * (cli_s / bare_s - 1):+.1f} % |")
+                     f"{spec.runs / cli_s:.1f} | {sims / cli_s:.1f} | {100 * (ratio - 1):+.1f} % |")
     lines.append("")
+    lines.append("Overhead: the median over the rounds of (way / bare in the same round) - 1; walls: medians.")
     for i, r in enumerate(log["rounds"]):
-        lines.append(f"- round {i}: bare {r['bare_s']:.2f} s" + (f", CLI {r['cli_s']:.2f} s" if "cli_s" in r else "")
+        lines.append(f"- round {i} ({r['order']}): bare {r['bare_s']:.2f} s" + (f", CLI {r['cli_s']:.2f} s" if "cli_s" in r else "")
                      + f"; rows differing from bare {r['rows_differing_from_bare']}; load {r['load_before']} -> "
                        f"{r['load_after']}")
         for cs, d in r["dask"].items():
