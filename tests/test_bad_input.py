@@ -6,7 +6,8 @@ import pytest
 
 from wmr_ftc import ConfigError, InfeasibleInitialState
 from wmr_ftc.cli import main
-from wmr_ftc.scenarios import get_preset, load_scenario, scenario_from_toml, scenario_to_toml
+from wmr_ftc.presets import get_preset, load_scenario
+from wmr_ftc.scenario_format import scenario_from_toml, scenario_to_toml
 
 PAPER = scenario_to_toml(get_preset("paper"))
 
@@ -49,6 +50,8 @@ def test_bad_scenario_text(label, text, match):
     ("theta = 0.7584", "theta = 2.5", r"condition \(12\)"),
     ("v1 = 0.0", "v1 = 50.0", r"condition \(19\)"),
 ])
+
+
 def test_infeasible_initial_state(field, value, condition):
     with pytest.raises(InfeasibleInitialState, match=condition):
         scenario_from_toml(_sub(field, value))
@@ -75,6 +78,8 @@ def test_unknown_preset():
     (["nonsense"], "invalid choice"),
     (["scenario", "check", "/nonexistent/file.toml"], "cannot read"),
 ])
+
+
 def test_cli_bad_arguments_exit_2(argv, match, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err
@@ -125,7 +130,7 @@ def test_tolerance_and_memory_guards(monkeypatch):
 
     import wmr_ftc
 
-    simulate_module = importlib.import_module("wmr_ftc.simulate")   # the module, not the function
+    simulate_module = importlib.import_module("wmr_ftc.simulation")
 
     scn = get_preset("paper")
     for kwargs, match in [({"rtol": 1e10}, r"`rtol`: expected a number in \[1e-14, 0.001\], got 10000000000.0"),

@@ -13,7 +13,8 @@ import wmr_ftc
 from wmr_ftc import faults, scenario_keys
 from wmr_ftc.cli import main
 from wmr_ftc.errors import ConfigError, did_you_mean
-from wmr_ftc.scenarios import PRESETS, get_preset, scenario_from_toml, scenario_to_dict, scenario_to_toml
+from wmr_ftc.presets import PRESETS, get_preset
+from wmr_ftc.scenario_format import scenario_from_toml, scenario_to_dict, scenario_to_toml
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 
@@ -59,6 +60,8 @@ def test_every_key_of_every_section_has_a_meaning():
     ("faults.right.stp", r"`faults.right.kind`: expected one of .*got 'stp' \(did you mean `step`\?\)"),
     ("robots", r"`section`: expected one of .*got 'robots' \(did you mean `robot`\?\)"),
 ])
+
+
 def test_unknown_section_or_kind(section, match):
     with pytest.raises(ConfigError, match=match):
         scenario_keys.keys(section)
@@ -75,6 +78,8 @@ def test_unknown_section_or_kind(section, match):
     ('[controller]\nlaw = "mixed-gain"', r"`controller.law`: .*got 'mixed-gain' \(did you mean `mixed_gain`\?\)"),
     ('[reference]\nkind = "circel"', r"`reference.kind`: .*got 'circel' \(did you mean `circle`\?\)"),
 ])
+
+
 def test_unknown_key_lists_the_accepted_keys_and_the_closest(toml, match):
     with pytest.raises(ConfigError, match=match):
         scenario_from_toml(toml)

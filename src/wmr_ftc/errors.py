@@ -1,4 +1,4 @@
-"""Exception types of wmr-ftc.
+"""Exception types of wmr-ftc, and the helpers that write their messages (field_error, elide, did_you_mean).
 
 Bad input raises :class:`ConfigError` (a ``ValueError``) with a message that names the
 field in backticks, the expected and the received value; a numerical failure is data
@@ -9,6 +9,18 @@ from __future__ import annotations
 
 import difflib
 from typing import Iterable
+
+
+ELIDE_CHARS = 120                       # a value echoed in a message is cut to about this
+
+
+def elide(text: str, limit: int = ELIDE_CHARS) -> str:
+    """``text`` cut in the middle to about ``limit`` characters, saying how long it was."""
+    text = str(text)
+    if len(text) <= limit:
+        return text
+    half = max(limit // 2 - 10, 8)
+    return f"{text[:half]}…{text[-half:]} ({len(text)} characters)"
 
 
 class ConfigError(ValueError):
@@ -45,8 +57,6 @@ class SimulationError(RuntimeError):
 
 def field_error(field: str, expected: str, received: object, *, hint: str = "") -> ConfigError:
     """Build the house-style message: ```field`: expected ..., got ...``."""
-    from ._io import elide
-
     try:
         shown = elide(repr(received))
     except Exception:  # noqa: BLE001 - a value whose repr raises is still named
@@ -55,7 +65,6 @@ def field_error(field: str, expected: str, received: object, *, hint: str = "") 
     if hint:
         message += f" ({hint})"
     return ConfigError(message)
-
 
 
 def did_you_mean(received: object, choices: Iterable[str]) -> str:

@@ -13,7 +13,7 @@ the safety policy below. On a robot the actuator faults P(t) of eq (2) are unkno
 is the point of the paper's controller), so u *is* the command: send it to the motor
 drivers as the effort/torque set-point of each wheel; the faulty actuators then deliver
 tau = P(t) u themselves. (In simulation the plant applies P(t); see
-:mod:`wmr_ftc.sampled`.)
+:mod:`wmr_ftc.engines.sampled`.)
 
 Safety policy (:class:`SafetyPolicy`)
 -------------------------------------
@@ -63,6 +63,7 @@ from ._jit import jit
 from ._validate import in_range, limit, positive
 from .controllers import Controller
 from .errors import ConfigError, field_error
+from .presets import paper_scenario
 from .scenario import Scenario
 
 DEFAULT_EPSILON = 0.01
@@ -348,8 +349,6 @@ def _as_scenario(config: Any) -> Scenario:
     if isinstance(config, Scenario):
         return config
     if isinstance(config, (Controller, str)):
-        from .scenarios import paper_scenario
-
         return paper_scenario(config)
     raise ConfigError(f"`scenario_or_controller_config`: expected a wmr_ftc.Scenario, a Controller or a law "
                       f"name, got {type(config).__name__}")
