@@ -43,11 +43,7 @@ from pathlib import Path
 # ----------------------------------------------------------------- wmr_ftc's names, in one place
 from wmr_ftc import paper_scenario, simulate_batch
 from wmr_ftc.campaign import load_spec, run_campaign
-
-try:  # the campaign's own scenario of one run
-    from wmr_ftc.campaign.spec import run_scenario
-except ImportError:  # pragma: no cover - the single-module campaign
-    from wmr_ftc.campaign import run_scenario  # type: ignore[no-redef]
+from wmr_ftc.campaign.spec import run_scenario      # the campaign's own scenario of one run
 
 
 def _warm() -> None:

@@ -59,15 +59,10 @@ import wmr_ftc
 from wmr_ftc import Solver, paper_scenario, simulate, simulate_batch
 from wmr_ftc.metrics import summarize
 
-try:  # the Theorem 1 check's sampler of admissible scenarios
-    from wmr_ftc.studies.admissible import WIDE, sample_admissible
-except ImportError:  # pragma: no cover - the layout before the studies package
-    from wmr_ftc.stress import WIDE, sample_admissible  # type: ignore[no-redef]
-try:  # the campaign's own runs, built as the campaign builds them
-    from wmr_ftc.campaign import load_spec
-    from wmr_ftc.campaign.spec import run_scenario
-except ImportError:  # pragma: no cover - the single-module campaign
-    from wmr_ftc.campaign import load_spec, run_scenario  # type: ignore[no-redef]
+from wmr_ftc.campaign import load_spec              # the campaign's own runs, built as it builds them
+from wmr_ftc.campaign.spec import run_scenario
+from wmr_ftc.studies.admissible import WIDE, sample_admissible   # the Theorem 1 check's sampler
+
 LAWS = ("mixed_gain", "variable_gain", "fixed_gain")   # wmr_ftc.COMPARED
 # ----------------------------------------------------------------- settings
 LOOSE = (1e-6, 1e-7, 1e-8)
