@@ -41,9 +41,17 @@ def test_after_fault_metrics_are_inconclusive_without_a_fault_in_the_horizon():
 
 
 def test_a_violating_law_is_a_row_not_an_error():
-    cmp = compare(paper_scenario(horizon=2.0), ["variable_gain_printed"], engine="compiled")
-    status = dict(cmp.rows())["status"]["variable_gain_printed"]
+    cmp = compare(paper_scenario(horizon=2.0), ["mixed_gain", "variable_gain_printed"], engine="compiled")
+    rows = dict(cmp.rows())
+    status = rows["status"]["variable_gain_printed"]
     assert status.startswith("envelope_violation (") and "t = 0.347" in status
+    # its whole-run metrics cover 0.35 s, not 2 s: every such cell says so; the held run's do not
+    t_end = cmp.summaries["variable_gain_printed"]["t_end"]
+    assert 0.3 < t_end < 0.35
+    assert rows["simulated (s, of 2)"] == {"mixed_gain": "2", "variable_gain_printed": f"{t_end:.4g} (stopped)"}
+    for name in ("max e/k", "IAE of e (m·s)", "final e (m)", "peak |u| right / left, whole run (N·m)"):
+        assert rows[name]["variable_gain_printed"].endswith(f"(to t = {t_end:.4g} s)")
+        assert "(to t" not in rows[name]["mixed_gain"]
 
 
 @pytest.mark.parametrize("laws, match", [

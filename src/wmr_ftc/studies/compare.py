@@ -30,6 +30,9 @@ from ..scenario import Scenario
 from ..simulation import simulate
 
 INCONCLUSIVE = "inconclusive"
+# a run that ends more than this before the horizon stopped early (the output grid's last
+# sample may fall up to one output step short of the horizon)
+STOPPED_EARLY_S = 1e-6
 _RATIOS = (("e", "k", "e/k"), ("z2", "k2", "|z2|/k2"), ("z3", "k3", "|z3|/k3"), ("z4", "k4", "|z4|/k4"))
 
 
@@ -115,17 +118,31 @@ def _rows(cmp: Comparison) -> list[tuple[str, dict[str, str]]]:
             return f"{s['status']} ({s['violated_constraint']}, t = {s['violation_time']:.4g} s)"
         return f"{s['status']} (t = {s['t_end']:.4g} s)"
 
+    horizon = cmp.scenario.horizon
+
+    def simulated(law: str, s: dict[str, Any]) -> str:
+        return f"{s['t_end']:.4g}" + ("" if s["t_end"] >= horizon - STOPPED_EARLY_S else " (stopped)")
+
+    def over_run(cell):
+        # a metric of a run that stopped early covers less time than the others: say so in the cell
+        def wrapped(law: str, s: dict[str, Any]) -> str:
+            text = cell(law, s)
+            early = s["t_end"] < horizon - STOPPED_EARLY_S and text not in ("—", INCONCLUSIVE)
+            return f"{text} (to t = {s['t_end']:.4g} s)" if early else text
+        return wrapped
+
     row("status", status)
-    row("envelope margin min(1 - |z|/k)", lambda law, s: f"{s['envelope_margin']:.3f}")
+    row(f"simulated (s, of {horizon:g})", simulated)
+    row("envelope margin min(1 - |z|/k)", over_run(lambda law, s: f"{s['envelope_margin']:.3f}"))
     for _, _, label in _RATIOS:
         key = {"e/k": "max_e_over_k", "|z2|/k2": "max_z2_over_k2", "|z3|/k3": "max_z3_over_k3",
                "|z4|/k4": "max_z4_over_k4"}[label]
-        row(f"max {label}", lambda law, s, key=key: "—" if s[key] is None else f"{s[key]:.3f}")
-    row("IAE of e (m·s)", lambda law, s: f"{s['iae_e']:.4g}")
-    row("final e (m)", lambda law, s: "—" if s["final_e"] is None else f"{s['final_e']:.3g}")
+        row(f"max {label}", over_run(lambda law, s, key=key: "—" if s[key] is None else f"{s[key]:.3f}"))
+    row("IAE of e (m·s)", over_run(lambda law, s: f"{s['iae_e']:.4g}"))
+    row("final e (m)", over_run(lambda law, s: "—" if s["final_e"] is None else f"{s['final_e']:.3g}"))
 
     def whole(key: str):
-        return lambda law, s: _pair(cmp.whole_run[law][key])
+        return over_run(lambda law, s: _pair(cmp.whole_run[law][key]))
 
     row("peak |u| right / left, whole run (N·m)", whole("u_peak"))
     row("peak |τ| right / left, whole run (N·m)", whole("tau_peak"))
@@ -136,8 +153,8 @@ def _rows(cmp: Comparison) -> list[tuple[str, dict[str, str]]]:
 
     row(f"peak |τ| right / left after the first fault, t ≥ {when} s (N·m)", after("tau_peak"))
     row("total variation of u per s right / left after the first fault (N·m/s)", after("u_tv_per_s"))
-    row("min controllability margin of BP + (BP)ᵀ",
-        lambda law, s: "—" if s["min_controllability_margin"] is None else f"{s['min_controllability_margin']:.3g}")
+    row("min controllability margin of BP + (BP)ᵀ", over_run(
+        lambda law, s: "—" if s["min_controllability_margin"] is None else f"{s['min_controllability_margin']:.3g}"))
     return rows
 
 
