@@ -346,8 +346,11 @@ def test_signal_of_the_command_prints_the_resume_command(tmp_path, name, code):
     spec_path = write_spec(tmp_path, runs=4)
     out = tmp_path / "store"
     env = {**os.environ, KILL_AFTER_CHUNKS_ENV: "1", KILL_SIGNAL_ENV: name}
+    # the command as a terminal starts it: a test run from a background job inherits SIGINT
+    # ignored (POSIX shells do that to background jobs), and a command keeps an ignored SIGINT
     proc = subprocess.run([sys.executable, "-m", "wmr_ftc.cli", "campaign", "run", str(spec_path), "--out", str(out),
-                           "--workers", "1", "--quiet"], env=env, capture_output=True, text=True, timeout=180)
+                           "--workers", "1", "--quiet"], env=env, capture_output=True, text=True, timeout=180,
+                          preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     assert proc.returncode == code, proc.stderr
     assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
     assert f"resume with: wmr-ftc campaign run {out / 'spec.toml'} --out {out} --workers 1" in proc.stderr
@@ -429,10 +432,10 @@ def test_cli_override_of_runs_is_limited(tmp_path, capsys):
 
 
 def test_signals_restored(tmp_path):
-    before = signal.getsignal(signal.SIGTERM)
+    # whatever the handlers were (pytest's default_int_handler, or SIG_IGN under a background job)
+    before = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
     run_campaign(load_spec(write_spec(tmp_path, runs=2)), tmp_path / "s", **FAST)
-    assert signal.getsignal(signal.SIGTERM) is before
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == before
 
 
 def test_damaged_manifest_is_detected_by_its_checksum(store, clean):
