@@ -567,7 +567,8 @@ def _merge(target: dict[str, Any], changes: Mapping[str, Any], where: str) -> No
             node[last] = copy.deepcopy(value)
 
 
-def _set(data: dict[str, Any], key: str, value: Any) -> None:
+def set_key(data: dict[str, Any], key: str, value: Any) -> None:
+    """Set the dotted ``key`` (``faults.right.onset``) of a scenario document in place."""
     node = data
     parts = key.split(".")
     for part in parts[:-1]:
@@ -594,7 +595,7 @@ def _probe(spec: CampaignSpec) -> None:
     for key, dist in spec.samples:
         for value in dist.probes():
             data = copy.deepcopy(base)
-            _set(data, key, _coerce(_leaf(base, key), value))
+            set_key(data, key, _coerce(_leaf(base, key), value))
             try:
                 scenario_from_dict(_with_controller(data, spec.controllers[0]))
             except InfeasibleInitialState:
@@ -655,7 +656,7 @@ def run_scenario_data(spec: CampaignSpec, values: Mapping[str, Any], controller:
         raise ConfigError(f"`controller`: expected one of {', '.join(spec.controller_names)}, got {controller!r}")
     data = spec.scenario_data
     for key, value in values.items():
-        _set(data, key, value)
+        set_key(data, key, value)
     return _with_controller(data, ctrl)
 
 

@@ -13,14 +13,14 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from ... import laws
-from ...campaign.spec import run_scenario_data, sample_run
+from ...campaign.spec import run_scenario_data, sample_run, set_key
 from ...controllers import Controller
 from ...envelopes import Envelope, Envelopes
 from ...errors import ConfigError
 from ...scenario import encode_law_blocks
 from ...scenario_format import scenario_from_dict
 from ...simulation import simulate_batch
-from .spec import DEFAULT_BATCH, ENVS, LOOSE_K2, SEARCHABLE, TuneSpec, _get_key, _set_key
+from .spec import DEFAULT_BATCH, ENVS, LOOSE_K2, SEARCHABLE, TuneSpec, _get_key
 
 
 LATER_BATCH_FACTOR = 4             # later sub-batches: this many times larger
@@ -45,7 +45,7 @@ def _initial_states(spec: TuneSpec, campaign: Any) -> list[dict[str, Any]]:
         for combo in itertools.islice(itertools.product(*[d.probes() for _, d in init]), 64):
             data = campaign.scenario_data
             for (key, _), value in zip(init, combo):
-                _set_key(data, key, float(value))
+                set_key(data, key, float(value))
             states.append(data)
     return states
 
@@ -132,7 +132,7 @@ def complete_design(spec: TuneSpec, values: Mapping[str, float], starts: Sequenc
 def design_scenario_data(data: dict[str, Any], design: Mapping[str, float]) -> dict[str, Any]:
     data = copy.deepcopy(data)
     for key, value in design.items():
-        _set_key(data, key, float(value))
+        set_key(data, key, float(value))
     return data
 
 

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from ..._validate import finite, integer
-from ...campaign.spec import spec_from_dict, spec_header
+from ...campaign.spec import set_key, spec_from_dict, spec_header
 from ...controllers import LAWS
 from ...errors import ConfigError, InfeasibleInitialState
 from ...scenario_format import sampled_from_dict, scenario_from_dict
@@ -409,7 +409,7 @@ def _check_range(campaign: Any, p: SearchParam) -> None:
         return
     for value in (p.low, p.high):
         data = campaign.scenario_data
-        _set_key(data, p.key, value)
+        set_key(data, p.key, value)
         if p.key.endswith(".k_inf"):   # a shrinking envelope: keep k0 above the probe
             env = p.key.split(".")[1]
             data["envelopes"][env]["k0"] = max(data["envelopes"][env]["k0"], value * 2.0) if env != "k2" \
@@ -421,14 +421,6 @@ def _check_range(campaign: Any, p: SearchParam) -> None:
         except ConfigError as exc:
             raise ConfigError(f"`search.{p.key}`: the value {value:g} (an end of the range) makes an invalid "
                               f"scenario: {exc}") from None
-
-
-def _set_key(data: dict[str, Any], key: str, value: Any) -> None:
-    node = data
-    parts = key.split(".")
-    for part in parts[:-1]:
-        node = node[part]
-    node[parts[-1]] = value
 
 
 def _get_key(data: Mapping[str, Any], key: str) -> Any:
