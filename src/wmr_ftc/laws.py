@@ -439,37 +439,10 @@ def reference_acceleration_of(ref, t: float) -> tuple[float, float]:
 
 
 @jit
-def mixed_gain_law(t, state, ref, env, ppc, robot, gains):
-    """The paper's law (23), u_i = lambda3 ||phi|| rho_i phi_i with phi = (phi3, phi4), in the
-    law signature (see the notes above PPC_NAMES); ``gains = (lambda3,)``."""
-    phi3 = ppc[Q_PHI3]
-    phi4 = ppc[Q_PHI4]
-    gain = gains[0] * math.sqrt(phi3 * phi3 + phi4 * phi4)
-    return gain * ppc[Q_RHO3] * phi3, gain * ppc[Q_RHO4] * phi4
-
-
-@jit
-def variable_gain_law(t, state, ref, env, ppc, robot, gains):
-    """Law (24) of [21] with its sign corrected, u_i = lambda3 ||rho phi|| rho_i phi_i, in the
-    law signature; ``gains = (lambda3,)``."""
-    a = ppc[Q_RHO3] * ppc[Q_PHI3]
-    b = ppc[Q_RHO4] * ppc[Q_PHI4]
-    gain = gains[0] * math.sqrt(a * a + b * b)
-    return gain * a, gain * b
-
-
-@jit
-def fixed_gain_law(t, state, ref, env, ppc, robot, gains):
-    """Conventional decoupled PPC, u_i = lambda3 rho_i phi_i, in the law signature;
-    ``gains = (lambda3,)``."""
-    return gains[0] * ppc[Q_RHO3] * ppc[Q_PHI3], gains[0] * ppc[Q_RHO4] * ppc[Q_PHI4]
-
-
-@jit
-def _builtin_law(ctrl, rho3: float, phi3: float, rho4: float, phi4: float) -> tuple[float, float]:
-    """The built-in final laws (23), (24) and fixed gain, chosen by the controller block's code."""
-    lam3 = ctrl[C_LAMBDA3]
-    law = int(ctrl[C_LAW])
+def final_law(law: int, lam3: float, rho3: float, phi3: float, rho4: float, phi4: float) -> tuple[float, float]:
+    """(u1, u2) of the final laws, written once: (23) gain lambda3 ||phi||, (24) gain
+    lambda3 ||rho phi|| (sign corrected; ``LAW_VARIABLE_GAIN_PRINTED`` with its printed minus),
+    fixed gain lambda3; u_i = gain rho_i phi_i."""
     if law == LAW_MIXED_GAIN:                                # (23): gain ||phi||
         gain = lam3 * math.sqrt(phi3 * phi3 + phi4 * phi4)
     elif law == LAW_FIXED_GAIN:                              # conventional PPC, constant gain
@@ -479,6 +452,33 @@ def _builtin_law(ctrl, rho3: float, phi3: float, rho4: float, phi4: float) -> tu
         if law == LAW_VARIABLE_GAIN_PRINTED:                 # (24) with its printed minus sign
             gain = -gain
     return gain * rho3 * phi3, gain * rho4 * phi4
+
+
+@jit
+def mixed_gain_law(t, state, ref, env, ppc, robot, gains):
+    """The paper's law (23), u_i = lambda3 ||phi|| rho_i phi_i with phi = (phi3, phi4), in the
+    law signature (see the notes above PPC_NAMES); ``gains = (lambda3,)``."""
+    return final_law(LAW_MIXED_GAIN, gains[0], ppc[Q_RHO3], ppc[Q_PHI3], ppc[Q_RHO4], ppc[Q_PHI4])
+
+
+@jit
+def variable_gain_law(t, state, ref, env, ppc, robot, gains):
+    """Law (24) of [21] with its sign corrected, u_i = lambda3 ||rho phi|| rho_i phi_i, in the
+    law signature; ``gains = (lambda3,)``."""
+    return final_law(LAW_VARIABLE_GAIN, gains[0], ppc[Q_RHO3], ppc[Q_PHI3], ppc[Q_RHO4], ppc[Q_PHI4])
+
+
+@jit
+def fixed_gain_law(t, state, ref, env, ppc, robot, gains):
+    """Conventional decoupled PPC, u_i = lambda3 rho_i phi_i, in the law signature;
+    ``gains = (lambda3,)``."""
+    return final_law(LAW_FIXED_GAIN, gains[0], ppc[Q_RHO3], ppc[Q_PHI3], ppc[Q_RHO4], ppc[Q_PHI4])
+
+
+@jit
+def _builtin_law(ctrl, rho3: float, phi3: float, rho4: float, phi4: float) -> tuple[float, float]:
+    """The built-in final law of the controller block (its code and lambda3)."""
+    return final_law(int(ctrl[C_LAW]), ctrl[C_LAMBDA3], rho3, phi3, rho4, phi4)
 
 
 @jit
