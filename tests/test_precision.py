@@ -76,6 +76,69 @@ def test_decide_a_smooth_window_agrees_with_a_tight_float64_run():
     assert u_last == pytest.approx(float(np.max(np.abs([r["u1"][i], r["u2"][i]]))), rel=1e-9)
 
 
+def test_radau_tableau_has_its_order():
+    """The s-stage Radau IIA coefficients satisfy the simplifying conditions C(s) and B(2s - 1)
+    exactly (sum_j a_ij c_j^(q-1) = c_i^q / q, sum_i b_i c_i^(q-1) = 1 / q with b the last row
+    of A): computed at 50 digits, the residuals are rounding, below 1e-40."""
+    mpmath.mp.dps = 50
+    try:
+        for s in (3, 7):
+            c, A = precision.radau_tableau(s, mpmath.mp)
+            assert c[-1] == 1 and all(0 < a < b for a, b in zip(c, c[1:]))
+            for q in range(1, s + 1):
+                assert max(abs(sum(A[i][j] * c[j] ** (q - 1) for j in range(s)) - c[i] ** q / q)
+                           for i in range(s)) < 1e-40
+            for q in range(1, 2 * s):
+                assert abs(sum(A[-1][j] * c[j] ** (q - 1) for j in range(s)) - mpmath.mpf(1) / q) < 1e-40
+    finally:
+        mpmath.mp.dps = 15
+
+
+def test_barrier_coordinates_invert_and_differentiate_the_laws():
+    """from_barrier inverts to_barrier: at 50 digits the round trip loses at most the
+    conditioning of the logarithms (1/margin <= 1e9 here) times 1e-50, so 1e-38 absolute. The
+    transformed right-hand side (dual numbers through the laws) equals the central difference
+    of to_barrier along the flow, whose truncation is h^2 times the third derivative, ~1e-40
+    relative at h = 1e-20, and rounding 1e-50 / h = 1e-30: 1e-25 relative."""
+    scn = load_scenario(EXAMPLES / "theorem1-near-barrier-2.toml")
+    mpmath.mp.dps = 50
+    try:
+        loop = precision._BarrierLoop(scn, mpmath.mp)
+        mp = mpmath.mp
+        for t, y in zip(*_states(scn, n=5)):
+            t, x = mp.mpf(float(t)), [mp.mpf(float(v)) for v in y]
+            phi = precision.to_barrier(loop.L, loop.params, t, x)
+            assert max(abs(a - b) for a, b in zip(loop.state([t] + phi), x)) < 1e-38
+            g = loop.rhs([t] + phi)
+            f = [None] * 5
+            loop.L.closed_loop_rhs_into(loop.params, t, x, f)
+            h = mp.mpf(10) ** -20
+            up = precision.to_barrier(loop.L, loop.params, t + h, [x[i] + h * f[i] for i in range(5)])
+            down = precision.to_barrier(loop.L, loop.params, t - h, [x[i] - h * f[i] for i in range(5)])
+            for i in range(5):
+                assert abs((up[i] - down[i]) / (2 * h) - g[i + 1]) <= 1e-25 * (1 + abs(g[i + 1]))
+    finally:
+        mpmath.mp.dps = 15
+
+
+def test_both_coordinate_systems_give_the_same_trajectory():
+    """Away from the barrier (theorem1-near-barrier-2 on [0.02, 0.03] s, margins > 1e-2) the
+    Radau IIA run in barrier coordinates and the extrapolation run in the state agree: each
+    holds its local error to 1e-24 over tens of steps of a loop whose errors grow by at most
+    e^(L T) < e here, so the margins and |u| differ by < 1e-20 relative; compared as floats
+    (the trace), that is equality to float64 rounding, 1e-15."""
+    scn = load_scenario(EXAMPLES / "theorem1-near-barrier-2.toml")
+    r = wmr_ftc.simulate(scn, engine="compiled", rtol=1e-12, atol=1e-14)
+    i = int(np.argmin(np.abs(r.t - 0.02)))
+    runs = {m: precision.decide(scn, float(r.t[i]), 0.03, y0=r.states[i], dps=40, tol=1e-24, method=m)
+            for m in ("barrier", "extrapolation")}
+    for d in runs.values():
+        assert d.completed and not d.crossed and d.t_end == pytest.approx(0.03, abs=1e-30)
+    a, b = runs["barrier"].trace[-1], runs["extrapolation"].trace[-1]
+    assert a[1] == pytest.approx(b[1], rel=1e-15)
+    assert a[2] == pytest.approx(b[2], rel=1e-15)
+
+
 @pytest.mark.slow  # about 400 steps of 90 mpmath evaluations: 45 s on one free core
 def test_decide_finds_the_crossing_of_the_printed_sign():
     """The printed minus sign of (24) is positive feedback: |z3| leaves its envelope at

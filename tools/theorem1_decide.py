@@ -47,14 +47,28 @@ def kept_cases() -> list[Path]:
     return sorted(base.glob("theorem1-*.toml")) + sorted(base.glob("theorem1-*/*.toml"))
 
 
-def decide_case(path: Path, dps: int, tol: float, max_steps: int) -> dict:
+def start_state(scn, margin: float) -> tuple[float, np.ndarray]:
+    """(t, state) of the first accepted step of a float64 DOP853 run (rtol 1e-12) whose smallest
+    margin is below ``margin``: float64 is still trustworthy there (its relative error in the
+    margin is ~1e-16 / margin), and the extended-precision run starts from it."""
+    t, y, m, _ = float_trace(scn, rtol=1e-12, states=True)
+    i = int(np.argmax(m.min(axis=1) < margin))
+    if not m[i].min() < margin:
+        raise ValueError(f"{scn.name}: the float64 run never comes within a margin of {margin:g}")
+    return float(t[i]), y[i]
+
+
+def decide_case(path: Path, dps: int, tol: float, max_steps: int, method: str = precision.DEFAULT_METHOD,
+                stages: int = precision.DEFAULT_STAGES, start_margin: float | None = None,
+                window: float = WINDOW) -> dict:
     scn = load_scenario(path)
     started = time.perf_counter()
     r = wmr_ftc.simulate(scn, engine="compiled")
     stall = r.provenance.get("barrier_stall") or {}
     t_crit = stall.get("time") or r.violation_time or (float(r.t[-1]) if len(r.t) else 0.0)
-    t1 = min(scn.horizon, t_crit + WINDOW)
-    d = precision.decide(scn, 0.0, t1, dps=dps, tol=tol, max_steps=max_steps,
+    t1 = min(scn.horizon, t_crit + window)
+    t0, y0 = (0.0, None) if start_margin is None else start_state(scn, start_margin)
+    d = precision.decide(scn, t0, t1, y0=y0, dps=dps, tol=tol, method=method, stages=stages, max_steps=max_steps,
                          progress=lambda text: print(f"{path.stem}: {text}", flush=True))
     saturated = {}
     for tau_max in TAU_MAX:
@@ -62,7 +76,8 @@ def decide_case(path: Path, dps: int, tol: float, max_steps: int) -> dict:
         saturated[f"{tau_max:g}"] = {"status": rs.status, "held": rs.success, "message": rs.message}
     return {"file": str(path.relative_to(ROOT)), "float64": {"status": r.status, "message": r.message,
                                                          "t_end": float(r.t[-1]) if len(r.t) else 0.0, **stall},
-            "precision": d.row(), "saturated": saturated, "wall_s": time.perf_counter() - started,
+            "precision": {**d.row(), "method": method, "stages": stages, "start_margin": start_margin},
+            "saturated": saturated, "wall_s": time.perf_counter() - started,
             "trace": d.trace}
 
 
@@ -88,9 +103,10 @@ def table(entries: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def float_trace(scn, rtol: float = 1e-10) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+def float_trace(scn, rtol: float = 1e-10, states: bool = False) -> tuple:
     """(t, margins (n, 4), max |u_i|, stall time) at every accepted step of a float64 DOP853 run
-    (scipy, the same laws) up to where its step size collapses."""
+    (scipy, the same laws) up to where its step size collapses; with ``states``, (t, states (n, 5),
+    margins, stall time)."""
     from scipy.integrate import solve_ivp
 
     params = scn.encode()
@@ -100,6 +116,8 @@ def float_trace(scn, rtol: float = 1e-10) -> tuple[np.ndarray, np.ndarray, np.nd
     col = {name: sig[:, i] for i, name in enumerate(laws.SIGNAL_NAMES)}
     m = np.column_stack([1 - np.abs(2 * col["e"] / col["k"] - 1)]
                         + [1 - np.abs(col[z]) / col[k] for z, k in (("z2", "k2"), ("z3", "k3"), ("z4", "k4"))])
+    if states:
+        return sol.t, sol.y.T, m, float(sol.t[-1])
     return sol.t, m, np.maximum(np.abs(col["u1"]), np.abs(col["u2"])), float(sol.t[-1])
 
 
@@ -152,6 +170,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dps", type=int, default=precision.DEFAULT_DPS)
     ap.add_argument("--tol", type=float, default=precision.DEFAULT_TOL)
     ap.add_argument("--max-steps", type=int, default=50_000)
+    ap.add_argument("--method", choices=("barrier", "extrapolation"), default=precision.DEFAULT_METHOD)
+    ap.add_argument("--stages", type=int, default=precision.DEFAULT_STAGES, help="Radau IIA stages (barrier)")
+    ap.add_argument("--window", type=float, default=WINDOW, help="s integrated past the float64 stall")
+    ap.add_argument("--start-margin", type=float, help="start from the float64 (DOP853, rtol 1e-12) state "
+                    "where the smallest margin first falls below this, instead of t = 0")
     ap.add_argument("--figure", action="store_true", help="draw the mechanism figure of --case to --png "
                     "(with the extended-precision trace from --out where it has one)")
     ap.add_argument("--png", type=Path, default=ROOT / "docs" / "img" / "theorem1_mechanism.png")
@@ -171,7 +194,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     entries = json.loads(args.out.read_text()) if args.out.exists() else []
     paths = [p for p in kept_cases() if not args.case or p.stem in args.case]
-    jobs = [(p, args.dps, args.tol, args.max_steps) for p in paths]
+    jobs = [(p, args.dps, args.tol, args.max_steps, args.method, args.stages, args.start_margin, args.window)
+            for p in paths]
     if args.jobs > 1:
         from multiprocessing import Pool
 

@@ -3,10 +3,10 @@
 A float64 run that stalls next to an envelope (status ``barrier_stall``, see
 :mod:`wmr_ftc.engines._outcome`) cannot tell an approach to within its resolution from a
 crossing. :func:`decide` integrates the same closed loop — plant (1), actuators (2), the
-laws (4)–(24) — in multiple precision (mpmath, ``dps`` >= 40 digits) with an adaptive
-extrapolation method of high order and tolerances far below float64, and reports per
-constraint the smallest margin ``1 - |z_i| / k_i`` reached, whether it changed sign, and the
-peak |u| and |tau| on the way.
+laws (4)–(24) — in multiple precision (mpmath, ``dps`` >= 40 digits) with an implicit
+method of high order and tolerances far below float64, and reports per constraint the
+smallest margin ``1 - |z_i| / k_i`` reached, whether it changed sign, and the peak |u| and
+|tau| on the way.
 
 The equations are not written a second time. The functions of :mod:`wmr_ftc.laws` are
 numba dispatchers compiled from plain Python (``.py_func``) that use only arithmetic,
@@ -15,29 +15,37 @@ namespace in which ``math`` is mpmath (and every law calls the rebound versions 
 others), so that they compute in mpf at the working precision. ``tests/test_precision.py``
 checks that the rebound laws at float precision equal the compiled ones.
 
-Method. Near a barrier the loop gain grows like 1/margin^2 (u ~ lambda3 |phi|^2 rho with
-rho = k / (k^2 - z^2), eq (21)), so the closed loop there is stiff beyond any explicit
-method: measured, explicit Gragg–Bulirsch–Stoer extrapolation in mpmath needs steps of
-1e-20 s at margin 1e-11 and makes no progress (a change of the time variable does not
-help: the number of explicit steps is the integral of the stiffness over physical time).
-The integrator is therefore the linearly implicit Euler extrapolation method (Deuflhard;
-SEULEX in Hairer & Wanner, *Solving ODEs II*, IV.9): on the autonomous system
-(t, x)' = (1, f(t, x)) with the Jacobian J by central differences in mpmath (the
-difference step shrunk until it stays inside the envelopes and converges), each of the
-step numbers n_j = j, j = 1..``columns``, solves (I - h J) Δ = h F n_j times, and the
-results are extrapolated in h by Aitken–Neville (order ``columns``; its coefficients are
-exact rationals, so the order holds at any precision). The error estimate is the
-difference of the last two extrapolants in every component (t included). A step whose
-evaluations leave an envelope (the laws give NaN there, as in float64) or whose error
-estimate exceeds the tolerance is rejected and shortened. Fault breakpoints are step end
-points.
+Method (``method="barrier"``, the default). Near a barrier the wheel-speed loop is stiff
+and extremely nonlinear: measured on ``admissible-2200-78`` at z2 margin 5.4e-9, the inner
+margin of z3 settles at 1.1e-7 with |u| = 5.3e8 N·m and a real Jacobian eigenvalue of
+-2e14 to -5e14 /s, which scales like 1/margin^2 of z3. The state is therefore written in
+barrier coordinates Y = (t, phi1, beta, phi2, phi3, phi4) (:func:`to_barrier`: the
+transformed errors (8), (13), (20) of the laws themselves and the bearing of the position
+error; :func:`from_barrier` inverts it), in which every envelope lies at phi = ±infinity:
+every point of R^5 is inside, so no iterate can leave an envelope, and an error in phi is a
+relative error of the margin. The right-hand side Y' = (1, d/dt to_barrier(t, x(t))) is the
+exact derivative along f, computed by forward-mode dual numbers (:class:`Dual`) through the
+laws' own code. The integrator is Radau IIA with ``stages`` stages (order 2s - 1, stiffly
+accurate, L-stable; Hairer & Wanner, *Solving ODEs II*, IV.5; coefficients computed at the
+working precision), its collocation equations solved by simplified Newton with the
+Jacobian by central differences (refreshed at the last stage when the contraction is
+slow), the error estimated by step doubling (one step of h against two of h / 2, the
+latter kept) in every coordinate. Fault breakpoints are step end points.
 
-A crossing is decided when an accepted state lies on or outside an envelope (the margin
-changes sign between two accepted states), or when, after a rejected step at a margin
-below ``BRACKET_MARGIN``, the continuation y + h f over h = ``BRACKET_STEP`` = 1e-27 s lies
-outside (the state leaves faster than any time float64 can resolve: the rule of the
-float64 engines, at a resolution eleven orders finer), or when the step collapses (below
-``10^-(dps - 10)`` of t) with the margin still falling at that precision's resolution; otherwise the integration passes the critical moment and the run
+``method="extrapolation"`` is the earlier integrator: linearly implicit Euler
+extrapolation (SEULEX, Hairer & Wanner IV.9, order ``columns``) on (t, x). It is correct
+but, measured, pinned to steps of 2e-15 s at that state (h |lambda| ~ 1): its one
+linearization per sub-step leaves an error of 1.2e-14 in v1 over a step of 1e-12 s (the
+slow components are right to 1e-28), and the Newton step of an implicit method in x
+overshoots the z3 envelope (NaN) whenever it moves z3 by more than its margin of 1e-7.
+
+A crossing is decided when an accepted state lies on or outside an envelope (in barrier
+coordinates: its margin underflows the working precision), or, in x coordinates, when
+after a rejected step at a margin below ``BRACKET_MARGIN`` the continuation y + h f over
+h = ``BRACKET_STEP`` = 1e-27 s lies outside (the state leaves faster than any time float64
+can resolve: the rule of the float64 engines, at a resolution eleven orders finer), or when
+the step collapses (below ``10^-(dps - 10)`` of t) with the margin still falling at that
+precision's resolution; otherwise the integration passes the critical moment and the run
 is decided *held* over the window.
 
 mpmath is a test/dev dependency (the ``test`` extra), imported only when this module is used.
@@ -64,6 +72,13 @@ REJECT_FACTOR = 0.25        # shrink after a step that left an envelope (NaN eva
 COLLAPSE_DIGITS = 10        # a step below 10^-(dps - COLLAPSE_DIGITS) max(1, |t|) has collapsed
 BRACKET_MARGIN = 1e-6       # below this margin a rejected step tests the continuation over BRACKET_STEP
 BRACKET_STEP = 1e-27        # s: far below float64's resolution of t (1e-16 t), above 40 digits' (1e-30 t)
+DEFAULT_METHOD = "barrier"   # Radau IIA in barrier coordinates; "extrapolation": linearly implicit Euler in x
+DEFAULT_STAGES = 7          # Radau IIA stages: order 13, stage order 7
+NEWTON_TOL = 1e-3           # a Newton update below this fraction of the tolerance ends the iteration
+NEWTON_MAX_ITER = 30
+NEWTON_SLOW = 0.3           # a contraction slower than this refreshes the Jacobian
+NEWTON_REFRESH = 3          # at most this many refreshes per step
+NEWTON_FAIL_FACTOR = 0.25   # shrink after a Newton failure (the step was far too long)
 
 
 def _import_mpmath():
@@ -119,7 +134,7 @@ def generic_laws(math_module: Any = math) -> types.SimpleNamespace:
     # the same indexing on a plain sequence of numbers
     funcs["terms_view"] = _sequence_terms_view
     scope.update(funcs)
-    return types.SimpleNamespace(**funcs)
+    return types.SimpleNamespace(math=math_module, **funcs)
 
 
 def _sequence_terms_view(params: Sequence[Any]) -> list[list[list[Any]]]:
@@ -302,9 +317,365 @@ def _step(loop: _Loop, Y, F0, J, H, columns: int):
     return best, [best[i] - second[i] for i in range(n_dim)]
 
 
+
+# ------------------------------------------------------------------ barrier coordinates
+class Dual:
+    """a + b ε with ε² = 0: forward-mode derivative of the laws' own code (no second copy)."""
+
+    __slots__ = ("a", "b")
+
+    def __init__(self, a, b=0) -> None:
+        self.a, self.b = a, b
+
+    @staticmethod
+    def _parts(o):
+        return (o.a, o.b) if isinstance(o, Dual) else (o, 0)
+
+    def __add__(self, o):
+        a, b = Dual._parts(o)
+        return Dual(self.a + a, self.b + b)
+
+    __radd__ = __add__
+
+    def __sub__(self, o):
+        a, b = Dual._parts(o)
+        return Dual(self.a - a, self.b - b)
+
+    def __rsub__(self, o):
+        return Dual(o - self.a, -self.b)
+
+    def __mul__(self, o):
+        a, b = Dual._parts(o)
+        return Dual(self.a * a, self.a * b + self.b * a)
+
+    __rmul__ = __mul__
+
+    def __truediv__(self, o):
+        a, b = Dual._parts(o)
+        return Dual(self.a / a, (self.b * a - self.a * b) / (a * a))
+
+    def __rtruediv__(self, o):
+        return Dual(o / self.a, -o * self.b / (self.a * self.a))
+
+    def __pow__(self, n):
+        if n == 2:
+            return self * self
+        return Dual(self.a ** n, n * self.a ** (n - 1) * self.b)
+
+    def __neg__(self):
+        return Dual(-self.a, -self.b)
+
+    def __pos__(self):
+        return self
+
+    def __abs__(self):
+        return self if self.a >= 0 else -self
+
+    def __lt__(self, o):
+        return self.a < Dual._parts(o)[0]
+
+    def __le__(self, o):
+        return self.a <= Dual._parts(o)[0]
+
+    def __gt__(self, o):
+        return self.a > Dual._parts(o)[0]
+
+    def __ge__(self, o):
+        return self.a >= Dual._parts(o)[0]
+
+    def __eq__(self, o):
+        return self.a == Dual._parts(o)[0]
+
+    def __ne__(self, o):
+        return self.a != Dual._parts(o)[0]
+
+    __hash__ = None  # type: ignore[assignment]
+
+
+def dual_math(mp: Any) -> types.SimpleNamespace:
+    """:func:`mp_math` extended to :class:`Dual` arguments (derivatives by the chain rule)."""
+    base = mp_math(mp)
+
+    def lift(f, df):
+        def g(x):
+            if isinstance(x, Dual):
+                return Dual(f(x.a), df(x.a) * x.b)
+            return f(x)
+        return g
+
+    def atan2(y, x):
+        if isinstance(y, Dual) or isinstance(x, Dual):
+            (ya, yb), (xa, xb) = Dual._parts(y), Dual._parts(x)
+            return Dual(mp.atan2(ya, xa), (xa * yb - ya * xb) / (xa * xa + ya * ya))
+        return mp.atan2(y, x)
+
+    def hypot(x, y):
+        if isinstance(x, Dual) or isinstance(y, Dual):
+            return base.sqrt(x * x + y * y)
+        return mp.hypot(x, y)
+
+    def copysign(a, b):
+        b = b.a if isinstance(b, Dual) else b
+        return abs(a) if b >= 0 else -abs(a)
+
+    def floor(x):
+        return mp.floor(x.a if isinstance(x, Dual) else x)
+
+    def isfinite(x):
+        return mp.isfinite(x.a) and mp.isfinite(x.b) if isinstance(x, Dual) else mp.isfinite(x)
+
+    return types.SimpleNamespace(
+        sqrt=lift(base.sqrt, lambda a: 1 / (2 * mp.sqrt(a))), exp=lift(mp.exp, mp.exp),
+        log=lift(base.log, lambda a: 1 / a), sin=lift(mp.sin, mp.cos), cos=lift(mp.cos, lambda a: -mp.sin(a)),
+        atan2=atan2, asin=lift(base.asin, lambda a: 1 / mp.sqrt(1 - a * a)), hypot=hypot, floor=floor,
+        copysign=copysign, isfinite=isfinite, pi=mp.pi, nan=mp.nan, inf=mp.inf)
+
+
+def to_barrier(L: Any, params: Sequence[Any], t, state) -> list:
+    """The barrier coordinates (phi1, beta, phi2, phi3, phi4) of ``state`` at t: the transformed
+    errors (8), (13), (20) of the laws and the bearing beta = atan2(e_y, e_x) of the error.
+    Every envelope lies at phi = ±infinity, so all of R^5 is inside them."""
+    s = L.control_law(params, t, state[0], state[1], state[2], state[3], state[4])
+    return [s[6], L.math.atan2(s[3], s[2]), s[10], s[17], s[18]]
+
+
+def from_barrier(L: Any, mp: Any, params: Sequence[Any], t, phi) -> list:
+    """The state (x, y, theta, v1, v2) with barrier coordinates ``phi`` at t (inverse of
+    :func:`to_barrier`): e = k / (1 + exp(-phi1)) from (8), z = k tanh(phi / 2) from (13), (20),
+    z2 = sin(theta - beta) and sign cos(theta - beta) = direction (eqs 9, 10, 27), v from (16), (17)."""
+    xd, yd, _, _ = L.reference(params, t)
+    k, k2, k3, k4 = L.envelope_values(params, t)
+    e = k / (1 + mp.exp(-phi[0]))
+    x, y = xd - e * mp.cos(phi[1]), yd - e * mp.sin(phi[1])
+    psi = L.math.asin(k2 * mp.tanh(phi[2] / 2))  # NaN where no heading has this z2 (k2 >= 1)
+    theta = phi[1] + (psi if params[laws.CTRL0 + laws.C_DIRECTION] > 0 else mp.pi - psi)
+    s = L.control_law(params, t, x, y, theta, 0, 0)  # alpha1, alpha2 of (14), (15): the pose only
+    return [x, y, theta, s[11] / 2 + s[12] / 2 - k3 * mp.tanh(phi[3] / 2),
+            s[11] / 2 - s[12] / 2 - k4 * mp.tanh(phi[4] / 2)]
+
+
+class _BarrierLoop(_Loop):
+    """The closed loop in barrier coordinates Y = (t, phi1, beta, phi2, phi3, phi4):
+    Y' = (1, d/dt to_barrier(t, x(t))) along f, the derivative taken exactly by :class:`Dual`
+    through the laws' code; x = from_barrier(t, phi)."""
+
+    def __init__(self, scenario: Scenario, mp: Any) -> None:
+        super().__init__(scenario, mp)
+        self.D = generic_laws(dual_math(mp))
+
+    def state(self, Y) -> list:
+        return from_barrier(self.L, self.mp, self.params, Y[0], Y[1:])
+
+    def rhs(self, Y) -> list | None:
+        self.nfev += 1
+        try:
+            x = self.state(Y)
+            f = [None] * 5
+            self.L.closed_loop_rhs_into(self.params, Y[0], x, f)  # (1), (2), (4)-(24)
+            if not all(self.mp.isfinite(v) for v in f):
+                return None  # the margin underflowed the working precision
+            d = to_barrier(self.D, self.params, Dual(Y[0], 1), [Dual(x[i], f[i]) for i in range(5)])
+        except (ZeroDivisionError, ValueError, OverflowError):
+            return None
+        out = [v.b if isinstance(v, Dual) else self.mp.mpf(0) for v in d]
+        if not all(self.mp.isfinite(v) for v in out):
+            return None
+        return [self.mp.mpf(1)] + out
+
+
+def radau_tableau(stages: int, mp: Any) -> tuple[list, list]:
+    """Nodes c and matrix A of the Radau IIA method with ``stages`` stages (order 2s - 1,
+    stiffly accurate, L-stable) at the working precision: c are the roots of
+    d^{s-1}/dx^{s-1} [x^{s-1} (x - 1)^s], a_ij the integral over [0, c_i] of the j-th
+    Lagrange polynomial on c (Hairer & Wanner, IV.5)."""
+    p = [mp.mpf(1)]
+    for _ in range(stages):
+        p = [a - b for a, b in zip(p + [0], [0] + p)]     # times (x - 1), highest power first
+    p = p + [mp.mpf(0)] * (stages - 1)                     # times x^{s-1}
+    for _ in range(stages - 1):
+        deg = len(p) - 1
+        p = [p[i] * (deg - i) for i in range(deg)]
+    with mp.extraprec(100):
+        c = sorted(mp.re(r) for r in mp.polyroots(p, maxsteps=500, extraprec=300))
+    c[-1] = mp.mpf(1)
+    A = []
+    for ci in c:
+        row = []
+        for j in range(stages):
+            coef, den = [mp.mpf(1)], mp.mpf(1)             # prod_{m != j} (x - c_m), lowest power first
+            for m in range(stages):
+                if m != j:
+                    coef = [a * -c[m] + b for a, b in zip(coef + [0], [0] + coef)]
+                    den *= c[j] - c[m]
+            row.append(sum(a * ci ** (k + 1) / (k + 1) for k, a in enumerate(coef)) / den)
+        A.append(row)
+    return c, A
+
+
+def _radau_step(loop: _Loop, Y, F0, J, H, tableau, weights, max_iter: int = NEWTON_MAX_ITER):
+    """One Radau IIA step of size H: the collocation equations Z = H (A x I) F(Y + Z) solved by
+    simplified Newton with J (refreshed at the last stage when the contraction is slow, and
+    the update damped while a stage leaves the envelopes). (Y_new, F_new, J) or None."""
+    mp = loop.mp
+    c, A = tableau
+    n, s = len(Y), len(c)
+
+    def factor(Jm):
+        m = [[mp.mpf(0)] * (n * s) for _ in range(n * s)]
+        for i in range(s):
+            for j in range(s):
+                a = H * A[i][j]
+                for p in range(n):
+                    row = m[i * n + p]
+                    for q in range(n):
+                        row[j * n + q] = -a * Jm[p][q]
+            for p in range(n):
+                m[i * n + p][i * n + p] += 1
+        return _lu(m)
+
+    lu = factor(J)
+    Z = [[mp.mpf(0)] * n for _ in range(s)]
+    F = [F0] * s
+    prev, refreshed = None, 0
+    for _ in range(max_iter):
+        g = [-Z[i][p] + H * sum(A[i][j] * F[j][p] for j in range(s)) for i in range(s) for p in range(n)]
+        d = _solve(lu, g)
+        norm = max(abs(d[i * n + p]) / weights[p] for i in range(s) for p in range(n))
+        damp = mp.mpf(1)
+        while True:
+            Zn = [[Z[i][p] + damp * d[i * n + p] for p in range(n)] for i in range(s)]
+            Fn = [loop.rhs([Y[p] + Zn[i][p] for p in range(n)]) for i in range(s)]
+            if all(f is not None for f in Fn):
+                break
+            damp /= 4
+            if damp < 1e-6:
+                return None
+        Z, F = Zn, Fn
+        if norm <= NEWTON_TOL and damp == 1:
+            return [Y[p] + Z[-1][p] for p in range(n)], F[-1], J
+        if prev is not None and norm > NEWTON_SLOW * prev and refreshed < NEWTON_REFRESH:
+            J = loop.jacobian([Y[p] + Z[-1][p] for p in range(n)], loop.jac_eps, loop.jac_floor)
+            if J is None:
+                return None
+            lu, refreshed, prev = factor(J), refreshed + 1, None
+            continue
+        prev = norm
+    return None
+
+
+def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0, progress) -> Decision:
+    loop = _BarrierLoop(scenario, mp)
+    loop.jac_eps = mp.mpf(10) ** (-(2 * dps) // 5)  # central differences: truncation eps^2, rounding 10^-dps / eps
+    loop.jac_floor = mp.mpf(10) ** (12 - dps)
+    t_stop = mp.mpf(float(t1))
+    x0 = [mp.mpf(float(v)) for v in y0]
+    margins = loop.margins(mp.mpf(float(t0)), x0)
+    if min(margins) <= 0:
+        raise ValueError(f"`y0`: the state at t = {t0:g} s is outside an envelope (margins "
+                         f"{[float(m) for m in margins]})")
+    Y = [mp.mpf(float(t0))] + to_barrier(loop.L, loop.params, mp.mpf(float(t0)), x0)
+    track = _Tracker(loop, Y[0], x0)
+    F0 = loop.rhs(Y)
+    if F0 is None:
+        raise ValueError(f"`y0`: the closed loop is not finite at t = {t0:g} s")
+    stops = sorted(mp.mpf(float(b)) for b in scenario.breakpoints() if t0 < b < t1) + [t_stop]
+    tab = radau_tableau(stages, mp)
+    tol_mp = mp.mpf(tol)
+    # growth assumes the error falls like h^(2s) (the slow components; measured, the stage
+    # order's 1/(s + 1) rejected every other step), a cut after a rejection like h^(s + 1) (the
+    # stiff components): cautious both ways
+    exponent, cut_exponent = mp.mpf(1) / (2 * stages), mp.mpf(1) / (stages + 1)
+    land = mp.mpf(10) ** (COLLAPSE_DIGITS - dps)
+    H = mp.mpf(h0)
+    steps = rejected = 0
+    min_step = math.inf
+    crossed = completed = False
+    message = ""
+    prev_min = min(margins)
+    J = None
+    newton_failures = 0
+    last_rejected = -1
+    while True:
+        t = Y[0]
+        target = next((b for b in stops if b > t + land * max(1, abs(t))), None)
+        if target is None:
+            completed = True
+            message = f"integrated to t = {float(t):.9g} s; every margin stayed positive"
+            break
+        if steps >= max_steps:
+            message = f"step budget of {max_steps} steps exhausted at t = {float(t):.12g} s"
+            break
+        if progress is not None and steps % 20 == 0:
+            progress(f"step {steps}: t = {float(t):.15g} s, margin {float(min(margins)):.3e}, "
+                     f"h = {float(H):.2e} s, peak |u| {track.u_peak:.3e}, rejected {rejected} "
+                     f"({newton_failures} by Newton)")
+        step, landing = H, False
+        if t + H * 1.2 >= target:  # land on the breakpoint or the end
+            step, landing = target - t, True
+        steps += 1
+        if J is None:
+            J = loop.jacobian(Y, loop.jac_eps, loop.jac_floor)
+        weights = [tol_mp * (1 + abs(v)) for v in Y]
+        full = half = None
+        if J is not None:
+            full = _radau_step(loop, Y, F0, J, step, tab, weights)
+        if full is not None:
+            mid = _radau_step(loop, Y, F0, J, step / 2, tab, weights)
+            if mid is not None:
+                half = _radau_step(loop, mid[0], mid[1], mid[2], step / 2, tab, weights)
+        if half is None:
+            rejected += 1
+            newton_failures += 1
+            last_rejected = steps
+            H = step * NEWTON_FAIL_FACTOR
+            if H < land * max(1, abs(t)):
+                crossed = min(margins) < prev_min
+                message = (f"the step collapsed at t = {float(t):.15g} s, margin {float(min(margins)):.3e}"
+                           + (" and falling: a crossing to within the working precision" if crossed else ""))
+                break
+            continue
+        Y_new, F_new = half[0], half[1]
+        err = max(abs(Y_new[i] - full[0][i]) / (tol_mp * (1 + max(abs(Y[i]), abs(Y_new[i]))))
+                  for i in range(len(Y)))  # step doubling: the local error of the full step
+        if not mp.isfinite(err) or err > 1:
+            rejected += 1
+            H = step * (MIN_FACTOR if not mp.isfinite(err) else max(MIN_FACTOR, SAFETY * err ** (-cut_exponent)))
+            last_rejected = steps
+            if H < land * max(1, abs(t)):
+                message = f"the step collapsed at t = {float(t):.15g} s (error control), margin {float(min(margins)):.3e}"
+                break
+            continue
+        x_new = loop.state(Y_new)
+        new_margins = loop.margins(Y_new[0], x_new)
+        if min(new_margins) <= 0:  # the margin underflowed the working precision: on the envelope
+            crossed = True
+            track.add(Y_new[0], x_new)
+            Y = Y_new
+            i = min(range(4), key=lambda j: new_margins[j])
+            message = (f"the margin of {laws.CONSTRAINT_NAMES[i]} fell below the working precision "
+                       f"(10^-{dps}) at t = {float(Y[0]):.12g} s")
+            break
+        min_step = min(min_step, float(Y_new[0] - Y[0]))
+        prev_min = min(margins)
+        if landing:
+            Y_new[0] = target  # t advances by exactly the step (dt/dt = 1)
+        Y, F0, margins, J = Y_new, F_new, new_margins, None
+        track.add(Y[0], x_new)
+        factor = MAX_FACTOR if err == 0 else min(MAX_FACTOR, max(MIN_FACTOR, SAFETY * err ** (-exponent)))
+        if last_rejected == steps - 1:
+            factor = min(factor, 1)  # no growth right after a rejection
+        H = max(H, step * factor) if landing else step * factor
+    return Decision(name=scenario.name, window=(float(t0), float(t1)), t_end=float(Y[0]), crossed=crossed,
+                    completed=completed, min_margin=tuple(track.min_m),  # type: ignore[arg-type]
+                    min_margin_time=tuple(track.min_t), u_peak=track.u_peak,  # type: ignore[arg-type]
+                    u_peak_time=track.u_time, tau_peak=track.tau_peak, steps=steps, rejected=rejected,
+                    rhs_evaluations=loop.nfev, min_step=min_step, dps=dps, tol=tol, message=message,
+                    trace=track.trace)
+
+
 def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: Sequence[float] | None = None,
-           dps: int = DEFAULT_DPS, tol: float = DEFAULT_TOL, columns: int = DEFAULT_COLUMNS,
-           max_steps: int = 100_000, h0: float = 1e-4,
+           dps: int = DEFAULT_DPS, tol: float = DEFAULT_TOL, method: str = DEFAULT_METHOD,
+           stages: int = DEFAULT_STAGES, columns: int = DEFAULT_COLUMNS, max_steps: int = 100_000, h0: float = 1e-4,
            progress: Callable[[str], None] | None = None) -> Decision:
     """Integrate ``scenario``'s closed loop in multiple precision over ``[t0, t1]`` and decide
     whether an envelope is crossed (see the module docstring for the method and the rule).
@@ -328,6 +699,8 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
         raise ValueError(f"`tol`: expected a tolerance far below float64's, in (0, 1e-20), got {tol:g}")
     if y0 is None and t0 != 0.0:
         raise ValueError(f"`y0`: needed when the window starts at t0 = {t0:g} s, not 0")
+    if method not in ("barrier", "extrapolation"):
+        raise ValueError(f"`method`: expected 'barrier' or 'extrapolation', got {method!r}")
     if is_user_law(scenario.controller.law):
         raise UnsupportedByEngine(f"`controller.law`: extended precision evaluates the built-in laws only (their "
                                   f"Python source in mpmath), got the user law {scenario.controller.law!r}")
@@ -335,9 +708,10 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
     old_dps = mpmath.mp.dps
     mpmath.mp.dps = dps
     try:
-        return _integrate(scenario, t0, scenario.horizon if t1 is None else t1,
-                          scenario.initial.as_array() if y0 is None else y0, mpmath.mp, dps, tol, columns,
-                          max_steps, h0, progress)
+        window = (t0, scenario.horizon if t1 is None else t1, scenario.initial.as_array() if y0 is None else y0)
+        if method == "barrier":
+            return _integrate_barrier(scenario, *window, mpmath.mp, dps, tol, stages, max_steps, h0, progress)
+        return _integrate(scenario, *window, mpmath.mp, dps, tol, columns, max_steps, h0, progress)
     finally:
         mpmath.mp.dps = old_dps
 
