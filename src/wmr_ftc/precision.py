@@ -55,6 +55,7 @@ from __future__ import annotations
 
 import math
 import types
+import warnings
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
@@ -495,7 +496,9 @@ def radau_tableau(stages: int, mp: Any) -> tuple[list, list]:
     for _ in range(stages - 1):
         deg = len(p) - 1
         p = [p[i] * (deg - i) for i in range(deg)]
-    with mp.extraprec(100):
+    with mp.extraprec(100), warnings.catch_warnings():
+        # mpmath 1.4 deprecates the highest-first order that 1.3 (still supported) alone accepts
+        warnings.simplefilter("ignore", DeprecationWarning)
         c = sorted(mp.re(r) for r in mp.polyroots(p, maxsteps=500, extraprec=300))
     c[-1] = mp.mpf(1)
     A = []
@@ -686,8 +689,11 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
     t0, t1 : s; ``t1`` defaults to the horizon. Fault breakpoints inside the window are
         landed on exactly.
     y0 : the state at ``t0`` (default: the scenario's initial state; t0 must then be 0).
-    dps : decimal digits (>= 40); tol : relative and absolute tolerance of a step (< 1e-20).
-    columns : extrapolation columns (the order); max_steps : budget of accepted + rejected steps; h0 : first trial step (s).
+    dps : decimal digits (>= 40); tol : relative and absolute tolerance of a step (< 1e-20), in the
+        coordinates integrated (barrier coordinates: an absolute error in phi is a relative error of the margin).
+    method : "barrier" (Radau IIA in barrier coordinates, ``stages`` stages) or "extrapolation"
+        (linearly implicit Euler extrapolation in x, ``columns`` columns); see the module docstring.
+    max_steps : budget of accepted + rejected steps; h0 : first trial step (s).
 
     Returns
     -------
