@@ -4,8 +4,9 @@ For every kept scenario (``examples/scenarios/theorem1-*.toml`` and
 ``examples/scenarios/theorem1-*/*.toml``):
 
 1. the float64 run (compiled engine, the scenario's tolerances): status, time, margin;
-2. :func:`wmr_ftc.precision.decide` from t = 0 (the exact initial state) through the
-   critical moment and WINDOW seconds past it, at ``--dps`` digits and ``--tol``: the
+2. :func:`wmr_ftc.precision.decide` from t = 0 (the exact initial state; or, with
+   ``--start-margin``, from a float64 state shortly before) through the critical moment and
+   ``--window`` seconds past it, at ``--dps`` digits and ``--tol``: the
    smallest margin per constraint, whether a margin changes sign, peak |u| and |tau|;
 3. the same scenario with the actuators saturated at tau_max = 20, 50, 100 N·m (float64):
    does every envelope hold?
@@ -16,8 +17,11 @@ markdown table of ``docs/theorem1.md``. Run from the repository root::
     python tools/theorem1_decide.py --out docs/theorem1-decisions.json
     python tools/theorem1_decide.py --figure --case theorem1-near-barrier-2
 
-Needs the ``test`` extra (mpmath). A case takes well over 10 CPU-minutes (the steps through the
-burst are 1e-19 to 1e-15 s); in issue 15's session none finished, see docs/theorem1.md.
+Needs the ``test`` extra (mpmath). The default integrator is Radau IIA in barrier coordinates
+(``--method barrier``); measured on admissible-2200-78, 280 steps (8.6 CPU-minutes, two
+inner-loop bursts included) take the margin down 1.5 e-folds, so a case (15-25 e-folds) is a
+projected 1.5-2.5 CPU-hours, see docs/theorem1.md; ``--start-margin 1e-8`` starts from the float64 state where the margin
+first falls below 1e-8 instead of t = 0.
 """
 
 from __future__ import annotations
