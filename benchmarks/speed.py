@@ -7,9 +7,12 @@ One process. Every contender runs the paper scenario (Section 5, law (23), 60 s,
 atol 1e-10) once per round, the rounds interleaved (so load from other jobs hits all alike),
 and the table gives the median over the rounds (>= 5):
 
-* ``summary``: ``compiled.run_summary`` — every metric of ``summarize()`` accumulated inside
-  the integrator on the 1 ms grid's samples (what campaigns and ``simulate_batch(...,
-  summary=True)`` run);
+* ``summary, accepted steps``: ``compiled.run_summary(..., sample_dt=0)`` — every metric of
+  ``summarize()`` accumulated inside the integrator at the Gauss–Legendre nodes of each
+  accepted step and the turning points between them (what campaigns, stress commands and
+  ``simulate_batch(..., summary=True)`` run);
+* ``summary, 1 ms samples``: the same metrics on the 1 ms grid's samples (equal to
+  ``summarize(simulate(...))`` up to rounding);
 * ``summary, 10 ms samples``: the same with the metrics sampled every 10 ms;
 * ``simulate``: ``simulate(engine="compiled")``, all 28 signals on the 1 ms grid;
 * ``simulate + summarize``: the former path of a campaign row;
@@ -25,7 +28,7 @@ and the table gives the median over the rounds (>= 5):
 
 Accuracy is max_i |x_i - x_i,tight| / range(x_i,tight) over the 1 ms grid against a rtol
 1e-13 solution of the compiled engine (summary rows: the largest relative error of any
-summary metric against the metrics of that solution).
+summary metric against the metrics of that solution on a 0.1 ms grid).
 """
 
 from __future__ import annotations
@@ -270,6 +273,8 @@ def main(argv=None):
 
     floor_out = np.zeros(5)
     contenders = {
+        "summary (run_summary, accepted steps: campaigns)":
+            lambda: (s := compiled.run_summary(scn, rtol=RTOL, atol=ATOL, sample_dt=0), s["nfev"]),
         "summary (run_summary, 1 ms samples)":
             lambda: (s := compiled.run_summary(scn, rtol=RTOL, atol=ATOL), s["nfev"]),
         "summary (run_summary, 10 ms samples)":
@@ -303,7 +308,9 @@ def main(argv=None):
         load.append(os.getloadavg()[0])
 
     tight = wmr_ftc.simulate(scn, engine="compiled", rtol=1e-13, atol=1e-15)
-    tight_sum = summarize(tight)
+    # the summaries' truth: the tight solution's metrics on a 0.1 ms grid (a 1 ms grid's own
+    # sampling misses peaks and total variation by up to 4e-5)
+    tight_sum = compiled.run_summary(scn, rtol=1e-13, atol=1e-15, sample_dt=1e-4)
     span = np.ptp(tight.states, axis=0)
 
     def accuracy(name, value):
@@ -339,10 +346,13 @@ def main(argv=None):
         "load_average_during": load, "rounds": rounds, "rows": rows,
         "batch_summary_runs_per_s": {"workers=1": batch[1], "workers=2": batch[2], "scaling": batch[2] / batch[1]},
         "ratios": {
-            "summary_vs_numbalsoda_dop853": (dop["ms"] / ref["summary (run_summary, 1 ms samples)"]["ms"]) if dop else None,
+            "summary_vs_numbalsoda_dop853":
+                (dop["ms"] / ref["summary (run_summary, accepted steps: campaigns)"]["ms"]) if dop else None,
+            "grid_summary_vs_numbalsoda_dop853":
+                (dop["ms"] / ref["summary (run_summary, 1 ms samples)"]["ms"]) if dop else None,
             "simulate_vs_array_path": ref["simulate(engine='compiled'), 28 signals on 1 ms grid"]["ms"]
             / ref["array-RHS kernel + numpy signals + summarize"]["ms"],
-            "summary_vs_array_path": ref["summary (run_summary, 1 ms samples)"]["ms"]
+            "summary_vs_array_path": ref["summary (run_summary, accepted steps: campaigns)"]["ms"]
             / ref["array-RHS kernel + numpy signals + summarize"]["ms"],
         },
     }

@@ -97,10 +97,15 @@ def simulate(scenario: Scenario, *, engine: str | EngineRun = "reference", rtol:
     return result
 
 
+# where the compiled summary path samples a run (simulate_batch's summary_sampling)
+SUMMARY_SAMPLINGS = ("steps", "grid")
+
+
 def simulate_batch(scenarios: Iterable[Scenario], *, engine: str | EngineRun = "compiled",
                    workers: int | None = None, summary: bool = False, rtol: float | None = None,
                    atol: float | None = None, method: str | None = None,
-                   whole_run: bool = False) -> list[SimulationResult] | list[dict[str, Any]]:
+                   whole_run: bool = False, summary_sampling: str = "steps",
+                   ) -> list[SimulationResult] | list[dict[str, Any]]:
     """Simulate many scenarios in parallel threads; results in input order.
 
     Parameters
@@ -113,12 +118,17 @@ def simulate_batch(scenarios: Iterable[Scenario], *, engine: str | EngineRun = "
     summary : return :func:`wmr_ftc.metrics.summarize` of each run (a JSON-ready dict)
         instead of the full :class:`SimulationResult`, so thousands of runs fit in memory.
         On the compiled engine the metrics are accumulated inside the integrator
-        (:func:`wmr_ftc.engines.compiled.run_summary`: same keys, same samples, no signal
-        arrays); a scenario with a ``sampled`` section, or another engine, is simulated in
-        full and summarised.
+        (:func:`wmr_ftc.engines.compiled.run_summary`: same keys, no signal arrays); a
+        scenario with a ``sampled`` section, or another engine, is simulated in full and
+        summarised on its output grid.
     rtol, atol, method : as in :func:`wmr_ftc.simulate` (default: each scenario's solver).
     whole_run : with ``summary``, add ``"whole_run"`` to each summary: the window metrics
         of the whole run, ``window_metrics(result, 0, t_end, closed=True)``.
+    summary_sampling : where the compiled summary samples the run: ``"steps"`` (default;
+        the accepted steps' Gauss–Legendre nodes and the turning points between them, about
+        four samples a step, as accurate as the integration: see ``run_summary``) or
+        ``"grid"`` (the scenario's output grid: the values of ``summarize(simulate(...))``
+        up to rounding, slower).
 
     Returns
     -------
@@ -134,6 +144,10 @@ def simulate_batch(scenarios: Iterable[Scenario], *, engine: str | EngineRun = "
         workers = os.cpu_count() or 1
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ConfigError(f"`workers`: expected an integer >= 1 or None, got {workers!r}")
+    if summary_sampling not in SUMMARY_SAMPLINGS:
+        raise ConfigError(f"`summary_sampling`: expected one of {', '.join(SUMMARY_SAMPLINGS)}, got "
+                          f"{summary_sampling!r}")
+    sample_dt = 0.0 if summary_sampling == "steps" else None
     in_kernel = summary and (engine == "compiled" or engine is ENGINES["compiled"])
 
     def one(scn: Scenario) -> Any:
@@ -141,7 +155,8 @@ def simulate_batch(scenarios: Iterable[Scenario], *, engine: str | EngineRun = "
             solver = scn.solver
             return run_summary(scn, rtol=solver.rtol if rtol is None else rtol,
                                atol=solver.atol if atol is None else atol,
-                               method=solver.method if method is None else method, whole_run=whole_run)
+                               method=solver.method if method is None else method, whole_run=whole_run,
+                               sample_dt=sample_dt)
         result = simulate(scn, engine=engine, rtol=rtol, atol=atol, method=method)
         if not summary:
             return result

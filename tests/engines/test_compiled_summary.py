@@ -98,7 +98,7 @@ def test_figure_eight_has_what_the_agreement_test_needs():
 
 def test_batch_summary_and_whole_run_window():
     scns = [_off_grid_onsets(), paper_scenario("variable_gain_printed", horizon=2.0)]
-    sums = wmr_ftc.simulate_batch(scns, workers=2, summary=True, whole_run=True)
+    sums = wmr_ftc.simulate_batch(scns, workers=2, summary=True, whole_run=True, summary_sampling="grid")
     for scn, s in zip(scns, sums):
         result = wmr_ftc.simulate(scn, engine="compiled")
         whole = s.pop("whole_run")
@@ -107,6 +107,88 @@ def test_batch_summary_and_whole_run_window():
     # the reference engine's summaries take the full path, with the same keys
     ref = wmr_ftc.simulate_batch(scns[:1], engine="reference", workers=1, summary=True, whole_run=True)[0]
     assert list(ref) == list(sums[0]) + ["whole_run"]
+    # the default sampling is the accepted steps' (tested below)
+    batch = wmr_ftc.simulate_batch(scns[:1], workers=1, summary=True)[0]
+    alone = compiled.run_summary(scns[0], **DEFAULT, sample_dt=0)
+    assert batch.pop("wall_time_s") > 0 and alone.pop("wall_time_s") > 0 and batch == alone
+    with pytest.raises(wmr_ftc.ConfigError, match=r"`summary_sampling`: expected one of steps, grid, got 'every'"):
+        wmr_ftc.simulate_batch(scns, summary=True, summary_sampling="every")
+
+
+# ------------------------------------------------------------------ the accepted-step path
+FINE_DT = 1e-4
+TIGHT = {"rtol": 1e-11, "atol": 1e-13}
+# relative: a rtol 1e-8 run's states are within 1.6e-6 of their range of a rtol 1e-13
+# solution (the paper scenario, benchmarks/speed.json), so no metric computed from them is
+# determined to better than ~1e-6 of itself
+INTEGRATION_ACCURACY = 1e-6
+
+
+def _numbers(summary: dict) -> dict:
+    return {k: v for k, v in _flat(summary).items() if isinstance(v, (int, float)) and not isinstance(v, bool)
+            and not k.endswith((".wall_time_s", ".samples", ".nfev"))}
+
+
+@pytest.mark.parametrize("name", [n for n in SCENARIOS if not n.startswith("violating")])
+def test_accepted_step_summary_is_as_accurate_as_the_integration(name):
+    """The accepted-step path against the truth, approximated by the grid path on a 0.1 ms
+    grid (same kernel, same steps: the sampling never changes the step control).
+
+    Why the bound: peaks, trapezoid integrals and total variation on a grid err
+    quadratically in its spacing, so the 0.1 ms grid's own sampling error is 1 % of the
+    1 ms grid's, and |steps - fine| <= 1.02 |grid - fine| says the accepted-step path is at
+    least as close to the truth as the 1 ms grid that summarize() reads. Where the 1 ms grid
+    happens to sample a metric exactly (a peak on a grid time, where the 0.1 ms grid
+    misses the same neighbouring true peak as the 1 ms grid), the accepted-step path may
+    still differ by the integration's own error: the larger of INTEGRATION_ACCURACY and the
+    change of the fine-grid metric from rtol 1e-8 to 1e-11 (measured: up to 5e-6 on the
+    paper runs, 2e-2 on a near-zero total variation of the fixed-gain law). No sampling
+    is more accurate than the states it samples."""
+    scn = SCENARIOS[name]()
+    fine = _numbers(compiled.run_summary(scn, **DEFAULT, sample_dt=FINE_DT))
+    tight = _numbers(compiled.run_summary(scn, **TIGHT, sample_dt=FINE_DT))
+    grid = _numbers(compiled.run_summary(scn, **DEFAULT))
+    steps_summary = compiled.run_summary(scn, **DEFAULT, sample_dt=0)
+    steps = _numbers(steps_summary)
+    assert list(steps) == list(fine)
+    for key, truth in fine.items():
+        bound = 1.02 * abs(grid[key] - truth) + max(abs(tight[key] - truth), INTEGRATION_ACCURACY * abs(truth))
+        assert abs(steps[key] - truth) <= bound, (key, steps[key], truth, grid[key], tight[key])
+    grid_summary = compiled.run_summary(scn, **DEFAULT)
+    for key in ("status", "message", "violation_time", "violated_constraint", "direction", "engine", "t_end"):
+        assert steps_summary[key] == grid_summary[key], key
+    assert steps_summary["status"] == "success" and steps_summary["t_end"] == scn.horizon
+    # four samples a step (steps of 5-15 ms at rtol 1e-8), fewer than the 1 ms grid's
+    assert sum(w["samples"] for w in steps_summary["windows"]) < sum(w["samples"] for w in grid_summary["windows"])
+
+
+def test_accepted_step_summary_of_a_violating_run_covers_it_to_the_last_accepted_state():
+    """The run's outcome is the integrator's (the same steps), so status, constraint, time and
+    message are those of the grid path; the accepted-step samples reach the last accepted
+    state, which the grid path's samples (1 ms apart) stop short of."""
+    scn = paper_scenario("variable_gain_printed")
+    grid = compiled.run_summary(scn, **DEFAULT)
+    steps = compiled.run_summary(scn, **DEFAULT, sample_dt=0)
+    for key in ("status", "message", "violation_time", "violated_constraint", "envelope_margin"):
+        assert steps[key] == grid[key], key
+    assert steps["status"] == "envelope_violation"
+    assert grid["t_end"] < steps["t_end"] <= steps["violation_time"]
+    assert grid["max_z3_over_k3"] < steps["max_z3_over_k3"] < 1.0  # closer to the violated envelope
+    assert steps["windows"][1]["u_peak"] == [None, None]
+
+
+def test_accepted_step_whole_run_adds_up_its_windows():
+    scn = _off_grid_onsets()
+    s = compiled.run_summary(scn, **DEFAULT, sample_dt=0, whole_run=True)
+    whole, wins = s["whole_run"], s["windows"]
+    assert whole["samples"] == sum(w["samples"] for w in wins)
+    for i in range(2):
+        assert whole["u_peak"][i] == max(w["u_peak"][i] for w in wins)
+        assert whole["tau_peak"][i] == max(w["tau_peak"][i] for w in wins)
+        # no panel crosses a window edge (edges are integration breakpoints): the integrals add up
+        assert whole["u_energy"][i] == pytest.approx(sum(w["u_energy"][i] for w in wins), rel=1e-12)
+        assert whole["u_tv_per_s"][i] * scn.horizon == pytest.approx(
+            sum(w["u_tv_per_s"][i] * (w["t_end"] - w["t_start"]) for w in wins), rel=1e-12)
 
 
 def test_coarser_summary_grid_samples_what_a_coarser_output_grid_holds():

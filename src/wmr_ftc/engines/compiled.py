@@ -156,8 +156,9 @@ def _kernel(m, terms, y0, edges, grid, rtol, atol, fixed_h, max_steps,
     y0 : ndarray, shape (5,) — the initial state.
     edges : ndarray — 0, the breakpoints, the horizon (s).
     grid : ndarray — output times (s), sorted, in [edges[0], edges[-1]], including the end;
-        empty: output at every accepted step (MODE_STATES only). MODE_SUMMARY samples the
-        metrics at these times.
+        empty: output at every accepted step (MODE_STATES). MODE_SUMMARY samples the
+        metrics at these times; with an empty grid, at the Gauss–Legendre nodes of each
+        accepted step and at the turning points they reveal (:func:`_sample_step`).
     rtol, atol : tolerances; fixed_h : > 0 for fixed steps of that size (no error control).
     max_steps : budget of attempted steps (accepted + rejected).
     dop, error_order, A, B, C, E, E3, E5, D, P : the tableau (see :class:`_Tableau`).
@@ -180,6 +181,7 @@ def _kernel(m, terms, y0, edges, grid, rtol, atol, fixed_h, max_steps,
     Q = np.empty((n, 4))
     summary = mode == MODE_SUMMARY
     at_steps = (not summary) and grid.shape[0] == 0
+    step_summary = summary and grid.shape[0] == 0  # panels of the accepted steps (see _sample_step)
     cap = t_out.shape[0]
     n_grid = grid.shape[0]
     gi = 0
@@ -194,8 +196,16 @@ def _kernel(m, terms, y0, edges, grid, rtol, atol, fixed_h, max_steps,
     n_seg = edges.shape[0] - 1
     seg_a = edges[0]
     seg_b = edges[-1]
-    # summary: the previous sample and the current window (see _accumulate)
+    # summary: the previous sample and the current window (see _accumulate), sample values
     prev = np.zeros(N_PREV)
+    vm = np.empty(N_V)
+    vr = np.empty(N_V)
+    yb = np.empty(n)
+    yp = np.empty(n)  # the accepted-step path: the previous step's dense output
+    Fp = np.zeros((7, n))
+    Qp = np.zeros((n, 4))
+    tp = 0.0
+    hp = 1.0
     if summary:
         for i in range(N_ACC):
             acc[i] = 0.0
@@ -215,6 +225,8 @@ def _kernel(m, terms, y0, edges, grid, rtol, atol, fixed_h, max_steps,
         starts = 0  # grid points at the segment's start
         while gi + starts < n_grid and grid[gi + starts] == a:
             starts += 1
+        if step_summary and seg == 0:
+            starts = 1  # the initial state; later segments start at the last step's end
         if not summary:
             for _ in range(starts):
                 t_out[n_out] = a
@@ -240,7 +252,7 @@ def _kernel(m, terms, y0, edges, grid, rtol, atol, fixed_h, max_steps,
             break
         if summary:  # after the start is known to be valid (the full path drops it otherwise)
             for _ in range(starts):
-                if not _cold_accumulate(m, terms, a, y, wedges, acc, wacc, prev):
+                if not _cold_accumulate(m, terms, a, y, wedges, acc, wacc, prev, vm):
                     status = _SAMPLE_NONFINITE
                     t_bad = a
                     for i in range(n):
@@ -389,7 +401,7 @@ def _kernel(m, terms, y0, edges, grid, rtol, atol, fixed_h, max_steps,
                 for i in range(n):
                     y_out[n_out, i] = y_new[i]
                 n_out += 1
-            elif gi < n_grid and grid[gi] <= t_new and (last or grid[gi] < b):
+            elif step_summary or (gi < n_grid and grid[gi] <= t_new and (last or grid[gi] < b)):
                 if dop:
                     for s in range(n_stages + 1, n_all):
                         for i in range(n):
@@ -419,11 +431,27 @@ def _kernel(m, terms, y0, edges, grid, rtol, atol, fixed_h, max_steps,
                             for j in range(n_stages + 1):
                                 sa += K[j, i] * P[j, r]
                             Q[i, r] = sa
+                if step_summary:
+                    bad = _sample_step(m, terms, dop, t, t_new, t_new == b, h, y, y_new, F, Q, tp, hp, yp, Fp, Qp,
+                                       wedges, acc, wacc, prev, vm, vr, yb, ytmp)
+                    if bad >= 0.0:
+                        status = _SAMPLE_NONFINITE
+                        t_bad = bad
+                        break
+                    # this step's dense output, for a turning point just before the next step's first sample
+                    tp = t
+                    hp = h
+                    for i in range(n):
+                        yp[i] = y[i]
+                        for r in range(7):
+                            Fp[r, i] = F[r, i]
+                        for r in range(4):
+                            Qp[i, r] = Q[i, r]
                 while gi < n_grid and grid[gi] <= t_new and (last or grid[gi] < b):
                     tg = grid[gi]
                     _dense_into(dop, (tg - t) / h, h, y, F, Q, ytmp)
                     if summary:
-                        if not _accumulate(m, terms, tg, ytmp, wedges, acc, wacc, prev):
+                        if not _accumulate(m, terms, tg, ytmp, wedges, acc, wacc, prev, vm):
                             status = _SAMPLE_NONFINITE
                             t_bad = tg
                             break
@@ -463,48 +491,107 @@ def _kernel(m, terms, y0, edges, grid, rtol, atol, fixed_h, max_steps,
         y_out[y_out.shape[0] - 1, i] = last_state[i]  # the last accepted (or first bad) state, always
 
 
-# the previous summary sample (the kernel's ``prev`` vector): whether there is one, its
-# time, e, u1, u2, sign of s2, "not strongly controllable" indicator, its window index
-(PV_HAVE, PV_T, PV_E, PV_U1, PV_U2, PV_S2, PV_BAD, PV_WINDOW) = range(8)
-N_PREV = 8
+# the values of one summary sample (rows of the kernel's sample vectors, see _values): the
+# signed signals whose extrema a panel locates (u_i, tau_i, z_i / k_i, the controllability
+# margin), then e, the sign of s2 and the "not strongly controllable" indicator
+(V_U1, V_U2, V_TAU1, V_TAU2, V_RE, V_RZ2, V_RZ3, V_RZ4, V_MARGIN, V_E, V_S2, V_BAD) = range(12)
+N_V = 12
+N_TRACKED = 9
+# the previous summary samples (the kernel's ``prev`` vector): whether there is one, its
+# time, its window index, its values (PV_V + V_*); then the same of the one before it
+# (the accepted-step path's turning points, see _push)
+PV_HAVE, PV_T, PV_WINDOW, PV_V = range(4)
+PV_HAVE2, PV_T2, PV_V2 = PV_V + N_V, PV_V + N_V + 1, PV_V + N_V + 2
+N_PREV = PV_V2 + N_V
+# Accepted-step summaries (an empty sampling grid): a step longer than this (s) is split
+# into equal panels. u of the mixed-gain loop has spikes with |u''| / |u| up to ~1e3 s^-2
+# (~40 rad/s) after the faults, and steps up to 0.17 s where the states are smooth;
+# measured on the paper run, 0.0125 / 0.025 / 0.05 / no split give the same metrics to
+# 5e-6 against a 0.1 ms grid, and 0.025 splits ~10 % of the steps.
+PANEL_MAX = 0.025
 
 
 @functools.partial(jit, inline=True)
-def _accumulate(m, terms, ts, yv, wedges, acc, wacc, prev):  # pragma: no cover - compiled (inlined)
-    """Add the sample (ts, yv) to the summary: every signal by laws.signals_of, then the
-    maxima, trapezoid pieces [previous sample, ts] and window peaks of run_summary().
-    Returns False (adding nothing) if the state or a signal is not finite."""
+def _values(m, terms, ts, yv, v):  # pragma: no cover - compiled (inlined)
+    """The summary values of the state ``yv`` at ``ts`` (laws.signals_of) into ``v`` (V_*);
+    False (v undefined) if the state or a signal is not finite."""
     s, p1, p2, tau1, tau2, margin = laws.signals_of(m, terms, ts, yv[0], yv[1], yv[2], yv[3], yv[4])
     ok = math.isfinite(p1) and math.isfinite(p2) and math.isfinite(tau1) and math.isfinite(tau2) \
         and math.isfinite(margin)
-    for v in s:
-        if not math.isfinite(v):
+    for x in s:
+        if not math.isfinite(x):
             ok = False
     for i in range(yv.shape[0]):
         if not math.isfinite(yv[i]):
             ok = False
     if not ok:
         return False
-    e = s[4]
-    bad = 1.0 if margin <= 0.0 else 0.0
-    sg = 1.0 if s[8] > 0.0 else (-1.0 if s[8] < 0.0 else 0.0)
-    u1 = s[21]
-    u2 = s[22]
-    acc[A_RATIO_E] = max(acc[A_RATIO_E], abs(e) / s[5])
-    acc[A_RATIO_Z2] = max(acc[A_RATIO_Z2], abs(s[7]) / s[9])
-    acc[A_RATIO_Z3] = max(acc[A_RATIO_Z3], abs(s[13]) / s[15])
-    acc[A_RATIO_Z4] = max(acc[A_RATIO_Z4], abs(s[14]) / s[16])
-    acc[A_MIN_MARGIN] = min(acc[A_MIN_MARGIN], margin)
+    v[V_U1] = s[21]
+    v[V_U2] = s[22]
+    v[V_TAU1] = tau1
+    v[V_TAU2] = tau2
+    v[V_RE] = s[4] / s[5]
+    v[V_RZ2] = s[7] / s[9]
+    v[V_RZ3] = s[13] / s[15]
+    v[V_RZ4] = s[14] / s[16]
+    v[V_MARGIN] = margin
+    v[V_E] = s[4]
+    v[V_S2] = 1.0 if s[8] > 0.0 else (-1.0 if s[8] < 0.0 else 0.0)
+    v[V_BAD] = 1.0 if margin <= 0.0 else 0.0
+    return True
+
+
+@jit
+def _cold_values(m, terms, ts, yv, v):  # pragma: no cover - compiled
+    """_values, not inlined: for the turning points (rare; one compiled copy of the closed
+    loop instead of one per call site keeps the step's sampling code small and fast)."""
+    return _values(m, terms, ts, yv, v)
+
+
+@functools.partial(jit, inline=True)
+def _peaks(v, w, acc, wacc):  # pragma: no cover - compiled (inlined)
+    """Add one sample's values to the whole-run maxima / minimum and window w's peaks."""
+    acc[A_RATIO_E] = max(acc[A_RATIO_E], abs(v[V_RE]))
+    acc[A_RATIO_Z2] = max(acc[A_RATIO_Z2], abs(v[V_RZ2]))
+    acc[A_RATIO_Z3] = max(acc[A_RATIO_Z3], abs(v[V_RZ3]))
+    acc[A_RATIO_Z4] = max(acc[A_RATIO_Z4], abs(v[V_RZ4]))
+    acc[A_MIN_MARGIN] = min(acc[A_MIN_MARGIN], v[V_MARGIN])
+    wacc[w, W_UPEAK1] = max(wacc[w, W_UPEAK1], abs(v[V_U1]))
+    wacc[w, W_UPEAK2] = max(wacc[w, W_UPEAK2], abs(v[V_U2]))
+    wacc[w, W_TPEAK1] = max(wacc[w, W_TPEAK1], abs(v[V_TAU1]))
+    wacc[w, W_TPEAK2] = max(wacc[w, W_TPEAK2], abs(v[V_TAU2]))
+
+
+@functools.partial(jit, inline=True)
+def _keep(ts, w, v, prev):  # pragma: no cover - compiled (inlined)
+    """Make (ts, v) in window w the previous sample."""
+    prev[PV_HAVE] = 1.0
+    prev[PV_T] = ts
+    prev[PV_WINDOW] = w
+    for i in range(N_V):
+        prev[PV_V + i] = v[i]
+
+
+@functools.partial(jit, inline=True)
+def _accumulate(m, terms, ts, yv, wedges, acc, wacc, prev, v):  # pragma: no cover - compiled (inlined)
+    """Add the grid sample (ts, yv) to the summary: every signal by laws.signals_of, then the
+    maxima, trapezoid pieces [previous sample, ts] and window peaks of run_summary().
+    Returns False (adding nothing) if the state or a signal is not finite."""
+    if not _values(m, terms, ts, yv, v):
+        return False
+    e = v[V_E]
+    u1 = v[V_U1]
+    u2 = v[V_U2]
     w = int(prev[PV_WINDOW])
     if prev[PV_HAVE] > 0.0:
         dt = ts - prev[PV_T]
-        ep = prev[PV_E]
-        u1p = prev[PV_U1]
-        u2p = prev[PV_U2]
+        ep = prev[PV_V + V_E]
+        u1p = prev[PV_V + V_U1]
+        u2p = prev[PV_V + V_U2]
         acc[A_IAE] += 0.5 * dt * (abs(e) + abs(ep))
         acc[A_ISE] += 0.5 * dt * (e * e + ep * ep)
-        acc[A_NOT_SC] += 0.5 * dt * (bad + prev[PV_BAD])
-        if sg != prev[PV_S2]:
+        acc[A_NOT_SC] += 0.5 * dt * (v[V_BAD] + prev[PV_V + V_BAD])
+        if v[V_S2] != prev[PV_V + V_S2]:
             acc[A_S2_CHANGES] += 1.0
         energy1 = 0.5 * dt * (u1 * u1 + u1p * u1p)
         energy2 = 0.5 * dt * (u2 * u2 + u2p * u2p)
@@ -518,36 +605,218 @@ def _accumulate(m, terms, ts, yv, wedges, acc, wacc, prev):  # pragma: no cover 
         # ends in it; a piece across a window edge between two samples belongs to none
         # (as in metrics.window_metrics, whose closed windows hold the samples inside)
         if w == wedges.shape[0] - 2 or ts <= wedges[w + 1]:
-            wacc[w, W_ENERGY1] += energy1
-            wacc[w, W_ENERGY2] += energy2
-            wacc[w, W_TV1] += tv1
-            wacc[w, W_TV2] += tv2
-            if wacc[w, W_PIECES] == 0.0:
-                wacc[w, W_T0] = prev[PV_T]
-            wacc[w, W_T1] = ts
-            wacc[w, W_PIECES] += 1.0
+            _piece(w, prev[PV_T], ts, energy1, energy2, tv1, tv2, wacc)
     else:
         acc[A_T_FIRST] = ts
     # the sample's half-open window [wedges[w], wedges[w + 1]) (the last one closed)
     while w < wedges.shape[0] - 2 and ts >= wedges[w + 1]:
         w += 1
     wacc[w, W_SAMPLES] += 1.0
-    wacc[w, W_UPEAK1] = max(wacc[w, W_UPEAK1], abs(u1))
-    wacc[w, W_UPEAK2] = max(wacc[w, W_UPEAK2], abs(u2))
-    wacc[w, W_TPEAK1] = max(wacc[w, W_TPEAK1], abs(tau1))
-    wacc[w, W_TPEAK2] = max(wacc[w, W_TPEAK2], abs(tau2))
+    _peaks(v, w, acc, wacc)
     acc[A_FINAL_E] = e
     acc[A_T_LAST] = ts
     acc[A_SAMPLES] += 1.0
-    prev[PV_HAVE] = 1.0
-    prev[PV_T] = ts
-    prev[PV_E] = e
-    prev[PV_U1] = u1
-    prev[PV_U2] = u2
-    prev[PV_S2] = sg
-    prev[PV_BAD] = bad
-    prev[PV_WINDOW] = w
+    _keep(ts, w, v, prev)
     return True
+
+
+@functools.partial(jit, inline=True)
+def _piece(w, t0, t1, energy1, energy2, tv1, tv2, wacc):  # pragma: no cover - compiled (inlined)
+    """Add the integrals of one piece [t0, t1] to window w."""
+    wacc[w, W_ENERGY1] += energy1
+    wacc[w, W_ENERGY2] += energy2
+    wacc[w, W_TV1] += tv1
+    wacc[w, W_TV2] += tv2
+    if wacc[w, W_PIECES] == 0.0:
+        wacc[w, W_T0] = t0
+    wacc[w, W_T1] = t1
+    wacc[w, W_PIECES] += 1.0
+
+
+@functools.partial(jit, inline=True)
+def _time_below_zero(t0, t1, m0, m1):  # pragma: no cover - compiled (inlined)
+    """Time in [t0, t1] with the margin <= 0, the margin linear between m0 and m1."""
+    if m0 <= 0.0 and m1 <= 0.0:
+        return t1 - t0
+    if m0 > 0.0 and m1 > 0.0:
+        return 0.0
+    root = t0 + (t1 - t0) * m0 / (m0 - m1)  # m0 != m1 here
+    return (t1 - root) if m1 <= 0.0 else (root - t0)
+
+
+@functools.partial(jit, inline=True)
+def _vertex(t0, a, t1, c, t2, b):  # pragma: no cover - compiled (inlined)
+    """The vertex (time, value) of the parabola through (t0, a), (t1, c), (t2, b)."""
+    p = (t1 - t0) * (c - b)
+    q = (t1 - t2) * (c - a)
+    den = p - q
+    if den == 0.0:
+        return t1, c
+    ts = t1 - 0.5 * ((t1 - t0) * p - (t1 - t2) * q) / den
+    ts = min(max(ts, t0), t2)
+    value = (a * (ts - t1) * (ts - t2) / ((t0 - t1) * (t0 - t2)) + c * (ts - t0) * (ts - t2) / ((t1 - t0) * (t1 - t2))
+             + b * (ts - t0) * (ts - t1) / ((t2 - t0) * (t2 - t1)))
+    return ts, value
+
+
+@functools.partial(jit, inline=True)
+def _window_of(ts, wedges):  # pragma: no cover - compiled (inlined)
+    """The index of the half-open window [wedges[w], wedges[w + 1]) holding ts (the last closed)."""
+    w = 0
+    while w < wedges.shape[0] - 2 and ts >= wedges[w + 1]:
+        w += 1
+    return w
+
+
+@functools.partial(jit, inline=True)
+def _push(m, terms, ts, yv, dop, t, h, y, F, Q, tp, hp, yp, Fp, Qp, wedges, acc, wacc, prev, vn, vr, yr):
+    # pragma: no cover - compiled (inlined)
+    """Add the sample (ts, yv) of the accepted-step path to the summary (see run_summary).
+
+    First the previous sample: where it is a strict local extremum of a tracked signal
+    among its two neighbours, the parabola through the three locates the turning point,
+    which is evaluated on the dense output of the step holding it (this step: t, h, y, F, Q;
+    the one before: tp, hp, yp, Fp, Qp): always for u_i, whose total variation then gains
+    2 |u* - u_k| (what the samples' own variation misses), and for the other peaks where
+    the vertex could beat the record. Then the interval [previous, ts]: total variation,
+    time below zero of the controllability margin (linear between the samples), sign
+    changes of s2; then the sample's own peaks. Returns the time of a sample whose state or
+    signals are not finite (its state left in yr), or -1.0."""
+    if not _values(m, terms, ts, yv, vn):
+        for i in range(yv.shape[0]):
+            yr[i] = yv[i]
+        return ts
+    w = int(prev[PV_WINDOW])
+    ta = prev[PV_T]
+    if prev[PV_HAVE2] > 0.0:
+        t0 = prev[PV_T2]
+        for j in range(N_TRACKED):
+            a = prev[PV_V2 + j]
+            c = prev[PV_V + j]
+            b = vn[j]
+            if not ((c > a and c > b) or (c < a and c < b)):
+                continue
+            tr, guess = _vertex(t0, a, ta, c, ts, b)
+            bulge = abs(guess - c)
+            if j == V_MARGIN:
+                need = guess - bulge < acc[A_MIN_MARGIN]
+            elif j >= V_RE:
+                need = abs(guess) + bulge > acc[A_RATIO_E + (j - V_RE)]
+            elif j == V_TAU1 or j == V_TAU2:
+                need = abs(guess) + bulge > wacc[_window_of(tr, wedges), W_TPEAK1 + (j - V_TAU1)]
+            else:
+                need = True  # u_i: its total variation needs the turning point
+            if not need:
+                continue
+            # two steps of successive parabolic interpolation (a spike of u is not a parabola
+            # over three samples: measured, one step alone misses a peak by 2e-5 of it)
+            sense = 1.0 if c > a else -1.0
+            best = c
+            t_best = ta
+            lo_t, lo_v, hi_t, hi_v = t0, a, ts, b   # the best point's neighbours in time
+            for _ in range(2):
+                if tr >= t:
+                    _dense_into(dop, (tr - t) / h, h, y, F, Q, yr)
+                else:
+                    _dense_into(dop, (tr - tp) / hp, hp, yp, Fp, Qp, yr)
+                if not _cold_values(m, terms, tr, yr, vr):
+                    return tr
+                wr = _window_of(tr, wedges)
+                _peaks(vr, wr, acc, wacc)
+                r = vr[j]
+                if sense * (r - best) > 0.0:  # the new point is the best: its neighbours are the old best and a side
+                    if tr < t_best:
+                        hi_t, hi_v = t_best, best
+                    else:
+                        lo_t, lo_v = t_best, best
+                    best, t_best = r, tr
+                elif tr < t_best:
+                    lo_t, lo_v = tr, r
+                else:
+                    hi_t, hi_v = tr, r
+                tr, _ = _vertex(lo_t, lo_v, t_best, best, hi_t, hi_v)
+                if tr - lo_t <= 1e-12 * (hi_t - lo_t) or hi_t - tr <= 1e-12 * (hi_t - lo_t) or tr == t_best:
+                    break
+            if j == V_U1 or j == V_U2:
+                miss = 2.0 * sense * (best - c)
+                wr = _window_of(t_best, wedges)
+                acc[A_TV1 + j] += miss
+                wacc[wr, W_TV1 + j] += miss
+    tv1 = abs(vn[V_U1] - prev[PV_V + V_U1])
+    tv2 = abs(vn[V_U2] - prev[PV_V + V_U2])
+    acc[A_TV1] += tv1
+    acc[A_TV2] += tv2
+    acc[A_NOT_SC] += _time_below_zero(ta, ts, prev[PV_V + V_MARGIN], vn[V_MARGIN])
+    if vn[V_S2] != prev[PV_V + V_S2]:
+        acc[A_S2_CHANGES] += 1.0
+    _piece(w, ta, ts, 0.0, 0.0, tv1, tv2, wacc)  # edges are step ends: no interval crosses one
+    wn = w
+    while wn < wedges.shape[0] - 2 and ts >= wedges[wn + 1]:
+        wn += 1
+    _peaks(vn, wn, acc, wacc)
+    wacc[wn, W_SAMPLES] += 1.0
+    acc[A_SAMPLES] += 1.0
+    acc[A_FINAL_E] = vn[V_E]
+    acc[A_T_LAST] = ts
+    prev[PV_HAVE2] = 1.0
+    prev[PV_T2] = ta
+    for i in range(N_V):
+        prev[PV_V2 + i] = prev[PV_V + i]
+    _keep(ts, wn, vn, prev)
+    return -1.0
+
+
+# Gauss–Legendre nodes and weights on [0, 1] of the accepted-step path's integrals over each
+# panel: 4 points, exact to degree 7. Measured on the paper runs against a 0.01 ms grid, 3
+# points miss the spikes of u^2 by up to 1.3e-6 of the energy, 4 points by 1e-10.
+_GL_NODES, _GL_WEIGHTS = np.polynomial.legendre.leggauss(4)
+GL_X = tuple(float(x) for x in (_GL_NODES + 1.0) / 2.0)
+GL_W = tuple(float(w) for w in _GL_WEIGHTS / 2.0)
+
+
+@jit
+def _sample_step(m, terms, dop, t, t_new, at_edge, h, y, y_new, F, Q, tp, hp, yp, Fp, Qp, wedges, acc, wacc,
+                 prev, vn, vr, ys, yr):  # pragma: no cover - compiled
+    """The accepted-step path's samples of the step [t, t_new]: split into panels of at most
+    PANEL_MAX, at each panel's four Gauss–Legendre nodes (dense output), and at t_new if
+    it ends a segment (``at_edge``: window edges and the run's end are samples), each
+    through _push; the integrals of |e|, e^2 and u_i^2 by the Gauss–Legendre rule of each
+    panel (exact to degree 7). Not inlined: one call per accepted step. Returns as _push."""
+    n_panels = 1 if h <= PANEL_MAX else int(math.ceil(h / PANEL_MAX))
+    for p in range(n_panels):
+        xa = p / n_panels
+        xb = (p + 1.0) / n_panels
+        w = int(prev[PV_WINDOW])
+        s_e = 0.0
+        s_e2 = 0.0
+        s_u1 = 0.0
+        s_u2 = 0.0
+        for q in range(len(GL_X)):
+            x = xa + GL_X[q] * (xb - xa)
+            _dense_into(dop, x, h, y, F, Q, ys)
+            bad = _push(m, terms, t + x * h, ys, dop, t, h, y, F, Q, tp, hp, yp, Fp, Qp, wedges, acc, wacc,
+                        prev, vn, vr, yr)
+            if bad >= 0.0:
+                return bad
+            s_e += GL_W[q] * abs(vn[V_E])
+            s_e2 += GL_W[q] * vn[V_E] * vn[V_E]
+            s_u1 += GL_W[q] * vn[V_U1] * vn[V_U1]
+            s_u2 += GL_W[q] * vn[V_U2] * vn[V_U2]
+        if p == n_panels - 1 and at_edge:  # a segment's end: window edges and the run's end are samples
+            for i in range(ys.shape[0]):
+                ys[i] = y_new[i]
+            bad = _push(m, terms, t_new, ys, dop, t, h, y, F, Q, tp, hp, yp, Fp, Qp, wedges, acc, wacc, prev, vn,
+                        vr, yr)
+            if bad >= 0.0:
+                return bad
+        width = (xb - xa) * h
+        acc[A_IAE] += width * s_e
+        acc[A_ISE] += width * s_e2
+        acc[A_ENERGY1] += width * s_u1
+        acc[A_ENERGY2] += width * s_u2
+        wacc[w, W_ENERGY1] += width * s_u1
+        wacc[w, W_ENERGY2] += width * s_u2
+    return -1.0
 
 
 @jit
@@ -558,9 +827,9 @@ def _cold_derivative(m, terms, t, x0, x1, x2, x3, x4):  # pragma: no cover - com
 
 
 @jit
-def _cold_accumulate(m, terms, ts, yv, wedges, acc, wacc, prev):  # pragma: no cover - compiled
+def _cold_accumulate(m, terms, ts, yv, wedges, acc, wacc, prev, v):  # pragma: no cover - compiled
     """_accumulate, not inlined: for the samples at segment starts (outside the step loop)."""
-    return _accumulate(m, terms, ts, yv, wedges, acc, wacc, prev)
+    return _accumulate(m, terms, ts, yv, wedges, acc, wacc, prev, v)
 
 
 @functools.partial(jit, inline=True)
@@ -713,7 +982,9 @@ def integrator_for(rhs: Callable) -> Callable:
     py = _kernel.py_func
     scope = dict(py.__globals__)
     scope["laws"] = fake
-    for name, inline in (("_accumulate", "always"), ("_cold_derivative", "never"), ("_cold_accumulate", "never")):
+    for name, inline in (("_values", "always"), ("_accumulate", "always"), ("_cold_values", "never"), ("_push", "always"),
+                         ("_sample_step", "never"),
+                         ("_cold_derivative", "never"), ("_cold_accumulate", "never")):
         py_helper = globals()[name].py_func
         scope[name] = numba.njit(inline=inline, error_model="numpy")(
             types.FunctionType(py_helper.__code__, scope, name + "_for_rhs", py_helper.__defaults__,
@@ -863,7 +1134,24 @@ def run_summary(scenario: Scenario, *, rtol: float, atol: float, method: str | N
     """The metrics of :func:`wmr_ftc.metrics.summarize` of one run, accumulated inside the
     integrator: no signal array is ever allocated.
 
-    The kernel integrates exactly as :func:`run` does and, at each time of the output grid
+    Two samplings, the same steps (the sampling never changes the step control):
+
+    ``sample_dt = 0``: **accepted steps** (what campaigns run). Each accepted step (split into
+    panels of at most :data:`PANEL_MAX`) is sampled on its dense output at the four
+    Gauss–Legendre nodes of each panel, and at the end of each segment. Integrals (|e|, e^2,
+    u_i^2) use the Gauss–Legendre rule of each panel (exact to degree 7). Wherever a sample
+    is a strict local extremum of u_i, tau_i, z_i / k_i or the controllability margin among
+    its neighbours, the parabola through the three locates the turning point, which is
+    evaluated on the dense output (always for u_i, whose total variation gains what the
+    samples miss; for the others where it could beat the record). The time below zero of
+    the controllability margin takes the margin linear between samples. Measured on the
+    paper scenario against a 0.1 ms grid: every metric within 7e-6 relative, where the 1 ms
+    grid's own sampling misses by up to 4.4e-5 (total variation) and 2.1e-5 (peaks),
+    with about 4 samples per step instead of 60,001 (``tests/engines/test_compiled_summary.py``).
+    ``"samples"`` of a window then counts these samples.
+
+    Otherwise (default: the scenario's output grid) **the grid**: the kernel integrates
+    exactly as :func:`run` does and, at each time of the output grid
     (dense output inside the accepted steps, as :func:`run` samples its states), evaluates
     every signal (:func:`wmr_ftc.laws.signals_of`: eqs (1), (2), (4)–(24) and Remark 1's
     margin) and accumulates what :func:`~wmr_ftc.metrics.summarize` computes from the
@@ -880,7 +1168,7 @@ def run_summary(scenario: Scenario, *, rtol: float, atol: float, method: str | N
     scenario : Scenario
     rtol, atol, method : as :func:`run`.
     sample_dt : the grid's spacing, s (default ``scenario.solver.output_dt``, the grid that
-        summarize() of a full run reads).
+        summarize() of a full run reads); ``0``: the accepted steps (see above).
     whole_run : also return ``"whole_run"``: the window metrics over the whole run (closed),
         as ``window_metrics(result, 0, t_end, closed=True)``.
 
@@ -890,7 +1178,8 @@ def run_summary(scenario: Scenario, *, rtol: float, atol: float, method: str | N
         Exactly the keys of :func:`~wmr_ftc.metrics.summarize` with their meanings; with
         the default ``sample_dt`` the same samples, so the values equal those of
         ``summarize(run(...))`` up to rounding (tested in ``tests/engines/test_compiled_summary.py``).
-        ``nfev`` counts the same evaluations as :func:`run`'s.
+        ``nfev`` counts the same evaluations as :func:`run`'s on the same grid (the
+        accepted-step path evaluates the dense-output stages of every step).
     """
     params = encode_for_engine(scenario)
     tab = _resolve_method(method)
