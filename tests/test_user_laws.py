@@ -246,7 +246,8 @@ def test_extended_precision_refuses_a_user_law():
 def test_simulate_batch_runs_user_laws_full_and_summary():
     scns = [tracking_scenario(), with_law(paper_scenario(horizon=2.0), KANAYAMA), paper_scenario(horizon=2.0)]
     full = wmr_ftc.simulate_batch(scns, engine="compiled", workers=2)
-    summaries = wmr_ftc.simulate_batch(scns, engine="compiled", workers=2, summary=True)
+    # on the output grid: the samples summarize() reads (the default samples the accepted steps)
+    summaries = wmr_ftc.simulate_batch(scns, engine="compiled", workers=2, summary=True, summary_sampling="grid")
     for scn, result, summary in zip(scns, full, summaries):
         alone = wmr_ftc.simulate(scn, engine="compiled")
         assert result.status == alone.status == summary["status"]

@@ -265,5 +265,8 @@ def test_envelope_margin_is_the_metrics_one(baseline):
     row = read_store(out).to_pylist()[3]
     result = wmr_ftc.simulate(campaign_spec.run_scenario(load_spec(spec_path), row["run"], row["controller"]),
                               engine="compiled")
-    assert row["envelope_margin"] == pytest.approx(envelope_margin(result), rel=1e-9)
+    # the row is sampled at the accepted steps, the full run on its 1 ms grid: the largest
+    # ratio |z_i| / k_i (~1) agrees to the integration's accuracy, 1e-6 of it
+    # (tests/engines/test_compiled_summary.py)
+    assert row["envelope_margin"] == pytest.approx(envelope_margin(result), abs=1e-6)
     assert "max_ratio" not in read_store(out).column_names

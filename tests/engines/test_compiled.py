@@ -232,7 +232,7 @@ def test_batch_is_bit_identical_across_workers_and_to_single_runs():
 def test_batch_summaries():
     scns = _random_scenarios(3)
     full = wmr_ftc.simulate_batch(scns, workers=2)
-    sums = wmr_ftc.simulate_batch(scns, workers=2, summary=True)
+    sums = wmr_ftc.simulate_batch(scns, workers=2, summary=True, summary_sampling="grid")  # summarize()'s samples
     assert [s["status"] for s in sums] == [r.status for r in full]
     assert [s["max_e_over_k"] for s in sums] == [summarize(r)["max_e_over_k"] for r in full]
     assert wmr_ftc.simulate_batch([]) == []

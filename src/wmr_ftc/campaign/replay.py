@@ -19,6 +19,8 @@ REPLAY_RTOL = 1e-3
 REPLAY_ATOL = 1e-6
 # metrics of the engine, not of the run
 _REPLAY_SKIP = {"wall_time_s", "nfev", "engine", "message", "chunk"}
+# ... and of the sampling: a store's rows sample the accepted steps, a replay its output grid
+_REPLAY_SKIP_SUFFIX = "_samples"
 
 
 @dataclass
@@ -80,7 +82,7 @@ def replay(out: str | Path, run: int, controller: str, *, engine: str = "referen
     mismatches = []
     compared = 0
     for key, old in stored.items():
-        if key in _REPLAY_SKIP:
+        if key in _REPLAY_SKIP or key.endswith(_REPLAY_SKIP_SUFFIX):
             continue
         new = replayed.get(key)
         compared += 1
