@@ -143,13 +143,16 @@ def test_both_coordinate_systems_give_the_same_trajectory():
 def test_decide_finds_the_crossing_of_the_printed_sign():
     """The printed minus sign of (24) is positive feedback: |z3| leaves its envelope at
     t = 0.347172 s (float64, bracketed). From the float64 state 0.17 ms before, the
-    extended-precision run reports the sign change within 1e-5 s of that time."""
+    extended-precision run reports the sign change within 1e-5 s of that time. In x coordinates
+    (``method="extrapolation"``): in barrier coordinates a crossing is phi -> infinity in finite
+    time, approached by geometrically shrinking steps (measured: 600 steps end 1e-12 s before
+    the crossing with steps of 2e-29 s, short of the collapse rule)."""
     scn = paper_scenario("variable_gain_printed", horizon=1.0)
     r = wmr_ftc.simulate(scn, engine="compiled", rtol=1e-12, atol=1e-14)
     assert r.status == "envelope_violation"
     i = len(r.t) - 1  # the last output sample, 0.17 ms before the crossing
     d = precision.decide(scn, float(r.t[i]), r.violation_time + 1e-3, y0=r.states[i], dps=40, tol=1e-24,
-                         max_steps=600)
+                         method="extrapolation", max_steps=600)
     assert d.crossed and not d.completed, d.message
     assert d.t_end == pytest.approx(r.violation_time, abs=1e-5)
     assert d.constraint == laws.CONSTRAINT_NAMES[2]
