@@ -46,7 +46,10 @@ h = ``BRACKET_STEP`` = 1e-27 s lies outside (the state leaves faster than any ti
 can resolve: the rule of the float64 engines, at a resolution eleven orders finer), or when
 the step collapses (below ``10^-(dps - 10)`` of t) with the margin still falling at that
 precision's resolution; otherwise the integration passes the critical moment and the run
-is decided *held* over the window.
+is decided *held* over the window. In barrier coordinates a crossing is phi -> infinity in
+finite time, approached by ever shorter steps until a margin underflows or the step collapses
+(slow: measured on the printed sign of (24), 600 steps end 1e-12 s before the crossing with
+steps of 2e-29 s), so a suspected crossing is quicker to confirm with ``method="extrapolation"``.
 
 mpmath is a test/dev dependency (the ``test`` extra), imported only when this module is used.
 """
