@@ -75,7 +75,9 @@ DECISION = 1e-4            # issue 10: a looser campaign default must keep every
 SUCCESS = "success"
 COST_KEYS = {".nfev", ".wall_time_s"}
 IGNORED = {".message", ".engine"}   # the message's text follows the status; the engine is fixed
-STRUCTURE = ("t_start", "t_end", "samples")   # the windows' layout: compared exactly, not tabled
+STRUCTURE = ("t_start", "t_end")   # the windows' layout: compared exactly, not tabled
+# a window's sample count belongs to the sampling (accepted steps: it follows the steps taken)
+SAMPLE_COUNT = ".samples"
 INCONCLUSIVE = ("step_budget", "barrier_stall", "integration_failure")  # a reference that decides nothing
 
 
@@ -112,13 +114,13 @@ def scenarios(cases: int, seed: int):
     return out
 
 
-def run_all(labels, scns, rtol: float, workers: int, cache: dict):
+def run_all(labels, scns, rtol: float, workers: int, cache: dict, sampling: str = "steps"):
     """Summaries of ``scns`` at ``rtol``; those already in ``cache`` (same label, same rtol) are reused."""
-    have = cache.setdefault(f"{rtol:g}", {})
+    have = cache.setdefault(f"{rtol:g}" if sampling == "grid" else f"{rtol:g}/{sampling}", {})
     todo = [i for i, label in enumerate(labels) if label not in have]
     started = time.perf_counter()
     sums = simulate_batch([scns[i] for i in todo], summary=True, whole_run=True, workers=workers, rtol=rtol,
-                          atol=atol_of(rtol)) if todo else []
+                          atol=atol_of(rtol), summary_sampling=sampling) if todo else []
     for i, summary in zip(todo, sums):
         have[labels[i]] = summary
     return [have[label] for label in labels], time.perf_counter() - started, len(todo)
@@ -129,7 +131,7 @@ def path_check(workers: int) -> float:
     the largest relative difference of any float metric (tests/test_summary.py holds it at 1e-10)."""
     worst = 0.0
     scns = [paper_scenario(law) for law in LAWS]
-    for scn, fast in zip(scns, simulate_batch(scns, summary=True, workers=workers)):
+    for scn, fast in zip(scns, simulate_batch(scns, summary=True, workers=workers, summary_sampling="grid")):
         full = flat(summarize(simulate(scn, engine="compiled")))
         for key, value in flat(fast).items():
             if key in COST_KEYS or not isinstance(value, float):
@@ -166,7 +168,7 @@ def compare(labels, ref_sums, loose_sums, floors, skip=None):
             structural.append(label)
             continue
         for key, rv in a.items():
-            if key in COST_KEYS or key in IGNORED:
+            if key in COST_KEYS or key in IGNORED or key.endswith(SAMPLE_COUNT):
                 continue
             lv, fam = b[key], family(key)
             if fam.endswith(STRUCTURE):
@@ -259,6 +261,8 @@ def main() -> int:
                     help="every summary (per run and tolerance) is kept in this JSON file and reused on a rerun")
     ap.add_argument("--campaign", default=None, help="also the first --campaign-runs runs of this campaign spec")
     ap.add_argument("--campaign-runs", type=int, default=30, help="runs of --campaign (x its controllers; default 30)")
+    ap.add_argument("--sampling", choices=("steps", "grid"), default="steps",
+                    help="the summary's sampling (simulate_batch's summary_sampling; default steps, as campaigns)")
     args = ap.parse_args()
 
     load = os.getloadavg()
@@ -266,7 +270,8 @@ def main() -> int:
           f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} at start", file=sys.stderr)
     simulate_batch([paper_scenario("mixed_gain", horizon=1.0)], summary=True, workers=1)  # JIT cache warm
     path_err = path_check(args.workers)
-    print(f"# summary path vs summarize(simulate()) at rtol 1e-8: max rel diff {path_err:.1e}", file=sys.stderr)
+    print(f"# grid summary path vs summarize(simulate()) at rtol 1e-8: max rel diff {path_err:.1e}; "
+          f"metrics sampled: {args.sampling}", file=sys.stderr)
 
     items = scenarios(args.cases, args.seed)
     if args.campaign:
@@ -287,7 +292,7 @@ def main() -> int:
         if rtol == SELF_CHECK_RTOL:  # the settle check only where the reference decided something
             idx = [i for i in idx if sums[REF_RTOL][i]["status"] not in INCONCLUSIVE]
         got, walls[rtol], computed[rtol] = run_all([labels[i] for i in idx], [scns[i] for i in idx], rtol,
-                                                   args.workers, cache)
+                                                   args.workers, cache, args.sampling)
         sums[rtol] = [None] * len(scns)
         for i, summary in zip(idx, got):
             sums[rtol][i] = summary
