@@ -271,3 +271,15 @@ def test_closed_loop_on_the_model_has_no_reference_counting(tmp_path):
     rhs, signals, control = (int(v) for v in out.stdout.split())
     assert control > 0, "the probe no longer sees reference counting"
     assert rhs == 0 and signals == 0, (rhs, signals)
+
+
+def test_accepted_step_summary_on_rk45_samples_its_own_dense_output():
+    """RK45's 4th-order dense output (Q) instead of DOP853's (F): the metrics agree with the
+    DOP853 run on a 0.1 ms grid to RK45's own accuracy. RK45 at rtol 1e-8 ends 1.7e-5 of each
+    state's range from a rtol 1e-13 solution (benchmarks/README.md, "Method choice"); the
+    controller's gains amplify that into u and its variation, so 1e-4 of each metric."""
+    scn = paper_scenario("mixed_gain", horizon=30.0)
+    steps = _numbers(compiled.run_summary(scn, **DEFAULT, method="RK45", sample_dt=0))
+    fine = _numbers(compiled.run_summary(scn, **DEFAULT, sample_dt=FINE_DT))
+    for key, truth in fine.items():
+        assert steps[key] == pytest.approx(truth, rel=1e-4, abs=1e-12), key
