@@ -21,7 +21,7 @@ from pathlib import Path
 from wmr_ftc.studies.tune.design import complete_design, evaluate_design, run_data
 from wmr_ftc.studies.tune.spec import load_tune_spec
 from wmr_ftc.studies.tune.study import _anchor
-from wmr_ftc.studies.tune.design import _initial_states, _pose_starts  # noqa: PLC2701 - benchmark of the internals
+from wmr_ftc.studies.tune.design import initial_states, pose_starts  # noqa: PLC2701 - benchmark of the internals
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -30,7 +30,7 @@ def main() -> None:
     spec_path = Path(sys.argv[1]) if len(sys.argv) > 1 else ROOT / "examples" / "tune" / "paper_200hz.toml"
     runs_n = int(sys.argv[2]) if len(sys.argv) > 2 else 20
     spec = load_tune_spec(spec_path).with_budgets(runs_per_trial=runs_n)
-    starts = _pose_starts(_initial_states(spec, spec.campaign))
+    starts = pose_starts(initial_states(spec, spec.campaign))
     design = complete_design(spec, _anchor(spec, starts), starts)
     if len(sys.argv) > 3:
         from wmr_ftc.presets import load_scenario

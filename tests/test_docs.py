@@ -61,7 +61,7 @@ def test_every_page_is_in_the_nav():
 def test_scenario_format_page_is_the_scenario_keys_catalogue():
     """Every section, kind and key of ``wmr-ftc scenario keys`` is on the generated page,
     with its unit and default."""
-    from wmr_ftc.scenario_keys import SECTIONS, _format_value, keys
+    from wmr_ftc.scenario_keys import SECTIONS, format_value, keys
 
     page = scenario_keys_markdown()
     for section, target in SECTIONS.items():
@@ -71,7 +71,7 @@ def test_scenario_format_page_is_the_scenario_keys_catalogue():
                     continue
                 path = f"{section}.{k.name}" if section else k.name
                 row = next((line for line in page.splitlines() if line.startswith(f"| `{path}` |")
-                            and (k.default is None or f"`{_format_value(k.default)}`" in line)), None)
+                            and (k.default is None or f"`{format_value(k.default)}`" in line)), None)
                 assert row is not None, (name, k)
                 assert f"| {k.unit} |" in row if k.unit else True
         if isinstance(target, dict):

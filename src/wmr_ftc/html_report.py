@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from .campaign.analysis import BOOTSTRAP_RESAMPLES, HIST_METRICS, PAIRED_METRICS, _analyse, _columns, _g, _pct
+from .campaign.analysis import BOOTSTRAP_RESAMPLES, HIST_METRICS, PAIRED_METRICS, analyse_columns, store_columns, format_number, format_percent
 from .campaign.figures import grid_values, heatmap_grid
 from .campaign.store import read_store, require_campaign_extra, stored_spec
 from .errors import ConfigError
@@ -201,8 +201,8 @@ def campaign_figures(out: str | Path) -> tuple[dict[str, Any], Any, Any]:
 
     out = Path(out)
     spec = stored_spec(out)
-    cols = _columns(read_store(out))
-    report = _analyse(out, spec, cols, 5)
+    cols = store_columns(read_store(out))
+    report = analyse_columns(out, spec, cols, 5)
     controllers = list(spec.controller_names)
     figs: dict[str, Any] = {}
 
@@ -263,16 +263,16 @@ def campaign_report_html(out: str | Path) -> str:
     body = [f"<h1>wmr-ftc campaign: {html.escape(spec.name)}</h1>",
             f"<p>{html.escape(report.headline)}</p>", _fig_html(figs.pop("held"), "held")]
     body.append(_table(["controller", "held / started", "fraction", "95 % Wilson CI", "not started", "min margin"],
-                       [[html.escape(h.controller), f"{h.held} / {h.started}", _pct(h.fraction),
-                         f"{_pct(h.interval[0])} – {_pct(h.interval[1])}", h.not_started, _g(h.min_margin)]
+                       [[html.escape(h.controller), f"{h.held} / {h.started}", format_percent(h.fraction),
+                         f"{format_percent(h.interval[0])} – {format_percent(h.interval[1])}", h.not_started, format_number(h.min_margin)]
                         for h in report.held]))
     labels = {c: f"{label} ({unit})" for c, label, unit in PAIRED_METRICS}
     body += ["<h2>Paired differences</h2>",
              f"<p class=\"note\">Median of A − B over runs both completed, {BOOTSTRAP_RESAMPLES}-resample percentile "
              "bootstrap interval (scipy.stats.bootstrap), Wilcoxon signed-rank p.</p>",
              _table(["A", "B", "metric", "n", "median A − B", "95 % CI", "Wilcoxon p"],
-                    [[p.a, p.b, html.escape(labels[p.metric]), p.n, _g(p.median_diff),
-                      f"[{_g(p.interval[0])}, {_g(p.interval[1])}]", _g(p.p_value, 3)] for p in report.paired])]
+                    [[p.a, p.b, html.escape(labels[p.metric]), p.n, format_number(p.median_diff),
+                      f"[{format_number(p.interval[0])}, {format_number(p.interval[1])}]", format_number(p.p_value, 3)] for p in report.paired])]
     hist = [k for k in figs if k.startswith("hist-")]
     if hist:
         body.append("<h2>Histograms</h2><p class=\"note\">Long-tailed metrics (max > 10 × median) are binned "
@@ -286,9 +286,9 @@ def campaign_report_html(out: str | Path) -> str:
     for name, rows in report.worst.items():
         body.append(f"<h3>{html.escape(name)}</h3>")
         body.append(_table(["run", "status", "margin", "violated", "at (s)", "sampled", "replay"],
-                           [[w["run"], html.escape(str(w["status"])), _g(w["margin"]),
-                             html.escape(w["violated_constraint"] or "—"), _g(w["violation_time"]),
-                             html.escape(", ".join(f"{k} = {_g(v)}" for k, v in w["samples"].items())),
+                           [[w["run"], html.escape(str(w["status"])), format_number(w["margin"]),
+                             html.escape(w["violated_constraint"] or "—"), format_number(w["violation_time"]),
+                             html.escape(", ".join(f"{k} = {format_number(v)}" for k, v in w["samples"].items())),
                              f"<code>{html.escape(w['command'])}</code>"] for w in rows]))
     return _page(f"wmr-ftc campaign {spec.name}", body)
 

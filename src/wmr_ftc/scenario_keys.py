@@ -238,7 +238,7 @@ def accepted_keys(loc: tuple[str, ...], kind: str | None = None) -> list[str] | 
     return [f.name for f in dataclasses.fields(target)]
 
 
-def _format_value(value: Any) -> str:
+def format_value(value: Any) -> str:
     """A TOML value as tomli_w writes it (strings escaped, inf, booleans)."""
     if isinstance(value, Envelope):
         return f"{{ k0 = {value.k0}, k_inf = {value.k_inf}, mu = {value.mu} }}"
@@ -247,7 +247,7 @@ def _format_value(value: Any) -> str:
 
 def keys_table(section: str) -> str:
     """``wmr-ftc scenario keys SECTION``: one line per key, ``name  type  unit  default  meaning``."""
-    rows = [(k.name, k.type, k.unit or "-", "-" if k.default is None else _format_value(k.default), k.meaning)
+    rows = [(k.name, k.type, k.unit or "-", "-" if k.default is None else format_value(k.default), k.meaning)
             for k in keys(section)]
     widths = [max(len(r[i]) for r in rows + [("key", "type", "unit", "default", "")]) for i in range(4)]
     head = ("key", "type", "unit", "default", "meaning")
@@ -293,7 +293,7 @@ def commented_toml(data: dict[str, Any]) -> str:
             comment = _SECTION_COMMENT.get(path, "")
             lines.append(f"{header:<19}# {comment}" if comment else header)
         order = sorted(scalars, key=lambda k: k != "kind")
-        entries = [(f"{k} = {_format_value(scalars[k])}", _unit_comment(path, k)) for k in order]
+        entries = [(f"{k} = {format_value(scalars[k])}", _unit_comment(path, k)) for k in order]
         width = max((len(e) for e, _ in entries), default=0)
         for entry, comment in entries:
             lines.append(f"{entry:<{width}}   {comment}".rstrip())

@@ -9,7 +9,7 @@ and the loader cannot disagree. :func:`key_unit` labels plot axes of sampled key
 from __future__ import annotations
 
 from .errors import ConfigError
-from .scenario_keys import SECTIONS, Key, _format_value, keys
+from .scenario_keys import SECTIONS, Key, format_value, keys
 
 
 def _union(section: str) -> dict[str, type] | None:
@@ -41,7 +41,7 @@ def key_label(key: str) -> str:
 
 
 def _row(section: str, k: Key) -> str:
-    default = "—" if k.default is None else f"`{_format_value(k.default)}`"
+    default = "—" if k.default is None else f"`{format_value(k.default)}`"
     path = f"{section}.{k.name}" if section else k.name
     return f"| `{path}` | {k.type} | {k.unit or ''} | {default} | {k.meaning.replace('|', chr(92) + '|')} |"
 

@@ -10,7 +10,7 @@ import pytest
 pytest.importorskip("pyarrow")
 import pyarrow as pa  # noqa: E402
 
-from wmr_ftc.campaign.analysis import HIST_METRICS, _columns, bootstrap_median_ci, wilson_interval
+from wmr_ftc.campaign.analysis import HIST_METRICS, store_columns, bootstrap_median_ci, wilson_interval
 from wmr_ftc.campaign.figures import heatmap_figure, histogram_figure, long_tailed
 
 
@@ -25,7 +25,7 @@ def synthetic(n: int = 40) -> dict:
                          "u_tv_per_s": float(rng.uniform(10, 20)), "envelope_margin": float(rng.uniform(0.1, 0.9)),
                          "sample.faults.right.level": [0.2, 0.5, 0.9][run % 6 // 2],
                          "sample.initial.theta": [0.7, 0.8][run % 2]})
-    return _columns(pa.Table.from_pylist(rows))
+    return store_columns(pa.Table.from_pylist(rows))
 
 
 def test_histograms_grid_log_axes_and_legends():

@@ -13,7 +13,7 @@ pytest.importorskip("pyarrow")
 from wmr_ftc.campaign import store as campaign_store  # noqa: E402
 from wmr_ftc.campaign.spec import sample_run, spec_from_toml
 from wmr_ftc.campaign.store import read_store
-from wmr_ftc.campaign.analysis import _columns, analyse, bootstrap_median_ci, wilson_interval
+from wmr_ftc.campaign.analysis import store_columns, analyse, bootstrap_median_ci, wilson_interval
 from wmr_ftc.campaign.figures import heatmap_figure, heatmap_grid, sweep_line_figure
 from wmr_ftc.campaign.report import write_report
 from wmr_ftc.cli import main  # noqa: E402
@@ -88,7 +88,7 @@ values = [false, true]
     assert analyse(out).held[0].started == 6
     # each cell holds the run at its grid values
     spec = campaign_store.stored_spec(out)
-    cols = _columns(read_store(out))
+    cols = store_columns(read_store(out))
     grid, _ = heatmap_grid(cols, spec, "fixed_gain", "tau_peak", "max")
     for level_i, level in enumerate((0.1, 0.5, 1.0)):
         for allow_j, allow in enumerate((False, True)):
@@ -124,7 +124,7 @@ def synthetic_columns(spec, value_of) -> dict:
                          "tau_peak": -v, **{f"sample.{k}": x for k, x in samples.items()}})
     import pyarrow as pa
 
-    return _columns(pa.Table.from_pylist(rows))
+    return store_columns(pa.Table.from_pylist(rows))
 
 
 def test_heat_map_cells_sit_at_their_grid_values_uneven_and_strings():

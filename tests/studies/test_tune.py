@@ -13,7 +13,7 @@ import pytest
 pytest.importorskip("optuna")
 
 from wmr_ftc.errors import ConfigError  # noqa: E402
-from wmr_ftc.studies.tune.design import _initial_states, _pose_starts, complete_design
+from wmr_ftc.studies.tune.design import initial_states, pose_starts, complete_design
 from wmr_ftc.studies.tune.spec import load_tune_spec, tune_spec_from_dict
 from wmr_ftc.studies.tune.study import trial_records, wilson
 from wmr_ftc.studies.tune.run import tune
@@ -96,7 +96,7 @@ def test_a_deployment_is_required():
 def test_derived_k0_meets_the_initial_conditions_with_the_margin():
     # no sampled initial state: the only start is the paper's
     spec = tune_spec_from_dict(small(**{"sample.initial.theta": None}))
-    starts = _pose_starts(_initial_states(spec, spec.campaign))
+    starts = pose_starts(initial_states(spec, spec.campaign))
     design = complete_design(spec, {"controller.lambda3": 10.0, "envelopes.k.k_inf": 0.05, "k0.margin.k3": 0.5},
                              starts)
     r = 5.0 / math.sqrt(2.0)                                     # the circle at t = 0, eq (4)

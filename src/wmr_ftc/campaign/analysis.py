@@ -122,7 +122,7 @@ class CampaignReport:
     unverified: list[tuple[Path, str]] = field(default_factory=list)   # chunks left out: failed verification
 
 
-def _columns(table: Any) -> dict[str, np.ndarray]:
+def store_columns(table: Any) -> dict[str, np.ndarray]:
     out = {}
     for name in table.column_names:
         values = table[name].to_pylist()
@@ -140,10 +140,10 @@ def _columns(table: Any) -> dict[str, np.ndarray]:
 def analyse(out: str | Path, *, worst: int = 5) -> CampaignReport:
     """Compute the report's numbers (no files written)."""
     out = Path(out)
-    return _analyse(out, stored_spec(out), _columns(read_store(out)), worst)
+    return analyse_columns(out, stored_spec(out), store_columns(read_store(out)), worst)
 
 
-def _analyse(out: Path, spec: Any, cols: dict[str, np.ndarray], worst: int) -> CampaignReport:
+def analyse_columns(out: Path, spec: Any, cols: dict[str, np.ndarray], worst: int) -> CampaignReport:
     controllers = list(spec.controller_names)
     status = cols["status"]
     ctrl = cols["controller"]
@@ -201,8 +201,8 @@ def _analyse(out: Path, spec: Any, cols: dict[str, np.ndarray], worst: int) -> C
             "command": f"wmr-ftc campaign replay {out} --run {int(runs[i])} --controller {name}",
         } for i in order]
 
-    parts = [f"{h.controller} {h.held}/{h.started} held ({_pct(h.fraction)}, {int(CONFIDENCE * 100)}% CI "
-             f"{_pct(h.interval[0])}–{_pct(h.interval[1])})" for h in held_rows]
+    parts = [f"{h.controller} {h.held}/{h.started} held ({format_percent(h.fraction)}, {int(CONFIDENCE * 100)}% CI "
+             f"{format_percent(h.interval[0])}–{format_percent(h.interval[1])})" for h in held_rows]
     headline = f"{spec.name}: {spec.runs} runs; " + "; ".join(parts)
     stalls = {name: c.get(BARRIER_STALL, 0) for name, c in counts.items() if c.get(BARRIER_STALL, 0)}
     if stalls:  # not held, and not violations either: undecided in float64
@@ -219,11 +219,11 @@ def _md(text: str) -> str:
     return text.replace("|", "\\|")
 
 
-def _pct(x: float) -> str:
+def format_percent(x: float) -> str:
     return "—" if not math.isfinite(x) else f"{100 * x:.1f} %"
 
 
-def _g(x: Any, digits: int = 4) -> str:
+def format_number(x: Any, digits: int = 4) -> str:
     if x is None:
         return "—"
     if isinstance(x, (float, np.floating)):

@@ -11,7 +11,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..scenario_reference import key_label
-from .analysis import HIST_METRICS, _g
+from .analysis import HIST_METRICS, format_number
 
 
 HIST_BINS = 30
@@ -104,7 +104,7 @@ def _index_ticks(ax: Any, axis: str, values: Sequence[Any]) -> None:
     """Cells sit at index positions 0..n-1; the grid values are their tick labels (uneven
     spacing and categories alike)."""
     setter = ax.set_xticks if axis == "x" else ax.set_yticks
-    setter(range(len(values)), labels=[_g(v) for v in values])
+    setter(range(len(values)), labels=[format_number(v) for v in values])
 
 
 def heatmap_figure(cols: dict[str, np.ndarray], controllers: Sequence[str], spec: Any, column: str,

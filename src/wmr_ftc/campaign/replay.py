@@ -10,8 +10,8 @@ from typing import Any
 from ..errors import ConfigError, elide
 from ..simulation import simulate
 from .spec import sample_run
-from .store import RUNS_DIR, _read_verified, chunk_name, resume_command, stored_spec
-from .worker import STATUS_ERROR, _error_message, _not_simulated, _scenario_or_row, result_row
+from .store import RUNS_DIR, read_verified, chunk_name, resume_command, stored_spec
+from .worker import STATUS_ERROR, error_message, not_simulated, scenario_or_row, result_row
 
 
 # ----------------------------------------------------------------------------- replay
@@ -56,7 +56,7 @@ def replay(out: str | Path, run: int, controller: str, *, engine: str = "referen
         raise ConfigError(f"`run`: run {run} is not in {out} yet (its chunk {path.name} is missing); "
                           "resume the campaign")
     try:
-        table = _read_verified(path)
+        table = read_verified(path)
         table = table.filter(pc.and_(pc.equal(table["run"], run), pc.equal(table["controller"], controller)))
     except Exception as exc:  # noqa: BLE001 - any failure to read is damage
         raise ConfigError(f"`{elide(str(path))}`: unreadable chunk ({exc.__class__.__name__}: "
@@ -70,13 +70,13 @@ def replay(out: str | Path, run: int, controller: str, *, engine: str = "referen
     replayed: dict[str, Any] = {"run": run, "controller": controller, "law": stored["law"], "chunk": chunk,
                                 "grid_point": stored["grid_point"]}
     replayed.update({f"sample.{k}": v for k, v in values.items()})
-    scenario = _scenario_or_row(spec, run, values, controller, replayed)
+    scenario = scenario_or_row(spec, run, values, controller, replayed)
     result = None
     if scenario is not None:
         try:
             result = simulate(scenario, engine=engine)
         except Exception as exc:  # noqa: BLE001 - recorded as the campaign records it
-            _not_simulated(replayed, STATUS_ERROR, _error_message(exc))
+            not_simulated(replayed, STATUS_ERROR, error_message(exc))
         else:
             replayed.update(result_row(result))
     mismatches = []

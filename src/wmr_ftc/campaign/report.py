@@ -23,8 +23,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from .analysis import (BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED, CONFIDENCE, PAIRED_METRICS, CampaignReport, _analyse,
-                       _columns, _g, _md, _pct)
+from .analysis import (BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED, CONFIDENCE, PAIRED_METRICS, CampaignReport, analyse_columns,
+                       store_columns, format_number, _md, format_percent)
 from .figures import _save, heatmap_figure, histogram_figure, sweep_line_figure
 from .store import check_store, read_manifest, read_store, stored_spec
 
@@ -38,8 +38,8 @@ def write_report(out: str | Path, *, worst: int = 5) -> CampaignReport:
     spec = stored_spec(out)
     manifest = read_manifest(out)
     check = check_store(out, spec, manifest, deep=True)   # sha256 and page checksums of every chunk
-    cols = _columns(read_store(out, exclude=[p for p, _ in check.bad]))
-    report = _analyse(out, spec, cols, worst)
+    cols = store_columns(read_store(out, exclude=[p for p, _ in check.bad]))
+    report = analyse_columns(out, spec, cols, worst)
     report.unverified = check.bad
     if check.bad:
         report.headline += f" ({len(check.bad)} chunks failed verification and are left out)"
@@ -79,8 +79,8 @@ def write_report(out: str | Path, *, worst: int = 5) -> CampaignReport:
               "| controller | held / started | fraction | 95 % CI | not started | min margin | median margin |",
               "|---|---|---|---|---|---|---|"]
     for h in report.held:
-        lines.append(f"| {h.controller} | {h.held} / {h.started} | {_pct(h.fraction)} | {_pct(h.interval[0])} – "
-                     f"{_pct(h.interval[1])} | {h.not_started} | {_g(h.min_margin)} | {_g(h.median_margin)} |")
+        lines.append(f"| {h.controller} | {h.held} / {h.started} | {format_percent(h.fraction)} | {format_percent(h.interval[0])} – "
+                     f"{format_percent(h.interval[1])} | {h.not_started} | {format_number(h.min_margin)} | {format_number(h.median_margin)} |")
     lines += ["", "Outcomes (`barrier_stall`: the step size collapsed next to an envelope with no state outside it, "
               "undecided in float64 and counted apart from `envelope_violation`, a bracketed crossing):", "",
               "| controller | " + " | ".join(_all_statuses(report)) + " |",
@@ -97,9 +97,9 @@ def write_report(out: str | Path, *, worst: int = 5) -> CampaignReport:
               "|---|---|---|---|---|---|---|---|---|---|"]
     labels = {c: _md(f"{label} ({unit})") for c, label, unit in PAIRED_METRICS}
     for p in report.paired:
-        lines.append(f"| {p.a} | {p.b} | {labels[p.metric]} | {p.n} | {_g(p.median_a)} | {_g(p.median_b)} | "
-                     f"{_g(p.median_diff)} | [{_g(p.interval[0])}, {_g(p.interval[1])}] | {_g(p.p_value, 3)} | "
-                     f"{_pct(p.a_smaller)} |")
+        lines.append(f"| {p.a} | {p.b} | {labels[p.metric]} | {p.n} | {format_number(p.median_a)} | {format_number(p.median_b)} | "
+                     f"{format_number(p.median_diff)} | [{format_number(p.interval[0])}, {format_number(p.interval[1])}] | {format_number(p.p_value, 3)} | "
+                     f"{format_percent(p.a_smaller)} |")
     lines += ["", "## Worst runs", "",
               "Violations first, then the smallest envelope margin. Replay one as a single scenario with its command "
               "(reference engine; add `--scenario-out run.toml` for a scenario file).", ""]
@@ -107,9 +107,9 @@ def write_report(out: str | Path, *, worst: int = 5) -> CampaignReport:
         lines += [f"### {name}", "", "| run | status | margin | violated | at (s) | peak τ | sampled | replay |",
                   "|---|---|---|---|---|---|---|---|"]
         for w in report.worst[name]:
-            sampled = ", ".join(f"{k} = {_g(v)}" for k, v in w["samples"].items())
-            lines.append(f"| {w['run']} | {w['status']} | {_g(w['margin'])} | {_md(w['violated_constraint'] or '—')} | "
-                         f"{_g(w['violation_time'])} | {_g(w['tau_peak'])} | {sampled} | `{w['command']}` |")
+            sampled = ", ".join(f"{k} = {format_number(v)}" for k, v in w["samples"].items())
+            lines.append(f"| {w['run']} | {w['status']} | {format_number(w['margin'])} | {_md(w['violated_constraint'] or '—')} | "
+                         f"{format_number(w['violation_time'])} | {format_number(w['tau_peak'])} | {sampled} | `{w['command']}` |")
         lines.append("")
     lines += ["## Figures", ""]
     for fig in figures:
@@ -140,12 +140,12 @@ def _all_statuses(report: CampaignReport) -> list[str]:
 def _describe(dist: Any) -> str:
     p = dist.params
     if dist.dist in ("uniform", "log_uniform"):
-        return f"{dist.dist.replace('_', '-')}[{_g(p['low'])}, {_g(p['high'])}]"
+        return f"{dist.dist.replace('_', '-')}[{format_number(p['low'])}, {format_number(p['high'])}]"
     if dist.dist == "normal":
-        return f"normal({_g(p['mean'])}, {_g(p['std'])}) in [{_g(p['low'])}, {_g(p['high'])}]"
+        return f"normal({format_number(p['mean'])}, {format_number(p['std'])}) in [{format_number(p['low'])}, {format_number(p['high'])}]"
     if dist.dist == "grid":
         v = p["values"]
-        return f"grid of {len(v)} ({_g(v[0])} … {_g(v[-1])})"
+        return f"grid of {len(v)} ({format_number(v[0])} … {format_number(v[-1])})"
     if dist.dist == "choice":
         return f"choice of {list(p['values'])}"
     return dist.dist

@@ -16,7 +16,7 @@ from .._io import describe_os_error
 from .._validate import integer
 from ..errors import CampaignInterrupted, ConfigError, EnvironmentFailure, elide
 from .spec import CampaignSpec
-from .store import (_check_out, _check_versions, _now, _write_manifest, check_store, open_store, quarantine,
+from .store import (check_out_dir, check_versions, utc_timestamp, write_manifest, check_store, open_store, quarantine,
                     read_store, resize_store, resume_command, store_lock, versions, write_chunk)
 from .worker import run_chunk
 
@@ -178,7 +178,7 @@ def run_campaign(spec: CampaignSpec, out: str | Path, *, workers: int | None = N
     for name, value in (("liveness_timeout", liveness_timeout), ("connect_timeout", connect_timeout)):
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value < math.inf:
             raise ConfigError(f"`{name}`: expected a finite number of seconds > 0, got {elide(repr(value))}")
-    _check_out(out)  # before the lock file is created in it
+    check_out_dir(out)  # before the lock file is created in it
     with store_lock(out):
         return _run_locked(spec, out, workers=workers, scheduler=scheduler, client=client, processes=processes,
                            progress=progress, on_chunk=on_chunk, retries=retries, force_resume=force_resume,
@@ -345,10 +345,10 @@ def _run_locked(spec: CampaignSpec, out: Path, *, workers: int | None, scheduler
     pending = [c for c in range(spec.n_chunks) if c not in done]
     current = versions()
     if done and pending and not force_resume:
-        _check_versions(out, manifest, current)
+        check_versions(out, manifest, current)
     runs_done = sum(len(spec.chunk_runs(c)) for c in done)
     started = time.perf_counter()
-    session: dict[str, Any] = {"start_time": _now(), "end_time": None, "versions": current,
+    session: dict[str, Any] = {"start_time": utc_timestamp(), "end_time": None, "versions": current,
                                "chunks_skipped": len(done), "chunks_run": 0, "workers": workers,
                                "scheduler": scheduler, "failures": {}}
     if force_resume:
@@ -362,7 +362,7 @@ def _run_locked(spec: CampaignSpec, out: Path, *, workers: int | None, scheduler
     if notes:
         session["notes"] = notes
     manifest.setdefault("sessions", []).append(session)
-    _write_manifest(out, manifest)
+    write_manifest(out, manifest)
     failed: dict[int, str] = session["failures"]
     resume = resume_command(out, workers=workers, scheduler=scheduler)
     counter = {"new_runs": 0}
@@ -392,13 +392,13 @@ def _run_locked(spec: CampaignSpec, out: Path, *, workers: int | None, scheduler
         _close_session(out, manifest, session, started, "stopped by an error")
         raise
     wall = time.perf_counter() - started
-    session["end_time"] = _now()
+    session["end_time"] = utc_timestamp()
     session["wall_s"] = wall
     complete = len(done) + session["chunks_run"] == spec.n_chunks and not failed
     manifest["complete"] = complete
     if complete:
         manifest["end_time"] = session["end_time"]
-    _write_manifest(out, manifest)
+    write_manifest(out, manifest)
     return CampaignSummary(out=out, runs=spec.runs, rows=spec.runs * len(spec.controllers),
                            chunks_run=session["chunks_run"], chunks_skipped=len(done),
                            chunks_failed=sorted(failed), wall_s=wall, status_counts=_status_counts(out),
@@ -408,12 +408,12 @@ def _run_locked(spec: CampaignSpec, out: Path, *, workers: int | None, scheduler
 
 def _close_session(out: Path, manifest: dict[str, Any], session: dict[str, Any], started: float, ended: str) -> None:
     """Record the session's end (best effort: the disk may be what failed)."""
-    session["end_time"] = _now()
+    session["end_time"] = utc_timestamp()
     session["wall_s"] = time.perf_counter() - started
     session["ended"] = ended
     manifest["complete"] = False
     with contextlib.suppress(OSError):
-        _write_manifest(out, manifest)
+        write_manifest(out, manifest)
 
 
 def _execute(spec: CampaignSpec, out: Path, pending: list[int], manifest: dict[str, Any], session: dict[str, Any],
@@ -468,7 +468,7 @@ def _execute(spec: CampaignSpec, out: Path, pending: list[int], manifest: dict[s
                 session["chunks_run"] += 1
                 if time.monotonic() - last_manifest >= MANIFEST_EVERY_S:
                     # (a chunk committed since is verified by its content on resume: no loss)
-                    _write_manifest(out, manifest)
+                    write_manifest(out, manifest)
                     last_manifest = time.monotonic()
                 if signal_after is not None and session["chunks_run"] >= signal_after[0]:
                     os.kill(os.getpid(), signal_after[1])

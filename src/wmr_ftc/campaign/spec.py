@@ -297,7 +297,7 @@ class CampaignSpec:
     def hash(self) -> str:
         """sha256 of the normalised spec; None-valued (absent optional) scenario entries are
         left out, so a package that adds an optional section keeps the hash of old stores."""
-        data = _drop_none(self.to_dict())
+        data = drop_none(self.to_dict())
         data.pop("base_source")
         text = json.dumps(data, sort_keys=True, allow_nan=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()
@@ -314,9 +314,10 @@ def check_size(field_name: str, runs: int, chunk_size: int) -> None:
                           f"at most {MAX_CHUNKS}; raise `campaign.chunk_size` to at least {-(-runs // MAX_CHUNKS)}")
 
 
-def _drop_none(data: Any) -> Any:
+def drop_none(data: Any) -> Any:
+    """``data`` with every ``None`` value of its (nested) tables left out: TOML has no null."""
     if isinstance(data, dict):
-        return {k: _drop_none(v) for k, v in data.items() if v is not None}
+        return {k: drop_none(v) for k, v in data.items() if v is not None}
     return data
 
 

@@ -20,7 +20,7 @@ import tomli_w
 from .._io import _finite, read_input_text, write_json
 from .._version import package_version
 from ..errors import ConfigError, elide
-from .spec import CampaignSpec, _drop_none, sample_run, spec_from_toml
+from .spec import CampaignSpec, drop_none, sample_run, spec_from_toml
 from .worker import ChunkResult
 
 
@@ -50,7 +50,7 @@ def require_campaign_extra() -> None:
                           "install the extra: pip install 'wmr-ftc[campaign]'")
 
 
-def _now() -> str:
+def utc_timestamp() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
 
 
@@ -177,7 +177,7 @@ def _manifest_problem(manifest: Any) -> str | None:
     return None
 
 
-def _write_manifest(out: Path, manifest: dict[str, Any]) -> None:
+def write_manifest(out: Path, manifest: dict[str, Any]) -> None:
     """Atomically, with the sha256 of its content (``checksum``: a damaged manifest is
     detected, moved aside and rebuilt)."""
     data = {k: v for k, v in manifest.items() if k != "checksum"}
@@ -215,10 +215,10 @@ def stored_spec(out: str | Path) -> CampaignSpec:
 def spec_document(spec: CampaignSpec) -> dict[str, Any]:
     """The normalised spec as a spec document (base scenario inlined, ``runs`` the value
     run): loading it gives a spec with the same hash."""
-    camp = {"name": spec.name, "base": _drop_none(copy.deepcopy(dict(spec.base))),
+    camp = {"name": spec.name, "base": drop_none(copy.deepcopy(dict(spec.base))),
             "controllers": [c.to_dict() for c in spec.controllers], "runs": spec.runs, "seed": spec.seed,
             "chunk_size": spec.chunk_size, "engine": spec.engine, "trajectory_dt": spec.trajectory_dt}
-    return {"campaign": camp, "overrides": _drop_none(copy.deepcopy(dict(spec.overrides))),
+    return {"campaign": camp, "overrides": drop_none(copy.deepcopy(dict(spec.overrides))),
             "sample": {k: d.to_dict() for k, d in spec.samples}}
 
 
@@ -318,7 +318,7 @@ def _checksum_problem(path: Path, record: Mapping[str, Any]) -> str | None:
     return None
 
 
-def _read_verified(path: Path, columns: Sequence[str] | None = None) -> Any:
+def read_verified(path: Path, columns: Sequence[str] | None = None) -> Any:
     """The Parquet file with every page's checksum verified and, when all columns are
     read, its content hash (:func:`_content_hash`) checked; raises on any damage."""
     import pyarrow.parquet as pq
@@ -333,7 +333,7 @@ def _read_verified(path: Path, columns: Sequence[str] | None = None) -> Any:
 
 def _readable_problem(path: Path) -> str | None:
     try:
-        _read_verified(path)
+        read_verified(path)
     except Exception as exc:  # noqa: BLE001 - any failure to read is damage
         return f"unreadable Parquet ({exc.__class__.__name__}: {elide(str(exc), 100)})"
     return None
@@ -349,7 +349,7 @@ def _content_problem(path: Path, spec: CampaignSpec, chunk: int, *, samples: boo
 
 def _content_problem_of(path: Path, spec: CampaignSpec, chunk: int, *, samples: bool) -> str | None:
     try:
-        table = _read_verified(path)
+        table = read_verified(path)
     except Exception as exc:  # noqa: BLE001 - any failure to read is damage
         return f"unreadable Parquet ({exc.__class__.__name__}: {elide(str(exc), 100)})"
     for column in ("run", "controller"):
@@ -396,7 +396,7 @@ def quarantine(out: str | Path, bad: Sequence[tuple[Path, str]], manifest: dict[
             dest.parent.mkdir(parents=True, exist_ok=True)
             os.replace(source, dest)
             moved.append({"file": str(source.relative_to(out)), "moved_to": str(dest.relative_to(out)),
-                          "reason": reason, "time": _now()})
+                          "reason": reason, "time": utc_timestamp()})
         match = CHUNK_RE.match(path.name)
         if match:
             manifest.get("chunks", {}).pop(str(int(match.group(1))), None)
@@ -435,7 +435,7 @@ class VersionMismatch(ConfigError):
     """Resuming a store whose runs were computed with other package versions."""
 
 
-def _check_versions(out: Path, manifest: Mapping[str, Any], current: Mapping[str, str]) -> None:
+def check_versions(out: Path, manifest: Mapping[str, Any], current: Mapping[str, str]) -> None:
     """Raise :class:`VersionMismatch` if an earlier session of ``out`` recorded other versions."""
     sessions = manifest.get("sessions", [])
     for i, session in enumerate(sessions):
@@ -503,7 +503,7 @@ def _is_store_entry(name: str) -> bool:
             or (name.startswith(".") and _TMP_MARK in name))
 
 
-def _check_out(out: Path) -> None:
+def check_out_dir(out: Path) -> None:
     if out.exists() and not out.is_dir():
         raise ConfigError(f"`{elide(str(out))}`: exists and is not a directory; choose a new or empty directory")
     if out.is_dir() and not (out / MANIFEST).exists() and not all(_is_store_entry(p.name) for p in out.iterdir()):
@@ -516,14 +516,14 @@ def _new_manifest(spec: CampaignSpec) -> dict[str, Any]:
         "campaign": spec.name, "package_version": package_version(), "spec_hash": spec.hash,
         "base_source": spec.base_source, "seed": spec.seed, "runs": spec.runs,
         "controllers": list(spec.controller_names), "chunk_size": spec.chunk_size, "n_chunks": spec.n_chunks,
-        "engine": spec.engine, "start_time": _now(), "end_time": None, "complete": False, "sessions": [],
+        "engine": spec.engine, "start_time": utc_timestamp(), "end_time": None, "complete": False, "sessions": [],
         "chunks": {}, "quarantined": [],
     }
 
 
 def _refuse_other_spec(out: Path, stored_hash: str, stored: CampaignSpec | None, spec: CampaignSpec) -> None:
     if stored is not None:
-        diffs = _spec_differences(_drop_none(stored.to_dict()), _drop_none(spec.to_dict()))
+        diffs = _spec_differences(drop_none(stored.to_dict()), drop_none(spec.to_dict()))
     else:
         diffs = []
     detail = "; ".join(diffs[:5]) + (f"; and {len(diffs) - 5} more" if len(diffs) > 5 else "")
@@ -555,7 +555,7 @@ def _move_aside(out: Path, name: str, reason: str, manifest: dict[str, Any]) -> 
     dest.parent.mkdir(parents=True, exist_ok=True)
     os.replace(out / name, dest)
     manifest.setdefault("quarantined", []).append({"file": name, "moved_to": str(dest.relative_to(out)),
-                                                   "reason": reason, "time": _now()})
+                                                   "reason": reason, "time": utc_timestamp()})
 
 
 def resize_store(out: str | Path, spec: CampaignSpec) -> tuple[CampaignSpec, str | None]:
@@ -595,10 +595,10 @@ def resize_store(out: str | Path, spec: CampaignSpec) -> tuple[CampaignSpec, str
                                     f"chunk {last} now holds {len(spec.chunk_runs(last))} runs, not {held}")],
                        manifest)
         manifest.get("chunks", {}).pop(str(last), None)
-    manifest.setdefault("resized", []).append({"time": _now(), "from_runs": stored.runs, "to_runs": spec.runs})
+    manifest.setdefault("resized", []).append({"time": utc_timestamp(), "from_runs": stored.runs, "to_runs": spec.runs})
     manifest.update({"spec_hash": spec.hash, "runs": spec.runs, "n_chunks": spec.n_chunks, "complete": False,
                      "end_time": None})
-    _write_manifest(out, manifest)
+    write_manifest(out, manifest)
     _write_spec_copy(out, spec)
     return spec, (f"grown from {stored.runs} to {spec.runs} runs (runs 0-{stored.runs - 1} kept, "
                   f"{spec.runs - stored.runs} new)")
@@ -617,7 +617,7 @@ def open_store(out: str | Path, spec: CampaignSpec | None = None) -> tuple[dict[
     * a missing or damaged ``spec.toml``: rewritten from ``spec``.
     """
     out = Path(out)
-    _check_out(out)
+    check_out_dir(out)
     _remove_stale_tmp(out)
     repairs: list[str] = []
     manifest: dict[str, Any] | None = None
@@ -652,8 +652,8 @@ def open_store(out: str | Path, spec: CampaignSpec | None = None) -> tuple[dict[
         elif (out / RUNS_DIR).is_dir() or (out / SPEC_COPY).exists():
             repairs.append("the manifest was missing; rebuilt from the spec and the verified chunks")
         if repairs:
-            manifest.setdefault("repairs", []).append({"time": _now(), "what": repairs[-1]})
-        _write_manifest(out, manifest)       # first, so that an early kill leaves a resumable store
+            manifest.setdefault("repairs", []).append({"time": utc_timestamp(), "what": repairs[-1]})
+        write_manifest(out, manifest)       # first, so that an early kill leaves a resumable store
     else:
         manifest.setdefault("chunks", {})
         manifest.setdefault("quarantined", [])
@@ -663,8 +663,8 @@ def open_store(out: str | Path, spec: CampaignSpec | None = None) -> tuple[dict[
         _write_spec_copy(out, spec)
         if had_manifest or repairs:
             repairs.append(f"{SPEC_COPY} was {'missing' if spec_problem == 'missing' else 'unreadable'}; rewritten")
-            manifest.setdefault("repairs", []).append({"time": _now(), "what": repairs[-1]})
-        _write_manifest(out, manifest)
+            manifest.setdefault("repairs", []).append({"time": utc_timestamp(), "what": repairs[-1]})
+        write_manifest(out, manifest)
     (out / RUNS_DIR).mkdir(exist_ok=True)
     return manifest, repairs
 
@@ -691,9 +691,9 @@ def repair_store(out: str | Path, spec: CampaignSpec | None = None) -> "RepairSu
         manifest.setdefault("chunks", {}).update({str(c): r for c, r in check.good.items()})
         manifest["complete"] = len(check.good) == spec.n_chunks
         if moved or check.adopted or repairs:
-            manifest.setdefault("repairs", []).append({"time": _now(), "what": "campaign repair", "quarantined":
+            manifest.setdefault("repairs", []).append({"time": utc_timestamp(), "what": "campaign repair", "quarantined":
                                                        [m["file"] for m in moved], "adopted": len(check.adopted)})
-        _write_manifest(out, manifest)
+        write_manifest(out, manifest)
     return RepairSummary(out, spec.n_chunks, len(check.good), len(check.adopted), moved, repairs)
 
 
@@ -733,7 +733,7 @@ def read_store(out: str | Path, *, columns: Sequence[str] | None = None, exclude
     tables = []
     for p in files:
         try:
-            tables.append(_read_verified(p, columns))
+            tables.append(read_verified(p, columns))
         except Exception as exc:  # noqa: BLE001 - any failure to read is damage
             raise ConfigError(f"`{elide(str(p))}`: unreadable chunk ({exc.__class__.__name__}: "
                               f"{elide(str(exc), 100)}); resume the campaign to quarantine and re-run it: "

@@ -103,7 +103,7 @@ def result_row(result: Any) -> dict[str, Any]:
     return row
 
 
-def _not_simulated(row: dict[str, Any], status: str, message: str) -> dict[str, Any]:
+def not_simulated(row: dict[str, Any], status: str, message: str) -> dict[str, Any]:
     """A row of a run that has no result (infeasible, invalid, the engine raised)."""
     row.update(status=status, message=message, envelope_margin=None, held=False)
     return row
@@ -117,23 +117,23 @@ class ChunkResult:
     wall_s: float
 
 
-def _scenario_or_row(spec: CampaignSpec, run: int, values: Mapping[str, Any], controller: str,
+def scenario_or_row(spec: CampaignSpec, run: int, values: Mapping[str, Any], controller: str,
                      row: dict[str, Any]) -> Scenario | None:
     """The run's validated scenario (``row["status"] = None``: to be simulated), or None with
     ``row`` marked infeasible or invalid."""
     try:
         scenario = run_scenario(spec, run, controller, values)
     except InfeasibleInitialState as exc:
-        _not_simulated(row, STATUS_INFEASIBLE, str(exc))
+        not_simulated(row, STATUS_INFEASIBLE, str(exc))
         return None
     except ConfigError as exc:
-        _not_simulated(row, STATUS_INVALID, str(exc))
+        not_simulated(row, STATUS_INVALID, str(exc))
         return None
     row["status"] = None
     return scenario
 
 
-def _error_message(exc: BaseException) -> str:
+def error_message(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}"
 
 
@@ -152,7 +152,7 @@ def run_chunk(spec: CampaignSpec, chunk: int) -> ChunkResult:
             row: dict[str, Any] = {"run": run, "controller": ctrl.name, "law": ctrl.law, "chunk": chunk,
                                    "grid_point": run % spec.grid_points if point else -1}
             row.update({f"sample.{k}": v for k, v in values.items()})
-            scenario = _scenario_or_row(spec, run, values, ctrl.name, row)
+            scenario = scenario_or_row(spec, run, values, ctrl.name, row)
             if scenario is not None:
                 scenarios.append(scenario)
             cases.append(row)
@@ -165,7 +165,7 @@ def run_chunk(spec: CampaignSpec, chunk: int) -> ChunkResult:
         batch = _simulate_sub_batch(scenarios[start:start + SUB_BATCH], spec.engine, summary)
         for scn_row, result in zip(to_run[start:start + SUB_BATCH], batch, strict=True):
             if isinstance(result, Exception):
-                _not_simulated(scn_row, STATUS_ERROR, _error_message(result))
+                not_simulated(scn_row, STATUS_ERROR, error_message(result))
                 continue
             scn_row.update(result_row(result))
             if spec.trajectory_dt > 0 and len(result.t):

@@ -20,7 +20,7 @@ from ...errors import ConfigError
 from ...scenario import encode_law_blocks
 from ...scenario_format import scenario_from_dict
 from ...simulation import simulate_batch
-from .spec import DEFAULT_BATCH, ENVS, LOOSE_K2, SEARCHABLE, TuneSpec, _get_key
+from .spec import DEFAULT_BATCH, ENVS, LOOSE_K2, SEARCHABLE, TuneSpec, get_key
 
 
 LATER_BATCH_FACTOR = 4             # later sub-batches: this many times larger
@@ -31,10 +31,10 @@ LOOSE_K = 1e9                      # envelope start that keeps every initial sta
 def base_design(spec: TuneSpec) -> dict[str, float]:
     """The base scenario's own values of every searchable key (the paper's design for the paper preset)."""
     data = spec.campaign.scenario_data
-    return {key: float(_get_key(data, key)) for key in SEARCHABLE}
+    return {key: float(get_key(data, key)) for key in SEARCHABLE}
 
 
-def _initial_states(spec: TuneSpec, campaign: Any) -> list[dict[str, Any]]:
+def initial_states(spec: TuneSpec, campaign: Any) -> list[dict[str, Any]]:
     """Scenario data whose initial states and references k0 is derived over: the base, the
     tuning runs and the corners of the sampled initial-state keys' supports."""
     states = [campaign.scenario_data]
@@ -51,7 +51,7 @@ def _initial_states(spec: TuneSpec, campaign: Any) -> list[dict[str, Any]]:
 
 
 @dataclass
-class _PoseStart:
+class PoseStart:
     """Design-independent quantities of one initial state: e(0), z2(0), sign(s2(0)), its reference."""
 
     e: float
@@ -61,7 +61,7 @@ class _PoseStart:
     reference: Any
 
 
-def _pose_starts(states: Sequence[dict[str, Any]]) -> list[_PoseStart]:
+def pose_starts(states: Sequence[dict[str, Any]]) -> list[PoseStart]:
     out = []
     for data in states:
         data = copy.deepcopy(data)
@@ -74,12 +74,12 @@ def _pose_starts(states: Sequence[dict[str, Any]]) -> list[_PoseStart]:
         except ConfigError:
             continue   # no design can start there (e = 0, |z2| = 1): that run is infeasible for all
         s = laws.control_law(scn.encode(), 0.0, *scn.initial.as_array())
-        out.append(_PoseStart(float(s[4]), float(s[7]), float(scn.direction),
+        out.append(PoseStart(float(s[4]), float(s[7]), float(scn.direction),
                               tuple(float(v) for v in scn.initial.as_array()), scn.reference))
     return out
 
 
-def derive_k0(design: Mapping[str, float], starts: Sequence[_PoseStart], margin: Mapping[str, float],
+def derive_k0(design: Mapping[str, float], starts: Sequence[PoseStart], margin: Mapping[str, float],
               law: str) -> dict[str, float]:
     """k0 of each envelope so that the initial conditions (7), (12), (19) hold with the
     envelope's ``margin`` over every start: k0 = max(max_starts |x(0)|, k_inf) / (1 - margin),
@@ -91,13 +91,13 @@ def derive_k0(design: Mapping[str, float], starts: Sequence[_PoseStart], margin:
     if k20 >= 1.0:   # (12) cannot hold with this margin: the design is infeasible
         out["envelopes.k3.k0"] = out["envelopes.k4.k0"] = math.nan
         return out
-    z3, z4 = _max_z34(design, k0, k20, starts, law)
+    z3, z4 = max_z34(design, k0, k20, starts, law)
     out["envelopes.k3.k0"] = max(z3, design["envelopes.k3.k_inf"]) * scale["k3"]
     out["envelopes.k4.k0"] = max(z4, design["envelopes.k4.k_inf"]) * scale["k4"]
     return out
 
 
-def _max_z34(design: Mapping[str, float], k0: float, k20: float, starts: Sequence[_PoseStart],
+def max_z34(design: Mapping[str, float], k0: float, k20: float, starts: Sequence[PoseStart],
              law: str) -> tuple[float, float]:
     """max over the starts of |z3(0)|, |z4(0)| (eqs 16, 17) with k(0) = k0, k2(0) = k20."""
     envs = Envelopes(k=Envelope(k0, design["envelopes.k.k_inf"], design["envelopes.k.mu"]),
@@ -114,7 +114,7 @@ def _max_z34(design: Mapping[str, float], k0: float, k20: float, starts: Sequenc
     return z3, z4
 
 
-def complete_design(spec: TuneSpec, values: Mapping[str, float], starts: Sequence[_PoseStart]) -> dict[str, float]:
+def complete_design(spec: TuneSpec, values: Mapping[str, float], starts: Sequence[PoseStart]) -> dict[str, float]:
     """Every searchable key of a design: the base's values, the searched ``values``, ties,
     and k0 derived (``k0.mode = "derived"``)."""
     design = base_design(spec)
@@ -211,12 +211,12 @@ class DesignEvaluation:
                 "min_margin": self.min_margin, "tau_peak": self.tau_peak, "tau_peak_median": self.tau_peak_median(),
                 "u_tv_median": self.u_tv_median(),
                 "statuses": self.status_counts(), "wall_s": self.wall_s,
-                "violated": _violation_counts(self.rows),
+                "violated": violation_counts(self.rows),
                 "first_violation_s": min((float(r["violation_time"] or 0.0) for r in self.rows if not r["held"]),
                                          default=None)}
 
 
-def _violation_counts(rows: Sequence[Mapping[str, Any]]) -> dict[str, int]:
+def violation_counts(rows: Sequence[Mapping[str, Any]]) -> dict[str, int]:
     out: dict[str, int] = {}
     for r in rows:
         if r.get("violated"):

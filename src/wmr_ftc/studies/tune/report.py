@@ -23,7 +23,7 @@ RATE_RUNS = 4                      # runs behind each evaluation of the minimum-
 
 
 # ----------------------------------------------------------------------------- figures
-def _figures(spec: TuneSpec, out: Path, records: Sequence[Mapping[str, Any]], paper: Mapping[str, Any],
+def report_figures(spec: TuneSpec, out: Path, records: Sequence[Mapping[str, Any]], paper: Mapping[str, Any],
              verification: Mapping[str, Any], tuned: Mapping[str, float] | None,
              tuned_eval: DesignEvaluation | None) -> list[str]:
     from matplotlib.figure import Figure

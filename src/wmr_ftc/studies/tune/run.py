@@ -11,10 +11,11 @@ from typing import Any, Callable
 import tomli_w
 
 from ..._io import write_json
+from ...campaign.spec import drop_none
 from ...errors import ConfigError
 from ...scenario_format import scenario_to_toml
 from .design import base_design, design_scenario, evaluate_design, run_data
-from .report import RATE_RUNS, _figures, report_markdown
+from .report import RATE_RUNS, report_figures, report_markdown
 from .spec import TuneSpec
 from .study import (STUDY_FILE, TuningSummary, accuracy_table, choose_for_verification, minimum_rate_of, run_tuning,
                     trial_records, verification_campaign, verify)
@@ -48,7 +49,7 @@ def tune(spec: TuneSpec, out: str | Path, *, workers: int | None = None, verify_
     workers = workers if workers is not None else spec.workers
     study, summary = run_tuning(spec, out, workers=workers, progress=progress)
     (out / SPEC_COPY).write_text("# The normalised tune spec (base scenario and deployment inlined).\n"
-                                 + tomli_w.dumps(_drop_none(spec.document)), encoding="utf-8")
+                                 + tomli_w.dumps(drop_none(spec.document)), encoding="utf-8")
     records = trial_records(study)
     runs = run_data(spec.campaign)
     paper_tuning = evaluate_design(base_design(spec), runs, workers=workers, batch_size=spec.batch_size,
@@ -82,13 +83,7 @@ def tune(spec: TuneSpec, out: str | Path, *, workers: int | None = None, verify_
     write_json(out / "tune.json", data)
     files = ["report.md", "tune.json", STUDY_FILE, SPEC_COPY] + (["tuned.toml"] if tuned_design else [])
     if figures:
-        files += _figures(spec, out, records, paper_tuning, verification, tuned_design, tuned_eval)
+        files += report_figures(spec, out, records, paper_tuning, verification, tuned_design, tuned_eval)
     text, headline = report_markdown(spec, data, files)
     (out / "report.md").write_text(text, encoding="utf-8")
     return TuneReport(out, summary, verification, acc, headline, files)
-
-
-def _drop_none(data: Any) -> Any:
-    if isinstance(data, dict):
-        return {k: _drop_none(v) for k, v in data.items() if v is not None}
-    return data

@@ -423,7 +423,7 @@ def _check_range(campaign: Any, p: SearchParam) -> None:
                               f"scenario: {exc}") from None
 
 
-def _get_key(data: Mapping[str, Any], key: str) -> Any:
+def get_key(data: Mapping[str, Any], key: str) -> Any:
     node: Any = data
     for part in key.split("."):
         node = node[part]

@@ -14,7 +14,7 @@ import numpy as np
 
 from ...errors import ConfigError
 from ..rate import RATE_LOW, minimum_rate
-from .design import (DesignEvaluation, _PoseStart, _initial_states, _max_z34, _pose_starts, _violation_counts,
+from .design import (DesignEvaluation, PoseStart, initial_states, max_z34, pose_starts, violation_counts,
                      base_design, complete_design, evaluate_design, k_at, run_data)
 from .spec import DEFAULT_CONFIDENCE, MARGIN_KEYS, OBJECTIVES, TuneSpec
 
@@ -134,7 +134,7 @@ def settle_excess(design: Mapping[str, float], spec: TuneSpec) -> float:
     return float(value) if math.isfinite(value) else 1e12
 
 
-def _anchor(spec: TuneSpec, starts: Sequence[_PoseStart]) -> dict[str, float]:
+def _anchor(spec: TuneSpec, starts: Sequence[PoseStart]) -> dict[str, float]:
     """The base (paper) design as searched values, each clipped into its range: the study's
     first trial, so the sampler starts from the published design. Derived-k0 margins are
     those the base's own k0 would have (1 - max|x(0)| / k0)."""
@@ -142,7 +142,7 @@ def _anchor(spec: TuneSpec, starts: Sequence[_PoseStart]) -> dict[str, float]:
     values: dict[str, float] = {}
     x0 = {"k": max((s.e for s in starts), default=0.0), "k2": max((abs(s.z2) for s in starts), default=0.0)}
     if starts and x0["k"] < base["envelopes.k.k0"] and x0["k2"] < base["envelopes.k2.k0"]:
-        x0["k3"], x0["k4"] = _max_z34(base, base["envelopes.k.k0"], base["envelopes.k2.k0"], starts, spec.law)
+        x0["k3"], x0["k4"] = max_z34(base, base["envelopes.k.k0"], base["envelopes.k2.k0"], starts, spec.law)
     for p in spec.search:
         if p.same_as is not None:
             continue
@@ -179,7 +179,7 @@ def run_tuning(spec: TuneSpec, out: str | Path, *, workers: int | None = None,
     for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
         study.tell(t.number, state=TrialState.FAIL)   # interrupted in an earlier session
     runs = run_data(spec.campaign)
-    starts = _pose_starts(_initial_states(spec, spec.campaign)) if spec.k0_mode == "derived" else []
+    starts = pose_starts(initial_states(spec, spec.campaign)) if spec.k0_mode == "derived" else []
     workers = workers if workers is not None else spec.workers
     if not study.get_trials(deepcopy=False):
         study.enqueue_trial(_anchor(spec, starts))
@@ -290,7 +290,7 @@ def verified_entry(label: str, ev: DesignEvaluation, confidence: float) -> dict[
             "held_rate": ev.held / ev.runs_done if ev.runs_done else math.nan, "wilson_low": low, "wilson_high": high,
             "min_margin": ev.min_margin, "margin_p05": float(np.percentile(margins, 5)) if margins else math.nan,
             "tau_peak_max": ev.tau_peak, "tau_peak_median": ev.tau_peak_median(), "u_tv_median": ev.u_tv_median(),
-            "statuses": ev.status_counts(), "violated": _violation_counts(ev.rows), "wall_s": ev.wall_s}
+            "statuses": ev.status_counts(), "violated": violation_counts(ev.rows), "wall_s": ev.wall_s}
 
 
 def minimum_rate_of(spec: TuneSpec, design: Mapping[str, float], runs: Sequence[tuple[int, dict[str, Any]]], *,
