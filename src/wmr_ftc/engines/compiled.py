@@ -491,9 +491,9 @@ def _kernel(m, terms, y0, edges, grid, rtol, atol, fixed_h, max_steps,
         y_out[y_out.shape[0] - 1, i] = last_state[i]  # the last accepted (or first bad) state, always
 
 
-# the values of one summary sample (rows of the kernel's sample vectors, see _values): the
-# signed signals whose extrema a panel locates (u_i, tau_i, z_i / k_i, the controllability
-# margin), then e, the sign of s2 and the "not strongly controllable" indicator
+# the values of one summary sample (the kernel's sample vectors, see _values): the signed
+# signals whose turning points the accepted-step path locates (u_i, tau_i, z_i / k_i, the
+# controllability margin), then e, the sign of s2 and the "not strongly controllable" indicator
 (V_U1, V_U2, V_TAU1, V_TAU2, V_RE, V_RZ2, V_RZ3, V_RZ4, V_MARGIN, V_E, V_S2, V_BAD) = range(12)
 N_V = 12
 N_TRACKED = 9
@@ -669,8 +669,8 @@ def _window_of(ts, wedges):  # pragma: no cover - compiled (inlined)
 
 
 @functools.partial(jit, inline=True)
-def _push(m, terms, ts, yv, dop, t, h, y, F, Q, tp, hp, yp, Fp, Qp, wedges, acc, wacc, prev, vn, vr, yr):
-    # pragma: no cover - compiled (inlined)
+def _push(m, terms, ts, yv, dop, t, h, y, F, Q, tp, hp, yp, Fp, Qp, wedges, acc, wacc, prev, vn,
+          vr, yr):  # pragma: no cover - compiled (inlined)
     """Add the sample (ts, yv) of the accepted-step path to the summary (see run_summary).
 
     First the previous sample: where it is a strict local extremum of a tracked signal
