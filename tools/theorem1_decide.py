@@ -62,27 +62,105 @@ def start_state(scn, margin: float) -> tuple[float, np.ndarray]:
     return float(t[i]), y[i]
 
 
+def float_continuation(scn, t0: float, y0: np.ndarray, below: float, rtol: float = 1e-12) -> dict:
+    """Float64 DOP853 (scipy, rtol ``rtol``, the same laws) from (t0, y0) to the horizon, segment by
+    segment between the fault breakpoints: ``{"outcome": "held", ...}`` if every accepted state keeps
+    every margin at least ``below``; ``"approach"`` with the first accepted state below it (where
+    extended precision takes over again); ``"stall"`` if the solver fails first."""
+    from scipy.integrate import solve_ivp
+
+    params = scn.encode()
+    t, y, smallest = t0, np.asarray(y0, dtype=float), math.inf
+    for t_next in [b for b in scn.breakpoints() if t0 < b < scn.horizon] + [scn.horizon]:
+        sol = solve_ivp(lambda tt, yy: laws.closed_loop_rhs(params, tt, yy), (t, t_next), y, method="DOP853",
+                        rtol=rtol, atol=rtol * 1e-2)
+        m = np.array([laws.constraint_margins(params, tt, yy) for tt, yy in zip(sol.t, sol.y.T)]).min(axis=1)
+        low = np.flatnonzero(m < below)
+        if low.size:
+            i = int(low[0])
+            return {"outcome": "approach", "t": float(sol.t[i]), "state": sol.y[:, i].tolist(),
+                    "min_margin": float(min(smallest, m[:i + 1].min()))}
+        smallest = min(smallest, float(m.min()))
+        if not sol.success:
+            return {"outcome": "stall", "t": float(sol.t[-1]), "message": sol.message, "min_margin": smallest}
+        t, y = t_next, sol.y[:, -1]
+    return {"outcome": "held", "t": float(scn.horizon), "min_margin": smallest}
+
+
+def decide_horizon(scn, start_margin: float, progress, episodes_max: int = 4, **kw) -> dict:
+    """The whole horizon: float64 while every margin is at least ``start_margin``, extended precision
+    (:func:`wmr_ftc.precision.decide` with ``recover=start_margin``) through each approach below it,
+    float64 again from the recovered state. The combined row of :meth:`Decision.row` (smallest
+    margins, peaks and counts over the episodes) with ``episodes`` and ``continuations``."""
+    t, y = 0.0, scn.initial.as_array()
+    episodes, continuations = [], []
+    while True:
+        c = float_continuation(scn, t, y, start_margin)
+        continuations.append(c)
+        if c["outcome"] != "approach":
+            held = c["outcome"] == "held"
+            message = (f"decided over the whole horizon ({scn.horizon:g} s): {len(episodes)} approach(es) below "
+                       f"{start_margin:g} passed in extended precision, float64 elsewhere" if held else
+                       f"float64 failed at t = {c['t']:.9g} s above margin {start_margin:g}: {c['message']}")
+            break
+        if len(episodes) == episodes_max:
+            held, message = False, f"more than {episodes_max} approaches; undecided from t = {c['t']:.9g} s"
+            break
+        d = precision.decide(scn, c["t"], scn.horizon, y0=c["state"], recover=start_margin, progress=progress, **kw)
+        episodes.append(d.row())
+        if d.crossed or not d.completed:
+            held, message = False, d.message
+            break
+        t, y = d.t_end, np.array(d.end_state)
+        if t >= scn.horizon:
+            held, message = True, f"decided over the whole horizon ({scn.horizon:g} s): {d.message}"
+            break
+    if not episodes:
+        raise ValueError(f"{scn.name}: the float64 run never comes within a margin of {start_margin:g}")
+    worst = {name: min(e["min_margin"][name] for e in episodes) for name in laws.CONSTRAINT_NAMES}
+    when = {name: next(e["min_margin_time"][name] for e in episodes if e["min_margin"][name] == worst[name])
+            for name in laws.CONSTRAINT_NAMES}
+    peak = max(episodes, key=lambda e: e["u_peak"])
+    row = {**episodes[-1], "window": [episodes[0]["window"][0], t], "t_end": t, "completed": held,
+           "crossed": any(e["crossed"] for e in episodes), "min_margin": worst, "min_margin_time": when,
+           "constraint": min(worst, key=worst.get), "u_peak": peak["u_peak"], "u_peak_time": peak["u_peak_time"],
+           "tau_peak": max(e["tau_peak"] for e in episodes), "message": message,
+           "min_step": min(e["min_step"] for e in episodes)}
+    for key in ("steps", "rejected", "rhs_evaluations"):
+        row[key] = sum(e[key] for e in episodes)
+    return {**row, "episodes": episodes, "continuations": [{k: v for k, v in c.items() if k != "state"}
+                                                           for c in continuations]}
+
+
 def decide_case(path: Path, dps: int, tol: float, max_steps: int, method: str = precision.DEFAULT_METHOD,
                 stages: int = precision.DEFAULT_STAGES, start_margin: float | None = None,
-                window: float = WINDOW) -> dict:
+                window: float = WINDOW, horizon: bool = False) -> dict:
     scn = load_scenario(path)
     started = time.perf_counter()
     r = wmr_ftc.simulate(scn, engine="compiled")
     stall = r.provenance.get("barrier_stall") or {}
-    t_crit = stall.get("time") or r.violation_time or (float(r.t[-1]) if len(r.t) else 0.0)
-    t1 = min(scn.horizon, t_crit + window)
-    t0, y0 = (0.0, None) if start_margin is None else start_state(scn, start_margin)
-    d = precision.decide(scn, t0, t1, y0=y0, dps=dps, tol=tol, method=method, stages=stages, max_steps=max_steps,
-                         progress=lambda text: print(f"{path.stem}: {text}", flush=True))
+    progress = lambda text: print(f"{path.stem}: {text}", flush=True)  # noqa: E731
+    if horizon:
+        row = decide_horizon(scn, start_margin, progress, dps=dps, tol=tol, method=method, stages=stages,
+                             max_steps=max_steps)
+        trace = []
+    else:
+        t_crit = stall.get("time") or r.violation_time or (float(r.t[-1]) if len(r.t) else 0.0)
+        t1 = min(scn.horizon, t_crit + window)
+        t0, y0 = (0.0, None) if start_margin is None else start_state(scn, start_margin)
+        d = precision.decide(scn, t0, t1, y0=y0, dps=dps, tol=tol, method=method, stages=stages,
+                             max_steps=max_steps, progress=progress)
+        row, trace = d.row(), d.trace
     saturated = {}
     for tau_max in TAU_MAX:
         rs = wmr_ftc.simulate(theorem.with_tau_max(scn, tau_max), engine="compiled")
         saturated[f"{tau_max:g}"] = {"status": rs.status, "held": rs.success, "message": rs.message}
     return {"file": str(path.relative_to(ROOT)), "float64": {"status": r.status, "message": r.message,
                                                          "t_end": float(r.t[-1]) if len(r.t) else 0.0, **stall},
-            "precision": {**d.row(), "method": method, "stages": stages, "start_margin": start_margin},
+            "precision": {**row, "method": method, "stages": stages, "start_margin": start_margin,
+                          "whole_horizon": horizon},
             "saturated": saturated, "wall_s": time.perf_counter() - started,
-            "trace": d.trace}
+            "trace": trace}
 
 
 def _decide_job(job: tuple) -> dict:
@@ -179,6 +257,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--window", type=float, default=WINDOW, help="s integrated past the float64 stall")
     ap.add_argument("--start-margin", type=float, help="start from the float64 (DOP853, rtol 1e-12) state "
                     "where the smallest margin first falls below this, instead of t = 0")
+    ap.add_argument("--horizon", action="store_true", help="decide the whole horizon: float64 while every "
+                    "margin is at least --start-margin, extended precision through each approach below it until "
+                    "the margins are back above it (needs --start-margin)")
     ap.add_argument("--figure", action="store_true", help="draw the mechanism figure of --case to --png "
                     "(with the extended-precision trace from --out where it has one)")
     ap.add_argument("--png", type=Path, default=ROOT / "docs" / "img" / "theorem1_mechanism.png")
@@ -197,9 +278,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wrote {args.png}")
         return 0
     entries = json.loads(args.out.read_text()) if args.out.exists() else []
-    paths = [p for p in kept_cases() if not args.case or p.stem in args.case]
-    jobs = [(p, args.dps, args.tol, args.max_steps, args.method, args.stages, args.start_margin, args.window)
-            for p in paths]
+    paths = kept_cases()
+    if args.case:  # in the order given
+        paths = [p for stem in args.case for p in paths if p.stem == stem]
+    if args.horizon and args.start_margin is None:
+        ap.error("--horizon needs --start-margin")
+    jobs = [(p, args.dps, args.tol, args.max_steps, args.method, args.stages, args.start_margin, args.window,
+             args.horizon) for p in paths]
     if args.jobs > 1:
         from multiprocessing import Pool
 

@@ -79,6 +79,7 @@ BRACKET_STEP = 1e-27        # s: far below float64's resolution of t (1e-16 t), 
 DEFAULT_METHOD = "barrier"   # Radau IIA in barrier coordinates; "extrapolation": linearly implicit Euler in x
 DEFAULT_STAGES = 7          # Radau IIA stages: order 13, stage order 7
 NEWTON_TOL = 1e-3           # a Newton update below this fraction of the tolerance ends the iteration
+NEWTON_KAPPA = 3e-2         # ... or the error estimated from the contraction below this (kappa of RADAU5)
 NEWTON_MAX_ITER = 30
 NEWTON_SLOW = 0.3           # a contraction slower than this refreshes the Jacobian
 NEWTON_REFRESH = 3          # at most this many refreshes per step
@@ -161,6 +162,8 @@ class Decision:
     u_peak, tau_peak : largest |u_i|, |tau_i| over the accepted states, N·m; u_peak_time : s.
     steps, rejected, rhs_evaluations : counts; min_step : smallest accepted step, s.
     dps, tol : working precision (digits) and tolerance; message : a one-line account.
+    end_state : the state (x, y, theta, v1, v2) at ``t_end`` (floats), where float64 can take over
+        after a recovery.
     trace : (t, margins, |u|) at every accepted state, for figures (floats).
     """
 
@@ -181,6 +184,7 @@ class Decision:
     dps: int
     tol: float
     message: str
+    end_state: tuple[float, ...] = ()
     trace: list[tuple[float, tuple[float, ...], float]] = field(default_factory=list, repr=False)
 
     @property
@@ -197,6 +201,7 @@ class Decision:
                 "min_margin_time": dict(zip(laws.CONSTRAINT_NAMES, self.min_margin_time)),
                 "u_peak": self.u_peak, "u_peak_time": self.u_peak_time, "tau_peak": self.tau_peak,
                 "steps": self.steps, "rejected": self.rejected, "rhs_evaluations": self.rhs_evaluations,
+                "end_state": list(self.end_state),
                 "min_step": self.min_step, "dps": self.dps, "tol": self.tol, "message": self.message}
 
 
@@ -518,34 +523,115 @@ def radau_tableau(stages: int, mp: Any) -> tuple[list, list]:
     return c, A
 
 
-def _radau_step(loop: _Loop, Y, F0, J, H, tableau, weights, max_iter: int = NEWTON_MAX_ITER):
+class RadauNewton:
+    """The linear algebra of simplified Newton for Radau IIA, decoupled (Hairer & Wanner, IV.8).
+
+    The Newton matrix I - H (A x J) of the s n collocation unknowns is, after the change of
+    variables Z = (T x I) W with T^-1 A^-1 T = Lambda block diagonal (one real eigenvalue of
+    A^-1 and (s - 1) / 2 complex pairs, each pair a real 2 x 2 block), a set of independent
+    systems: (lambda / H) I - J of size n for the real eigenvalue and a real 2n x 2n system per
+    pair. For s = 9, n = 6 that is one 6 x 6 and four 12 x 12 factorizations instead of one of
+    54 x 54 (22 x fewer operations), the same solution to rounding. T and Lambda are computed at
+    100 extra bits."""
+
+    def __init__(self, A: list, mp: Any) -> None:
+        s = len(A)
+        self.mp = mp
+        with mp.extraprec(100):
+            Ainv = mp.inverse(mp.matrix(A))
+            E, ER = mp.eig(Ainv)
+            cols, sizes = [], []
+            for k in sorted(range(s), key=lambda k: (abs(mp.im(E[k])) > 1e-20, -mp.im(E[k]))):
+                if abs(mp.im(E[k])) <= 1e-20:
+                    cols.append([mp.re(ER[i, k]) for i in range(s)])
+                    sizes.append(1)
+                elif mp.im(E[k]) > 0:
+                    cols += [[mp.re(ER[i, k]) for i in range(s)], [mp.im(ER[i, k]) for i in range(s)]]
+                    sizes.append(2)
+            T = mp.matrix(s, s)
+            for j, col in enumerate(cols):
+                for i in range(s):
+                    T[i, j] = col[i]
+            Tinv = mp.inverse(T)
+            Lam = Tinv * Ainv * T
+            P = Lam * Tinv
+        self.T = [[+T[i, j] for j in range(s)] for i in range(s)]
+        self.P = [[+P[i, j] for j in range(s)] for i in range(s)]   # Lambda T^-1: maps g to the W system
+        self.blocks, k = [], 0
+        for size in sizes:
+            self.blocks.append((k, [[+Lam[k + a, k + b] for b in range(size)] for a in range(size)]))
+            k += size
+        self.s = s
+
+    def factor(self, J: list, H) -> list:
+        n = len(J)
+        out = []
+        for k, lam in self.blocks:
+            m = len(lam)
+            M = [[self.mp.mpf(0)] * (m * n) for _ in range(m * n)]
+            for a in range(m):
+                for b in range(m):
+                    for p in range(n):
+                        M[a * n + p][b * n + p] += lam[a][b] / H
+                        if a == b:
+                            for q in range(n):
+                                M[a * n + p][b * n + q] -= J[p][q]
+            out.append((k, m, _lu(M)))
+        return out
+
+    def solve(self, factors: list, g: list, H, n: int) -> list:
+        """d with (I - H (A x J)) d = g (index i n + p: stage i, component p)."""
+        s = self.s
+        gw = [[sum(self.P[k][i] * g[i * n + p] for i in range(s)) / H for p in range(n)] for k in range(s)]
+        w = [None] * s
+        for k, m, lu in factors:
+            x = _solve(lu, [v for a in range(m) for v in gw[k + a]])
+            for a in range(m):
+                w[k + a] = x[a * n:(a + 1) * n]
+        return [sum(self.T[i][k] * w[k][p] for k in range(s)) for i in range(s) for p in range(n)]
+
+
+def collocation_values(c: list, Z: list, theta: list) -> list:
+    """The collocation polynomial of a Radau IIA step (value 0 at 0 and Z_j at c_j, in units of
+    the step) at the points ``theta``: a starting guess for the stages of a step inside it."""
+    nodes = [0] + list(c)
+    values = [[0] * len(Z[0])] + list(Z)
+    out = []
+    for x in theta:
+        w = []
+        for j, xj in enumerate(nodes):
+            lj = 1
+            for m, xm in enumerate(nodes):
+                if m != j:
+                    lj *= (x - xm) / (xj - xm)
+            w.append(lj)
+        out.append([sum(w[j] * values[j][p] for j in range(1, len(nodes))) for p in range(len(Z[0]))])
+    return out
+
+
+def _radau_step(loop: _Loop, Y, F0, J, H, tableau, weights, max_iter: int = NEWTON_MAX_ITER, Z0=None):
     """One Radau IIA step of size H: the collocation equations Z = H (A x I) F(Y + Z) solved by
     simplified Newton with J (refreshed at the last stage when the contraction is slow, and
-    the update damped while a stage leaves the envelopes). (Y_new, F_new, J) or None."""
+    the update damped while a stage leaves the envelopes; the linear systems decoupled by
+    :class:`RadauNewton`). (Y_new, F_new, J) or None."""
     mp = loop.mp
-    c, A = tableau
+    c, A, newton = tableau
     n, s = len(Y), len(c)
 
     def factor(Jm):
-        m = [[mp.mpf(0)] * (n * s) for _ in range(n * s)]
-        for i in range(s):
-            for j in range(s):
-                a = H * A[i][j]
-                for p in range(n):
-                    row = m[i * n + p]
-                    for q in range(n):
-                        row[j * n + q] = -a * Jm[p][q]
-            for p in range(n):
-                m[i * n + p][i * n + p] += 1
-        return _lu(m)
+        return newton.factor(Jm, H)
 
     lu = factor(J)
     Z = [[mp.mpf(0)] * n for _ in range(s)]
     F = [F0] * s
+    if Z0 is not None:  # a guess from the collocation polynomial of an enclosing step
+        F0s = [loop.rhs([Y[p] + Z0[i][p] for p in range(n)]) for i in range(s)]
+        if all(f is not None for f in F0s):
+            Z, F = Z0, F0s
     prev, refreshed = None, 0
     for _ in range(max_iter):
         g = [-Z[i][p] + H * sum(A[i][j] * F[j][p] for j in range(s)) for i in range(s) for p in range(n)]
-        d = _solve(lu, g)
+        d = newton.solve(lu, g, H, n)
         norm = max(abs(d[i * n + p]) / weights[p] for i in range(s) for p in range(n))
         damp = mp.mpf(1)
         while True:
@@ -555,10 +641,14 @@ def _radau_step(loop: _Loop, Y, F0, J, H, tableau, weights, max_iter: int = NEWT
                 break
             damp /= 4
             if damp < 1e-6:
-                return None
+                return None if Z0 is None else _radau_step(loop, Y, F0, J, H, tableau, weights, max_iter)
         Z, F = Zn, Fn
-        if norm <= NEWTON_TOL and damp == 1:
-            return [Y[p] + Z[-1][p] for p in range(n)], F[-1], J
+        # converged when the update, or the error left after it by the contraction theta
+        # measured (theta / (1 - theta) |d|, Hairer & Wanner IV.8 (8.17)), is below kappa
+        theta = norm / prev if prev else None
+        if damp == 1 and (norm <= NEWTON_TOL or (theta is not None and theta < 1
+                                                  and theta / (1 - theta) * norm <= NEWTON_KAPPA)):
+            return [Y[p] + Z[-1][p] for p in range(n)], F[-1], J, Z
         if prev is not None and norm > NEWTON_SLOW * prev and refreshed < NEWTON_REFRESH:
             J = loop.jacobian([Y[p] + Z[-1][p] for p in range(n)], loop.jac_eps, loop.jac_floor)
             if J is None:
@@ -566,10 +656,11 @@ def _radau_step(loop: _Loop, Y, F0, J, H, tableau, weights, max_iter: int = NEWT
             lu, refreshed, prev = factor(J), refreshed + 1, None
             continue
         prev = norm
-    return None
+    return None if Z0 is None else _radau_step(loop, Y, F0, J, H, tableau, weights, max_iter)  # the guess misled
 
 
-def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0, progress) -> Decision:
+def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0, progress,
+                       recover=None) -> Decision:
     loop = _BarrierLoop(scenario, mp)
     loop.jac_eps = mp.mpf(10) ** (-(2 * dps) // 5)  # central differences: truncation eps^2, rounding 10^-dps / eps
     loop.jac_floor = mp.mpf(10) ** (12 - dps)
@@ -581,11 +672,13 @@ def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0
                          f"{[float(m) for m in margins]})")
     Y = [mp.mpf(float(t0))] + to_barrier(loop.L, loop.params, mp.mpf(float(t0)), x0)
     track = _Tracker(loop, Y[0], x0)
+    x_end = x0
     F0 = loop.rhs(Y)
     if F0 is None:
         raise ValueError(f"`y0`: the closed loop is not finite at t = {t0:g} s")
     stops = sorted(mp.mpf(float(b)) for b in scenario.breakpoints() if t0 < b < t1) + [t_stop]
-    tab = radau_tableau(stages, mp)
+    c, A = radau_tableau(stages, mp)
+    tab = (c, A, RadauNewton(A, mp))
     tol_mp = mp.mpf(tol)
     # growth assumes the error falls like h^(2s) (the slow components; measured, the stage
     # order's 1/(s + 1) rejected every other step), a cut after a rejection like h^(s + 1) (the
@@ -599,6 +692,7 @@ def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0
     message = ""
     prev_min = min(margins)
     J = None
+    previous = None  # (stage values, step) of the last accepted step: the next step's starting guess
     newton_failures = 0
     last_rejected = -1
     while True:
@@ -624,11 +718,20 @@ def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0
         weights = [tol_mp * (1 + abs(v)) for v in Y]
         full = half = None
         if J is not None:
-            full = _radau_step(loop, Y, F0, J, step, tab, weights)
+            guess = None
+            if previous is not None:  # the last step's collocation polynomial, continued past its end
+                c = tab[0]
+                ahead = collocation_values(c, previous[0], [1 + ci * step / previous[1] for ci in c] + [1])
+                guess = [[v - ahead[-1][p] for p, v in enumerate(z)] for z in ahead[:-1]]
+            full = _radau_step(loop, Y, F0, J, step, tab, weights, Z0=guess)
         if full is not None:
-            mid = _radau_step(loop, Y, F0, J, step / 2, tab, weights)
+            c = tab[0]
+            guess = collocation_values(c, full[3], [ci / 2 for ci in c] + [mp.mpf(1) / 2])
+            mid = _radau_step(loop, Y, F0, J, step / 2, tab, weights, Z0=guess[:-1])
             if mid is not None:
-                half = _radau_step(loop, mid[0], mid[1], mid[2], step / 2, tab, weights)
+                second = collocation_values(c, full[3], [(1 + ci) / 2 for ci in c])
+                half = _radau_step(loop, mid[0], mid[1], mid[2], step / 2, tab, weights,
+                                   Z0=[[v - guess[-1][p] for p, v in enumerate(z)] for z in second])
         if half is None:
             rejected += 1
             newton_failures += 1
@@ -666,7 +769,14 @@ def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0
         if landing:
             Y_new[0] = target  # t advances by exactly the step (dt/dt = 1)
         Y, F0, margins, J = Y_new, F_new, new_margins, None
+        previous = (full[3], step)
         track.add(Y[0], x_new)
+        x_end = x_new
+        if recover is not None and min(margins) >= recover:
+            completed = True
+            message = (f"integrated to t = {float(Y[0]):.12g} s, where every margin is back above {recover:g}; "
+                       f"every margin stayed positive")
+            break
         factor = MAX_FACTOR if err == 0 else min(MAX_FACTOR, max(MIN_FACTOR, SAFETY * err ** (-exponent)))
         if last_rejected == steps - 1:
             factor = min(factor, 1)  # no growth right after a rejection
@@ -676,13 +786,13 @@ def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0
                     min_margin_time=tuple(track.min_t), u_peak=track.u_peak,  # type: ignore[arg-type]
                     u_peak_time=track.u_time, tau_peak=track.tau_peak, steps=steps, rejected=rejected,
                     rhs_evaluations=loop.nfev, min_step=min_step, dps=dps, tol=tol, message=message,
-                    trace=track.trace)
+                    end_state=tuple(float(v) for v in x_end), trace=track.trace)
 
 
 def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: Sequence[float] | None = None,
            dps: int = DEFAULT_DPS, tol: float = DEFAULT_TOL, method: str = DEFAULT_METHOD,
            stages: int = DEFAULT_STAGES, columns: int = DEFAULT_COLUMNS, max_steps: int = 100_000, h0: float = 1e-4,
-           progress: Callable[[str], None] | None = None) -> Decision:
+           recover: float | None = None, progress: Callable[[str], None] | None = None) -> Decision:
     """Integrate ``scenario``'s closed loop in multiple precision over ``[t0, t1]`` and decide
     whether an envelope is crossed (see the module docstring for the method and the rule).
 
@@ -697,6 +807,9 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
     method : "barrier" (Radau IIA in barrier coordinates, ``stages`` stages) or "extrapolation"
         (linearly implicit Euler extrapolation in x, ``columns`` columns); see the module docstring.
     max_steps : budget of accepted + rejected steps; h0 : first trial step (s).
+    recover : (barrier method) end the window early, *held*, at the first accepted state whose
+        margins are all at least this (the approach is over and float64 resolves the margins
+        again to ~1e-16 / recover relative; continue from ``end_state`` in float64).
 
     Returns
     -------
@@ -710,6 +823,9 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
         raise ValueError(f"`y0`: needed when the window starts at t0 = {t0:g} s, not 0")
     if method not in ("barrier", "extrapolation"):
         raise ValueError(f"`method`: expected 'barrier' or 'extrapolation', got {method!r}")
+    if recover is not None and (method != "barrier" or not 0 < recover < 1):
+        raise ValueError(f"`recover`: expected a margin in (0, 1) with method 'barrier', got {recover!r} "
+                         f"with method {method!r}")
     if is_user_law(scenario.controller.law):
         raise UnsupportedByEngine(f"`controller.law`: extended precision evaluates the built-in laws only (their "
                                   f"Python source in mpmath), got the user law {scenario.controller.law!r}")
@@ -719,7 +835,8 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
     try:
         window = (t0, scenario.horizon if t1 is None else t1, scenario.initial.as_array() if y0 is None else y0)
         if method == "barrier":
-            return _integrate_barrier(scenario, *window, mpmath.mp, dps, tol, stages, max_steps, h0, progress)
+            return _integrate_barrier(scenario, *window, mpmath.mp, dps, tol, stages, max_steps, h0, progress,
+                                      recover)
         return _integrate(scenario, *window, mpmath.mp, dps, tol, columns, max_steps, h0, progress)
     finally:
         mpmath.mp.dps = old_dps
@@ -854,4 +971,4 @@ def _integrate(scenario, t0, t1, y0, mp, dps, tol, columns, max_steps, h0, progr
                     min_margin_time=tuple(track.min_t), u_peak=track.u_peak,  # type: ignore[arg-type]
                     u_peak_time=track.u_time, tau_peak=track.tau_peak, steps=steps, rejected=rejected,
                     rhs_evaluations=loop.nfev, min_step=min_step, dps=dps, tol=tol, message=message,
-                    trace=track.trace)
+                    end_state=tuple(float(v) for v in Y[1:]), trace=track.trace)
