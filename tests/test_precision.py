@@ -94,6 +94,65 @@ def test_radau_tableau_has_its_order():
         mpmath.mp.dps = 15
 
 
+def test_decoupled_newton_solves_the_full_collocation_system():
+    """RadauNewton's block solve equals the solution of the full s n x s n system
+    (I - H (A x J)) d = g: at 50 digits, with |H J| up to 1e4 (the stiffness seen near a
+    barrier) the residual is rounding, 1e-50 times the size of the terms (<= 1e8 here), so
+    below 1e-38, and the solution agrees with the dense LU solve to 1e-35 relative."""
+    mpmath.mp.dps = 50
+    rng = np.random.default_rng(3)
+    try:
+        mp = mpmath.mp
+        for s in (3, 7, 9):
+            c, A = precision.radau_tableau(s, mp)
+            newton = precision.RadauNewton(A, mp)
+            assert sorted(len(lam) for _, lam in newton.blocks) == [1] + [2] * ((s - 1) // 2)
+            n = 6
+            J = [[mp.mpf(float(rng.uniform(-1, 1))) * 10 ** int(rng.integers(0, 13)) for _ in range(n)]
+                 for _ in range(n)]
+            H = mp.mpf("1e-9")
+            g = [mp.mpf(float(v)) for v in rng.uniform(-1, 1, n * s)]
+            d = newton.solve(newton.factor(J, H), g, H, n)
+            full = [[(1 if i == j and p == q else 0) - H * A[i][j] * J[p][q] for j in range(s) for q in range(n)]
+                    for i in range(s) for p in range(n)]
+            residual = max(abs(sum(full[r][k] * d[k] for k in range(n * s)) - g[r]) for r in range(n * s))
+            assert residual < 1e-38
+            dense = precision._solve(precision._lu(full), g)
+            assert max(abs(a - b) / (1 + abs(b)) for a, b in zip(d, dense)) < 1e-35
+    finally:
+        mpmath.mp.dps = 15
+
+
+def test_collocation_values_reproduce_polynomials():
+    """The starting guess interpolates on the nodes 0, c_1..c_s: a polynomial of degree <= s
+    that vanishes at 0 is reproduced exactly (to rounding, 1e-45 at 50 digits) anywhere, in the
+    step and beyond it."""
+    mpmath.mp.dps = 50
+    try:
+        mp = mpmath.mp
+        c, _ = precision.radau_tableau(5, mp)
+        poly = lambda x: [x - 3 * x ** 2 + x ** 5, 2 * x ** 3]  # noqa: E731
+        theta = [mp.mpf(v) for v in ("0.25", "0.5", "1.5", "2")]
+        got = precision.collocation_values(c, [poly(ci) for ci in c], theta)
+        assert max(abs(a - b) for x, row in zip(theta, got) for a, b in zip(row, poly(x))) < 1e-45
+    finally:
+        mpmath.mp.dps = 15
+
+
+def test_decide_recover_ends_where_the_margins_are_back():
+    """With ``recover`` the window ends at the first accepted state whose margins all reach it,
+    held, with that state as ``end_state`` (the float64 continuation's start): on the smooth
+    window of the near-barrier case (margins > 1e-2 there) that is the first accepted step."""
+    scn = load_scenario(EXAMPLES / "theorem1-near-barrier-2.toml")
+    d = precision.decide(scn, 0.0, 0.05, dps=40, tol=1e-24, recover=1e-2)
+    assert d.completed and not d.crossed and d.steps - d.rejected == 1 and d.t_end < 0.05
+    assert "back above 0.01" in d.message
+    np.testing.assert_allclose(d.trace[-1][1], laws.constraint_margins(scn.encode(), d.t_end,
+                                                                        np.array(d.end_state)), rtol=1e-12)
+    with pytest.raises(ValueError, match=r"`recover`: expected a margin in \(0, 1\) with method 'barrier'"):
+        precision.decide(scn, 0.0, 0.05, recover=1e-2, method="extrapolation")
+
+
 def test_barrier_coordinates_invert_and_differentiate_the_laws():
     """from_barrier inverts to_barrier: at 50 digits the round trip loses at most the
     conditioning of the logarithms (1/margin <= 1e9 here) times 1e-50, so 1e-38 absolute. The
