@@ -140,15 +140,19 @@ def test_collocation_values_reproduce_polynomials():
 
 
 def test_decide_recover_ends_where_the_margins_are_back():
-    """With ``recover`` the window ends at the first accepted state whose margins all reach it,
-    held, with that state as ``end_state`` (the float64 continuation's start): on the smooth
-    window of the near-barrier case (margins > 1e-2 there) that is the first accepted step."""
+    """With ``recover`` the window ends, held, at the first accepted state whose margins all
+    reach it after one has been below it, with that state as ``end_state`` (the float64
+    continuation's start). On the smooth window of the near-barrier case the smallest margin
+    starts at 0.5579 (z3) and rises (0.5597 at 0.01 s): with recover = 0.559 that is the first
+    step past 0.559; with recover = 0.5 (never below) the run goes through the window."""
     scn = load_scenario(EXAMPLES / "theorem1-near-barrier-2.toml")
-    d = precision.decide(scn, 0.0, 0.05, dps=40, tol=1e-24, recover=1e-2)
-    assert d.completed and not d.crossed and d.steps - d.rejected == 1 and d.t_end < 0.05
-    assert "back above 0.01" in d.message
+    assert min(laws.constraint_margins(scn.encode(), 0.0, scn.initial.as_array())) == pytest.approx(0.5579, abs=1e-4)
+    d = precision.decide(scn, 0.0, 0.05, dps=40, tol=1e-24, recover=0.559)
+    assert d.completed and not d.crossed and d.t_end < 0.05 and "back above 0.559" in d.message
+    assert min(d.trace[-1][1]) >= 0.559 > min(d.trace[-2][1])
     np.testing.assert_allclose(d.trace[-1][1], laws.constraint_margins(scn.encode(), d.t_end,
                                                                         np.array(d.end_state)), rtol=1e-12)
+    assert precision.decide(scn, 0.0, 0.002, dps=40, tol=1e-24, recover=0.5).t_end == pytest.approx(0.002, abs=1e-30)
     with pytest.raises(ValueError, match=r"`recover`: expected a margin in \(0, 1\) with method 'barrier'"):
         precision.decide(scn, 0.0, 0.05, recover=1e-2, method="extrapolation")
 

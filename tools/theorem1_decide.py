@@ -62,28 +62,38 @@ def start_state(scn, margin: float) -> tuple[float, np.ndarray]:
     return float(t[i]), y[i]
 
 
+CRAWL = 1e-11   # s: a float64 DOP853 step this short is an explicit method inside a stiff burst
+SLOW, SLOW_STEPS = 1e-7, 1000  # ... and so are this many consecutive steps each shorter than SLOW
+
+
 def float_continuation(scn, t0: float, y0: np.ndarray, below: float, rtol: float = 1e-12) -> dict:
-    """Float64 DOP853 (scipy, rtol ``rtol``, the same laws) from (t0, y0) to the horizon, segment by
-    segment between the fault breakpoints: ``{"outcome": "held", ...}`` if every accepted state keeps
-    every margin at least ``below``; ``"approach"`` with the first accepted state below it (where
-    extended precision takes over again); ``"stall"`` if the solver fails first."""
-    from scipy.integrate import solve_ivp
+    """Float64 DOP853 (scipy, rtol ``rtol``, the same laws), step by step from (t0, y0) to the
+    horizon, each fault breakpoint a segment end: ``{"outcome": "held", ...}`` if every accepted
+    state keeps every margin at least ``below``; ``"approach"`` at the first accepted state whose
+    smallest margin is below it, or where the step falls below ``CRAWL`` or stays below ``SLOW`` for
+    ``SLOW_STEPS`` steps (the explicit method crawling through a stiff stretch): there extended
+    precision takes over; ``"stall"`` if the solver fails first."""
+    from scipy.integrate import DOP853
 
     params = scn.encode()
     t, y, smallest = t0, np.asarray(y0, dtype=float), math.inf
     for t_next in [b for b in scn.breakpoints() if t0 < b < scn.horizon] + [scn.horizon]:
-        sol = solve_ivp(lambda tt, yy: laws.closed_loop_rhs(params, tt, yy), (t, t_next), y, method="DOP853",
-                        rtol=rtol, atol=rtol * 1e-2)
-        m = np.array([laws.constraint_margins(params, tt, yy) for tt, yy in zip(sol.t, sol.y.T)]).min(axis=1)
-        low = np.flatnonzero(m < below)
-        if low.size:
-            i = int(low[0])
-            return {"outcome": "approach", "t": float(sol.t[i]), "state": sol.y[:, i].tolist(),
-                    "min_margin": float(min(smallest, m[:i + 1].min()))}
-        smallest = min(smallest, float(m.min()))
-        if not sol.success:
-            return {"outcome": "stall", "t": float(sol.t[-1]), "message": sol.message, "min_margin": smallest}
-        t, y = t_next, sol.y[:, -1]
+        solver = DOP853(lambda tt, yy: laws.closed_loop_rhs(params, tt, yy), t, y, t_next, rtol=rtol,
+                        atol=rtol * 1e-2)
+        slow = 0
+        while solver.status == "running":
+            t_prev, y_prev = solver.t, solver.y.copy()
+            message = solver.step()
+            if solver.status == "failed":
+                return {"outcome": "stall", "t": float(t_prev), "message": message, "min_margin": smallest}
+            m = min(laws.constraint_margins(params, solver.t, solver.y))
+            slow = slow + 1 if solver.t - t_prev < SLOW else 0
+            if m < below or solver.t - t_prev < CRAWL or slow >= SLOW_STEPS:
+                at = (solver.t, solver.y) if m < below else (t_prev, y_prev)
+                return {"outcome": "approach", "t": float(at[0]), "state": at[1].tolist(),
+                        "min_margin": min(smallest, m), "why": "margin" if m < below else "crawl"}
+            smallest = min(smallest, m)
+        t, y = t_next, solver.y
     return {"outcome": "held", "t": float(scn.horizon), "min_margin": smallest}
 
 

@@ -673,6 +673,7 @@ def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0
     Y = [mp.mpf(float(t0))] + to_barrier(loop.L, loop.params, mp.mpf(float(t0)), x0)
     track = _Tracker(loop, Y[0], x0)
     x_end = x0
+    dipped = recover is not None and min(margins) < recover
     F0 = loop.rhs(Y)
     if F0 is None:
         raise ValueError(f"`y0`: the closed loop is not finite at t = {t0:g} s")
@@ -772,7 +773,9 @@ def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0
         previous = (full[3], step)
         track.add(Y[0], x_new)
         x_end = x_new
-        if recover is not None and min(margins) >= recover:
+        if recover is not None and min(margins) < recover:
+            dipped = True
+        elif dipped:
             completed = True
             message = (f"integrated to t = {float(Y[0]):.12g} s, where every margin is back above {recover:g}; "
                        f"every margin stayed positive")
@@ -808,8 +811,9 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
         (linearly implicit Euler extrapolation in x, ``columns`` columns); see the module docstring.
     max_steps : budget of accepted + rejected steps; h0 : first trial step (s).
     recover : (barrier method) end the window early, *held*, at the first accepted state whose
-        margins are all at least this (the approach is over and float64 resolves the margins
-        again to ~1e-16 / recover relative; continue from ``end_state`` in float64).
+        margins are all at least this after some margin has been below it (the approach is over
+        and float64 resolves the margins again to ~1e-16 / recover relative; continue from
+        ``end_state`` in float64).
 
     Returns
     -------
