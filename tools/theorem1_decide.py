@@ -4,24 +4,27 @@ For every kept scenario (``examples/scenarios/theorem1-*.toml`` and
 ``examples/scenarios/theorem1-*/*.toml``):
 
 1. the float64 run (compiled engine, the scenario's tolerances): status, time, margin;
-2. :func:`wmr_ftc.precision.decide` from t = 0 (the exact initial state; or, with
-   ``--start-margin``, from a float64 state shortly before) through the critical moment and
-   ``--window`` seconds past it, at ``--dps`` digits and ``--tol``: the
-   smallest margin per constraint, whether a margin changes sign, peak |u| and |tau|;
+2. with ``--horizon --start-margin M`` (the whole run): float64 (DOP853, rtol 1e-12) while
+   every margin is at least M and the explicit steps do not crawl, then
+   :func:`wmr_ftc.precision.decide` at ``--dps`` digits and ``--tol`` through the approach
+   until every margin is back above M, float64 again, and so on to the horizon. Without
+   ``--horizon``: one window, from t = 0 (or the float64 state where the margin first falls
+   below ``--start-margin``) through the float64 stall and ``--window`` seconds past it.
+   Either way: the smallest margin per constraint, whether a margin changes sign, peak |u|
+   and |tau|;
 3. the same scenario with the actuators saturated at tau_max = 20, 50, 100 N·m (float64):
    does every envelope hold?
 
-Writes ``--out`` (JSON, one entry per case, with the traces for the figure) and prints the
-markdown table of ``docs/theorem1.md``. Run from the repository root::
+Writes ``--out`` (JSON, one entry per case; a window run keeps its trace for the figure) and
+prints the markdown table of ``docs/theorem1.md``. Run from the repository root::
 
-    python tools/theorem1_decide.py --out docs/theorem1-decisions.json
+    python tools/theorem1_decide.py --horizon --start-margin 1e-8 --stages 9 --tol 1e-21 --dps 40 \
+        --case admissible-2200-78 --out docs/theorem1-decisions.json
     python tools/theorem1_decide.py --figure --case theorem1-near-barrier-2
 
-Needs the ``test`` extra (mpmath). The default integrator is Radau IIA in barrier coordinates
-(``--method barrier``); measured on admissible-2200-78, 280 steps (8.6 CPU-minutes, two
-inner-loop bursts included) take the margin down 1.5 e-folds, so a case (15-25 e-folds) is a
-projected 1.5-2.5 CPU-hours, see docs/theorem1.md; ``--start-margin 1e-8`` starts from the float64 state where the margin
-first falls below 1e-8 instead of t = 0.
+Needs the ``test`` extra (mpmath; gmpy2, if installed, makes mpmath about 1.2x faster). The
+default integrator is Radau IIA in barrier coordinates (``--method barrier``); its cost per
+case is in docs/theorem1.md.
 """
 
 from __future__ import annotations
@@ -264,7 +267,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-steps", type=int, default=50_000)
     ap.add_argument("--method", choices=("barrier", "extrapolation"), default=precision.DEFAULT_METHOD)
     ap.add_argument("--stages", type=int, default=precision.DEFAULT_STAGES, help="Radau IIA stages (barrier)")
-    ap.add_argument("--window", type=float, default=WINDOW, help="s integrated past the float64 stall")
+    ap.add_argument("--window", type=float, default=WINDOW, help="s integrated past the float64 stall "
+                    "(not with --horizon, where each approach runs until its margins recover)")
     ap.add_argument("--start-margin", type=float, help="start from the float64 (DOP853, rtol 1e-12) state "
                     "where the smallest margin first falls below this, instead of t = 0")
     ap.add_argument("--horizon", action="store_true", help="decide the whole horizon: float64 while every "

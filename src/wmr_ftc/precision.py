@@ -30,7 +30,15 @@ accurate, L-stable; Hairer & Wanner, *Solving ODEs II*, IV.5; coefficients compu
 working precision), its collocation equations solved by simplified Newton with the
 Jacobian by central differences (refreshed at the last stage when the contraction is
 slow), the error estimated by step doubling (one step of h against two of h / 2, the
-latter kept) in every coordinate. Fault breakpoints are step end points.
+latter kept) in every coordinate. Fault breakpoints are step end points. As in RADAU5
+(Hairer & Wanner IV.8), the Newton systems are decoupled by the eigenvalues of A^-1
+(:class:`RadauNewton`), the stages start from the collocation polynomial of the enclosing
+step (half steps) or of the last step continued (the next step), and the iteration stops
+when the error its contraction predicts is below ``NEWTON_KAPPA`` of the tolerance.
+Measured on ``admissible-2200-78`` from margin 1e-8, 60 steps: 91.5 s and 17,800
+evaluations before these three, 48 s and 11,900 after, the same states to float rounding.
+With ``recover``, a window ends where the margins are back above that value after a dip
+below it: float64 can take over there (``tools/theorem1_decide.py --horizon``).
 
 ``method="extrapolation"`` is the earlier integrator: linearly implicit Euler
 extrapolation (SEULEX, Hairer & Wanner IV.9, order ``columns``) on (t, x). It is correct
