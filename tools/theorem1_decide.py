@@ -100,34 +100,51 @@ def float_continuation(scn, t0: float, y0: np.ndarray, below: float, rtol: float
     return {"outcome": "held", "t": float(scn.horizon), "min_margin": smallest}
 
 
-def decide_horizon(scn, start_margin: float, progress, episodes_max: int = 4, **kw) -> dict:
-    """The whole horizon: float64 while every margin is at least ``start_margin``, extended precision
-    (:func:`wmr_ftc.precision.decide` with ``recover=start_margin``) through each approach below it,
-    float64 again from the recovered state. The combined row of :meth:`Decision.row` (smallest
-    margins, peaks and counts over the episodes) with ``episodes`` and ``continuations``."""
+def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, episodes_max: int = 20,
+                   journal: Path | None = None, **kw) -> dict:
+    """The whole horizon: float64 while every margin is at least ``start_margin`` (and DOP853 does not
+    crawl), extended precision (:func:`wmr_ftc.precision.decide` with ``recover=start_margin``) from
+    each hand-off until the margins are back above it after a dip, or ``window`` s if they never dip
+    (a crawl in a stiff stretch), float64 again from there. The combined row of
+    :meth:`Decision.row` (smallest margins, peaks and counts over the episodes) with ``episodes``
+    and ``continuations``. ``journal``: a JSON file that keeps each finished episode, so that a
+    stopped run resumes after the last one."""
     t, y = 0.0, scn.initial.as_array()
     episodes, continuations = [], []
+    if journal is not None and journal.exists():
+        for item in json.loads(journal.read_text()):
+            continuations.append(item["continuation"])
+            episodes.append(item["episode"])
+        t, y = episodes[-1]["t_end"], np.array(episodes[-1]["end_state"])
+        progress(f"resumed from {journal} after {len(episodes)} episode(s), at t = {t:.12g} s")
     while True:
+        if episodes and (episodes[-1]["crossed"] or not episodes[-1]["completed"]):
+            held, message = False, episodes[-1]["message"]
+            break
+        if t >= scn.horizon:
+            held, message = True, f"decided over the whole horizon ({scn.horizon:g} s): {episodes[-1]['message']}"
+            break
         c = float_continuation(scn, t, y, start_margin)
-        continuations.append(c)
         if c["outcome"] != "approach":
-            held = c["outcome"] == "held"
-            message = (f"decided over the whole horizon ({scn.horizon:g} s): {len(episodes)} approach(es) below "
-                       f"{start_margin:g} passed in extended precision, float64 elsewhere" if held else
+            continuations.append(c)
+            held, t = c["outcome"] == "held", c["t"]
+            message = (f"decided over the whole horizon ({scn.horizon:g} s): {len(episodes)} hand-off(s) to extended "
+                       f"precision, float64 elsewhere at margins >= {start_margin:g}" if held else
                        f"float64 failed at t = {c['t']:.9g} s above margin {start_margin:g}: {c['message']}")
             break
         if len(episodes) == episodes_max:
-            held, message = False, f"more than {episodes_max} approaches; undecided from t = {c['t']:.9g} s"
+            held, message = False, f"more than {episodes_max} hand-offs; undecided from t = {c['t']:.9g} s"
             break
-        d = precision.decide(scn, c["t"], scn.horizon, y0=c["state"], recover=start_margin, progress=progress, **kw)
+        progress(f"hand-off {len(episodes) + 1} ({c['why']}) at t = {c['t']:.12g} s, margin {c['min_margin']:.3e}")
+        d = precision.decide(scn, c["t"], min(scn.horizon, c["t"] + window), y0=c["state"], recover=start_margin,
+                             progress=progress, **kw)
+        continuations.append(c)
         episodes.append(d.row())
-        if d.crossed or not d.completed:
-            held, message = False, d.message
-            break
+        if journal is not None:
+            journal.parent.mkdir(parents=True, exist_ok=True)
+            journal.write_text(json.dumps([{"continuation": cc, "episode": e}
+                                           for cc, e in zip(continuations, episodes)], indent=1) + "\n")
         t, y = d.t_end, np.array(d.end_state)
-        if t >= scn.horizon:
-            held, message = True, f"decided over the whole horizon ({scn.horizon:g} s): {d.message}"
-            break
     if not episodes:
         raise ValueError(f"{scn.name}: the float64 run never comes within a margin of {start_margin:g}")
     worst = {name: min(e["min_margin"][name] for e in episodes) for name in laws.CONSTRAINT_NAMES}
@@ -145,17 +162,23 @@ def decide_horizon(scn, start_margin: float, progress, episodes_max: int = 4, **
                                                            for c in continuations]}
 
 
+def journal_path(out: Path, name: str) -> Path:
+    """Where the episodes of ``name``'s horizon run are kept while it runs: beside ``out``."""
+    return out.parent / f"{out.stem}.journal" / f"{name}.json"
+
+
 def decide_case(path: Path, dps: int, tol: float, max_steps: int, method: str = precision.DEFAULT_METHOD,
                 stages: int = precision.DEFAULT_STAGES, start_margin: float | None = None,
-                window: float = WINDOW, horizon: bool = False) -> dict:
+                window: float = WINDOW, horizon: bool = False, out: Path | None = None) -> dict:
     scn = load_scenario(path)
     started = time.perf_counter()
     r = wmr_ftc.simulate(scn, engine="compiled")
     stall = r.provenance.get("barrier_stall") or {}
     progress = lambda text: print(f"{path.stem}: {text}", flush=True)  # noqa: E731
     if horizon:
-        row = decide_horizon(scn, start_margin, progress, dps=dps, tol=tol, method=method, stages=stages,
-                             max_steps=max_steps)
+        row = decide_horizon(scn, start_margin, progress, window=window, dps=dps, tol=tol, method=method,
+                             stages=stages, max_steps=max_steps,
+                             journal=None if out is None else journal_path(out, path.stem))
         trace = []
     else:
         t_crit = stall.get("time") or r.violation_time or (float(r.t[-1]) if len(r.t) else 0.0)
@@ -267,8 +290,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-steps", type=int, default=50_000)
     ap.add_argument("--method", choices=("barrier", "extrapolation"), default=precision.DEFAULT_METHOD)
     ap.add_argument("--stages", type=int, default=precision.DEFAULT_STAGES, help="Radau IIA stages (barrier)")
-    ap.add_argument("--window", type=float, default=WINDOW, help="s integrated past the float64 stall "
-                    "(not with --horizon, where each approach runs until its margins recover)")
+    ap.add_argument("--window", type=float, default=WINDOW, help="s integrated past the float64 stall; with "
+                    "--horizon, the longest extended-precision episode whose margins do not dip below --start-margin")
     ap.add_argument("--start-margin", type=float, help="start from the float64 (DOP853, rtol 1e-12) state "
                     "where the smallest margin first falls below this, instead of t = 0")
     ap.add_argument("--horizon", action="store_true", help="decide the whole horizon: float64 while every "
@@ -298,7 +321,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.horizon and args.start_margin is None:
         ap.error("--horizon needs --start-margin")
     jobs = [(p, args.dps, args.tol, args.max_steps, args.method, args.stages, args.start_margin, args.window,
-             args.horizon) for p in paths]
+             args.horizon, args.out) for p in paths]
     if args.jobs > 1:
         from multiprocessing import Pool
 
