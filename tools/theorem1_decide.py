@@ -205,19 +205,24 @@ def _decide_job(job: tuple) -> dict:
 
 def table(entries: list[dict]) -> str:
     lines = ["| case | float64 (rtol 1e-7) | min margin (constraint, t) | crossing | peak abs(u) (t) | peak abs(τ) | "
-             "held at τ_max = 20 / 50 / 100 N·m |", "|---|---|---|---|---|---|---|"]
+             "held at τ_max = 20 / 50 / 100 N·m | extended-precision steps (hand-offs), wall |",
+             "|---|---|---|---|---|---|---|---|"]
     for e in entries:
         p = e["precision"]
         c = p["constraint"]
         m = p["min_margin"][c]
-        decided = "yes" if p["crossed"] else ("no" if p["completed"] else f"undecided ({p['message']})")
+        span = "whole horizon" if p.get("whole_horizon") else "window"
+        decided = ("**yes**" if p["crossed"] else
+                   (f"**no** ({span})" if p["completed"] else f"undecided ({p['message']})"))
         sat = " / ".join("yes" if e["saturated"][f"{x:g}"]["held"] else e["saturated"][f"{x:g}"]["status"]
                          for x in TAU_MAX)
         name = Path(e["file"]).stem
         fl = e["float64"]
         fl_text = fl["status"] + (f" at {fl['margin']:.1e}" if "margin" in fl else "")
+        hand = f" ({len(p['episodes'])})" if "episodes" in p else ""
         lines.append(f"| `{name}` | {fl_text} | 10^{math.log10(m):.1f} ({SHORT[c]}, t = {p['min_margin_time'][c]:.6f} s) "
-                     f"| {decided} | {p['u_peak']:.2e} N·m ({p['u_peak_time']:.6f} s) | {p['tau_peak']:.2e} N·m | {sat} |")
+                     f"| {decided} | {p['u_peak']:.2e} N·m ({p['u_peak_time']:.6f} s) | {p['tau_peak']:.2e} N·m | {sat} "
+                     f"| {p['steps']:,}{hand}, {e['wall_s'] / 60:.0f} min |")
     return "\n".join(lines) + "\n"
 
 
