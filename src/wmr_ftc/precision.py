@@ -621,7 +621,8 @@ def _radau_step(loop: _Loop, Y, F0, J, H, tableau, weights, max_iter: int = NEWT
     """One Radau IIA step of size H: the collocation equations Z = H (A x I) F(Y + Z) solved by
     simplified Newton with J (refreshed at the last stage when the contraction is slow, and
     the update damped while a stage leaves the envelopes; the linear systems decoupled by
-    :class:`RadauNewton`). (Y_new, F_new, J) or None."""
+    :class:`RadauNewton`; ``Z0``: starting stage values, with a cold restart if they mislead).
+    (Y_new, F_new, J, Z) or None, Z the stage values (the step's collocation polynomial)."""
     mp = loop.mp
     c, A, newton = tableau
     n, s = len(Y), len(c)
@@ -652,7 +653,7 @@ def _radau_step(loop: _Loop, Y, F0, J, H, tableau, weights, max_iter: int = NEWT
                 return None if Z0 is None else _radau_step(loop, Y, F0, J, H, tableau, weights, max_iter)
         Z, F = Zn, Fn
         # converged when the update, or the error left after it by the contraction theta
-        # measured (theta / (1 - theta) |d|, Hairer & Wanner IV.8 (8.17)), is below kappa
+        # measured (theta / (1 - theta) |d|, Hairer & Wanner IV.8), is below kappa
         theta = norm / prev if prev else None
         if damp == 1 and (norm <= NEWTON_TOL or (theta is not None and theta < 1
                                                   and theta / (1 - theta) * norm <= NEWTON_KAPPA)):
