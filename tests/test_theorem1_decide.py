@@ -27,24 +27,25 @@ def _tool():
 
 
 def test_float_continuation_hands_off_below_the_start_margin():
-    """On admissible-2200-78 the float64 run (DOP853, rtol 1e-12) first has an accepted state
-    with a margin below 1e-8 at t = 0.3667817312 s, 2.7 ns before the compiled engine stalls
-    (0.36678173390 s): the hand-off is that state, inside every envelope, with the margin
-    named as the reason."""
+    """On admissible-2200-78 the z2 margin falls at about 3.7 /s through 1e-8 at t = 0.36678173108 s
+    (DOP853's event location) towards the float64 stall at 0.36678173390 s: the hand-off is the
+    first accepted state in between (which one depends on the step sequence, so on the CPU),
+    inside every envelope, with the margin named as the reason."""
     tool = _tool()
     scn = load_scenario(EXAMPLES / "theorem1-near-barrier" / "admissible-2200-78.toml")
     c = tool.float_continuation(scn, 0.0, scn.initial.as_array(), 1e-8)
     assert c["outcome"] == "approach" and c["why"] == "margin"
-    assert c["t"] == pytest.approx(0.3667817312, abs=1e-9)
+    assert 0.36678173107 <= c["t"] <= 0.3667817339
     m = laws.constraint_margins(scn.encode(), c["t"], np.array(c["state"]))
     assert 0 < min(m) < 1e-8 and min(m) == pytest.approx(c["min_margin"], rel=1e-12)
 
 
 def test_decide_horizon_resumes_from_its_journal(tmp_path):
-    """theorem1-near-barrier-2 with a start margin of 0.5 (crossed at t = 0.0986 s): the first
+    """theorem1-near-barrier-2 with a start margin of 0.5 (crossed near t = 0.1 s): the first
     run, allowed one hand-off, keeps it in the journal and stops undecided at the second; the
     second run, allowed two, resumes after the first (same numbers) and adds one that starts
-    where float64 next falls below 0.5. Each episode never dips, so it lasts --window."""
+    where float64 next falls below 0.5. Each episode starts below 0.5 and is not back above it
+    within --window, so it lasts --window."""
     tool = _tool()
     scn = load_scenario(EXAMPLES / "theorem1-near-barrier-2.toml")
     journal = tmp_path / "run.journal" / "case.json"
@@ -54,7 +55,9 @@ def test_decide_horizon_resumes_from_its_journal(tmp_path):
     assert not first["completed"] and "more than 1 hand-offs" in first["message"]
     assert len(json.loads(journal.read_text())) == 1
     (e1,) = first["episodes"]
-    assert e1["window"][0] == pytest.approx(0.0986, abs=1e-4) and e1["t_end"] == pytest.approx(e1["window"][0] + 0.004)
+    (c1,) = first["continuations"]
+    assert c1["why"] == "margin" and c1["min_margin"] < 0.5 and e1["window"][0] == c1["t"]
+    assert e1["t_end"] == pytest.approx(c1["t"] + 0.004, abs=1e-12)
     second = tool.decide_horizon(scn, 0.5, said.append, episodes_max=2, **kw)
     assert any(line.startswith("resumed from") for line in said)
     assert second["episodes"][0] == e1 and len(second["episodes"]) == 2
