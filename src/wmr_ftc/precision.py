@@ -627,10 +627,7 @@ def _radau_step(loop: _Loop, Y, F0, J, H, tableau, weights, max_iter: int = NEWT
     c, A, newton = tableau
     n, s = len(Y), len(c)
 
-    def factor(Jm):
-        return newton.factor(Jm, H)
-
-    lu = factor(J)
+    lu = newton.factor(J, H)
     Z = [[mp.mpf(0)] * n for _ in range(s)]
     F = [F0] * s
     if Z0 is not None:  # a guess from the collocation polynomial of an enclosing step
@@ -662,7 +659,7 @@ def _radau_step(loop: _Loop, Y, F0, J, H, tableau, weights, max_iter: int = NEWT
             J = loop.jacobian([Y[p] + Z[-1][p] for p in range(n)], loop.jac_eps, loop.jac_floor)
             if J is None:
                 return None
-            lu, refreshed, prev = factor(J), refreshed + 1, None
+            lu, refreshed, prev = newton.factor(J, H), refreshed + 1, None
             continue
         prev = norm
     return None if Z0 is None else _radau_step(loop, Y, F0, J, H, tableau, weights, max_iter)  # the guess misled
@@ -730,12 +727,10 @@ def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0
         if J is not None:
             guess = None
             if previous is not None:  # the last step's collocation polynomial, continued past its end
-                c = tab[0]
                 ahead = collocation_values(c, previous[0], [1 + ci * step / previous[1] for ci in c] + [1])
                 guess = [[v - ahead[-1][p] for p, v in enumerate(z)] for z in ahead[:-1]]
             full = _radau_step(loop, Y, F0, J, step, tab, weights, Z0=guess)
         if full is not None:
-            c = tab[0]
             guess = collocation_values(c, full[3], [ci / 2 for ci in c] + [mp.mpf(1) / 2])
             mid = _radau_step(loop, Y, F0, J, step / 2, tab, weights, Z0=guess[:-1])
             if mid is not None:
