@@ -63,3 +63,53 @@ def test_decide_horizon_resumes_from_its_journal(tmp_path):
     assert second["episodes"][0] == e1 and len(second["episodes"]) == 2
     assert second["episodes"][1]["window"][0] > e1["t_end"]
     assert second["steps"] == sum(e["steps"] for e in second["episodes"])
+
+
+def _ci_5985_2_crawl():
+    """The state where DOP853 (rtol 1e-12) first crawls on theorem1-near-barrier-ci-5985-2: t = 0.4332 s,
+    z2 margin 2.0e-7, falling by ~6e-8 per ms (kept in the journal of the committed decisions)."""
+    path = EXAMPLES / "theorem1-near-barrier-ci-5985-2.toml"
+    journal = json.loads((ROOT / "docs" / "theorem1-decisions.journal" / f"{path.stem}.json").read_text())
+    c = journal[0]["continuation"]
+    assert c["why"] == "crawl"
+    return load_scenario(path), c["t"], np.array(c["state"])
+
+
+def test_stiff_stretch_agrees_with_the_explicit_method():
+    """Implicit float64 (Radau at rtol 1e-10 and 1e-11) over 0.2 ms of the crawl stands, and ends where
+    DOP853 at rtol 1e-12 (the crawling reference, ~4,500 steps) ends:
+    - x, y, theta to 1e-11: each run's error is of its rtol times |y| ~ 4 (measured 3e-13);
+    - the margins to 1e-4 relative: an error of ~1e-12 in |z2|/k2 is 5e-6 of the 2e-7 z2 margin
+      (measured 6e-6 against DOP853 at 1e-12, 1.2e-7 against it at 1e-13);
+    - not the wheel speeds: they sit on the quasi-steady state of a mode with |lambda| ~ 1e10 /s, whose
+      slope in x magnifies a 1e-14 error in x to 3e-9 (1e-7 against DOP853 at 1e-13), while the z3
+      and z4 margins made of them agree to 5e-8."""
+    from scipy.integrate import solve_ivp
+
+    tool = _tool()
+    scn, t0, y0 = _ci_5985_2_crawl()
+    params = scn.encode()
+    s = tool.stiff_stretch(params, t0, y0, t0 + 2e-4, 1e-8)
+    assert s["outcome"] == "done" and s["t"] == pytest.approx(t0 + 2e-4, abs=1e-15)
+    assert 0 <= s["disagree"] <= tool.STIFF_AGREE and all(n > 10 for n in s["steps"])
+    ref = solve_ivp(lambda t, y: laws.closed_loop_rhs(params, t, y), (t0, t0 + 2e-4), y0, method="DOP853",
+                    rtol=1e-12, atol=1e-14)
+    assert np.max(np.abs(s["state"][:3] - ref.y[:3, -1])) < 1e-11
+    m = np.array(laws.constraint_margins(params, s["t"], s["state"]))
+    m_ref = np.array(laws.constraint_margins(params, ref.t[-1], ref.y[:, -1]))
+    assert np.max(np.abs(m - m_ref) / m_ref) < 1e-4
+    assert 1e-8 < s["smallest"].min() <= m.min() + 1e-18
+
+
+def test_float_continuation_goes_implicit_where_the_explicit_method_crawls():
+    """From the crawl, DOP853 crawls again (1,000 steps under 1e-7 s) and hands the stretch to Radau,
+    which carries it until the z2 margin falls below 1.5e-7 (within the first 1 ms: it falls from
+    2.0e-7 to 1.3e-7 there): the hand-off to extended precision is that state, with the margin the
+    reason and one stiff stretch counted."""
+    tool = _tool()
+    scn, t0, y0 = _ci_5985_2_crawl()
+    c = tool.float_continuation(scn, t0, y0, 1.5e-7)
+    assert c["outcome"] == "approach" and c["why"] == "margin" and c["stiff_stretches"] == 1
+    assert t0 < c["t"] < t0 + 1e-3 + 1e-4
+    m = min(laws.constraint_margins(scn.encode(), c["t"], np.array(c["state"])))
+    assert 1.3e-7 < m < 1.5e-7 and c["min_margin"] == pytest.approx(m, rel=1e-12)

@@ -4,8 +4,9 @@ For every kept scenario (``examples/scenarios/theorem1-*.toml`` and
 ``examples/scenarios/theorem1-*/*.toml``):
 
 1. the float64 run (compiled engine, the scenario's tolerances): status, time, margin;
-2. with ``--horizon --start-margin M`` (the whole run): float64 (DOP853, rtol 1e-12) while
-   every margin is at least M and the explicit steps do not crawl, then
+2. with ``--horizon --start-margin M`` (the whole run): float64 while every margin is at least
+   M (DOP853, rtol 1e-12; scipy Radau at rtol 1e-10 and 1e-11 through the stiff stretches where
+   the explicit steps crawl), then
    :func:`wmr_ftc.precision.decide` at ``--dps`` digits and ``--tol`` through the approach
    until every margin is back above M, float64 again, and so on to the horizon. Without
    ``--horizon``: one window, from t = 0 (or the float64 state where the margin first falls
@@ -67,37 +68,140 @@ def start_state(scn, margin: float) -> tuple[float, np.ndarray]:
 
 CRAWL = 1e-11   # s: a float64 DOP853 step this short is an explicit method inside a stiff burst
 SLOW, SLOW_STEPS = 1e-7, 1000  # ... and so are this many consecutive steps each shorter than SLOW
+STIFF_WINDOW = 1e-3            # s of implicit float64 (scipy Radau) after each crawl of DOP853
+STIFF_RTOLS = (1e-10, 1e-11)   # the Radau stretch at both; the tighter one goes on
+STIFF_AGREE = 0.1              # ... and it stands where their smallest margins agree to this, relative
+STIFF_STEPS = 200_000          # Radau steps in one stretch before extended precision takes it
 
 
-def float_continuation(scn, t0: float, y0: np.ndarray, below: float, rtol: float = 1e-12) -> dict:
-    """Float64 DOP853 (scipy, rtol ``rtol``, the same laws), step by step from (t0, y0) to the
-    horizon, each fault breakpoint a segment end: ``{"outcome": "held", ...}`` if every accepted
-    state keeps every margin at least ``below``; ``"approach"`` at the first accepted state whose
-    smallest margin is below it, or where the step falls below ``CRAWL`` or stays below ``SLOW`` for
-    ``SLOW_STEPS`` steps (the explicit method crawling through a stiff stretch): there extended
-    precision takes over; ``"stall"`` if the solver fails first."""
+def fd_jacobian(params, t: float, y: np.ndarray) -> np.ndarray:
+    """Forward differences of ``laws.closed_loop_rhs`` with steps of 1e-10 max(1, |y_i|). scipy's own
+    (~1e-8 relative) leaves the envelopes: measured on admissible-1200-155 at an e margin of
+    7.9e-5, a step of 5.7e-8 in x moves the z4 margin from 0.0105 to -0.0196 (NaN)."""
+    f = laws.closed_loop_rhs(params, t, y)
+    jac = np.empty((len(y), len(y)))
+    for i in range(len(y)):
+        shifted = np.array(y, dtype=float)
+        shifted[i] += 1e-10 * max(1.0, abs(y[i]))
+        jac[:, i] = (laws.closed_loop_rhs(params, t, shifted) - f) / (shifted[i] - y[i])
+    return jac
+
+
+def _margins(params, t: float, y: np.ndarray) -> np.ndarray:
+    """The four margins; NaN (a state no law is defined at) reads as outside."""
+    m = np.asarray(laws.constraint_margins(params, t, y), dtype=float)
+    return np.where(np.isfinite(m), m, -np.inf)
+
+
+def _radau(params, t0: float, y0: np.ndarray, t1: float, below: float, rtol: float) -> dict:
+    """One implicit float64 run (scipy Radau, order 5, L-stable) from (t0, y0) to t1, stopped at the first
+    accepted state below ``below``, after ``SLOW_STEPS`` steps in a row under ``CRAWL`` (stuck), or after
+    ``STIFF_STEPS``. A single short step is not stuck: measured on admissible-1200-155 at an e margin of
+    5e-3 and a z4 margin of 9e-3 (chattering in its 7th digit), the steps go 5e-7 s, 2e-9 s (a
+    rejection), 5e-7 s, ... and once below 1e-11 s, 4,155 steps into 0.8 ms."""
+    from scipy.integrate import Radau
+
+    solver = Radau(lambda tt, yy: laws.closed_loop_rhs(params, tt, yy), t0, y0, t1, rtol=rtol, atol=rtol * 1e-2,
+                   jac=lambda tt, yy: fd_jacobian(params, tt, yy))
+    smallest, steps, tiny = np.full(4, np.inf), 0, 0
+    while solver.status == "running":
+        t_prev, y_prev = solver.t, solver.y.copy()
+        message = solver.step()
+        steps += 1
+        if solver.status == "failed":
+            return {"outcome": "stall", "t": float(t_prev), "state": y_prev, "message": message,
+                    "smallest": smallest, "steps": steps}
+        m = _margins(params, solver.t, solver.y)
+        if m.min() < below:
+            return {"outcome": "approach", "t": float(solver.t), "state": solver.y.copy(),
+                    "smallest": np.minimum(smallest, m), "steps": steps}
+        tiny = tiny + 1 if solver.t - t_prev < CRAWL and solver.t < t1 else 0
+        if tiny >= SLOW_STEPS or steps >= STIFF_STEPS:
+            return {"outcome": "stiff", "t": float(t_prev), "state": y_prev, "smallest": smallest, "steps": steps}
+        smallest = np.minimum(smallest, m)
+    return {"outcome": "done", "t": float(solver.t), "state": solver.y.copy(), "smallest": smallest, "steps": steps}
+
+
+def stiff_stretch(params, t0: float, y0: np.ndarray, t1: float, below: float) -> dict:
+    """Implicit float64 through a stiff stretch where DOP853 crawls, [t0, min(t1, t0 + STIFF_WINDOW)], at
+    both ``STIFF_RTOLS``. It stands (``"done"``, the tighter run's end state) where neither run falls
+    below ``below`` or crawls and their smallest margins agree to ``STIFF_AGREE`` relative for every
+    constraint. Otherwise extended precision takes over: ``"approach"`` at the tighter run's first state
+    below ``below`` where both runs fall below it, ``"stiff"`` from t0 where they differ in outcome or
+    margin, or either crawls or fails. Measured over 1 ms of theorem1-near-barrier-ci-5985-2's crawl
+    at z2 margins 1.4e-7 .. 2e-7: rtol 1e-10 / 1e-11 take 1.5 s / 7.7 s (949 / 3,185 steps), their
+    smallest margins agree to 2.4e-5, and the end state agrees with the extended-precision run
+    (Radau IIA, 40 digits, tol 1e-21: 715 steps, 12 min) to 1e-9 relative."""
+    t_end = min(t1, t0 + STIFF_WINDOW)
+    loose, tight = (_radau(params, t0, y0, t_end, below, rtol) for rtol in STIFF_RTOLS)
+    base = {"t0": float(t0), "t1": float(t_end), "steps": [loose["steps"], tight["steps"]]}
+    restart = {"outcome": "stiff", "t": float(t0), "state": np.asarray(y0, dtype=float)}
+    if tight["outcome"] != loose["outcome"] or tight["outcome"] not in ("done", "approach"):
+        return {**tight, **base, **restart}
+    if tight["outcome"] == "approach":
+        return {**tight, **base}
+    disagree = float(np.max(np.abs(loose["smallest"] - tight["smallest"]) / tight["smallest"]))
+    return {**tight, **base, "disagree": disagree, **({} if disagree <= STIFF_AGREE else restart)}
+
+
+def float_continuation(scn, t0: float, y0: np.ndarray, below: float, rtol: float = 1e-12, progress=None) -> dict:
+    """Float64 from (t0, y0) to the horizon, each fault breakpoint a segment end: DOP853 (scipy, rtol
+    ``rtol``, the same laws) step by step, and :func:`stiff_stretch` (scipy Radau) wherever DOP853
+    crawls, a step below ``CRAWL`` or ``SLOW_STEPS`` steps in a row below ``SLOW`` (an explicit
+    method in a stiff stretch). ``{"outcome": "held", ...}`` if every accepted state keeps every
+    margin at least ``below``; ``"approach"`` at the first accepted state below it (``why``
+    "margin"), or where a stiff stretch does not stand (``why`` "stiff"): there extended precision
+    takes over; ``"stall"`` if DOP853 fails first. ``stiff_stretches`` counts the Radau stretches,
+    ``stiff_time`` the s they cover, ``stiff_disagree`` the largest relative difference of the
+    smallest margins at the two Radau tolerances."""
     from scipy.integrate import DOP853
 
     params = scn.encode()
     t, y, smallest = t0, np.asarray(y0, dtype=float), math.inf
+    stiff = {"stiff_stretches": 0, "stiff_steps": 0, "stiff_time": 0.0, "stiff_disagree": 0.0}
+
+    def approach(t_at, y_at, m, why):
+        return {"outcome": "approach", "t": float(t_at), "state": np.asarray(y_at).tolist(),
+                "min_margin": min(smallest, m), "why": why, **stiff}
+
     for t_next in [b for b in scn.breakpoints() if t0 < b < scn.horizon] + [scn.horizon]:
-        solver = DOP853(lambda tt, yy: laws.closed_loop_rhs(params, tt, yy), t, y, t_next, rtol=rtol,
-                        atol=rtol * 1e-2)
-        slow = 0
-        while solver.status == "running":
-            t_prev, y_prev = solver.t, solver.y.copy()
-            message = solver.step()
-            if solver.status == "failed":
-                return {"outcome": "stall", "t": float(t_prev), "message": message, "min_margin": smallest}
-            m = min(laws.constraint_margins(params, solver.t, solver.y))
-            slow = slow + 1 if solver.t - t_prev < SLOW else 0
-            if m < below or solver.t - t_prev < CRAWL or slow >= SLOW_STEPS:
-                at = (solver.t, solver.y) if m < below else (t_prev, y_prev)
-                return {"outcome": "approach", "t": float(at[0]), "state": at[1].tolist(),
-                        "min_margin": min(smallest, m), "why": "margin" if m < below else "crawl"}
-            smallest = min(smallest, m)
-        t, y = t_next, solver.y
-    return {"outcome": "held", "t": float(scn.horizon), "min_margin": smallest}
+        while t < t_next:
+            solver = DOP853(lambda tt, yy: laws.closed_loop_rhs(params, tt, yy), t, y, t_next, rtol=rtol,
+                            atol=rtol * 1e-2)
+            slow, crawled = 0, False
+            while solver.status == "running":
+                t_prev, y_prev = solver.t, solver.y.copy()
+                message = solver.step()
+                if solver.status == "failed":
+                    return {"outcome": "stall", "t": float(t_prev), "message": message, "min_margin": smallest,
+                            **stiff}
+                m = float(_margins(params, solver.t, solver.y).min())
+                if m < below:
+                    return approach(solver.t, solver.y, m, "margin")
+                slow = slow + 1 if solver.t - t_prev < SLOW else 0
+                if solver.t - t_prev < CRAWL or slow >= SLOW_STEPS:
+                    crawled = True
+                    break
+                smallest = min(smallest, m)
+            if not crawled:
+                t, y = t_next, solver.y
+                continue
+            s = stiff_stretch(params, t_prev, y_prev, t_next, below)
+            stiff["stiff_stretches"] += 1
+            stiff["stiff_steps"] += sum(s["steps"])
+            stiff["stiff_disagree"] = max(stiff["stiff_disagree"], s.get("disagree", 0.0))
+            if progress is not None:
+                progress(f"stiff stretch {stiff['stiff_stretches']} from t = {t_prev:.12g} s: {s['outcome']}, Radau "
+                         f"steps {s['steps']}, smallest margin {s['smallest'].min():.3e}, "
+                         f"disagree {s.get('disagree', float('nan')):.1e}")
+            if s["outcome"] == "approach":
+                return approach(s["t"], s["state"], float(s["smallest"].min()), "margin")
+            if s["outcome"] == "stiff":
+                return approach(s["t"], s["state"], float(_margins(params, t_prev, y_prev).min()), "stiff")
+            stiff["stiff_time"] += s["t"] - t_prev
+            smallest = min(smallest, float(s["smallest"].min()))
+            t, y = s["t"], s["state"]
+    return {"outcome": "held", "t": float(scn.horizon), "min_margin": smallest, **stiff}
 
 
 def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, episodes_max: int = 20,
@@ -124,7 +228,7 @@ def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, e
         if t >= scn.horizon:
             held, message = True, f"decided over the whole horizon ({scn.horizon:g} s): {episodes[-1]['message']}"
             break
-        c = float_continuation(scn, t, y, start_margin)
+        c = float_continuation(scn, t, y, start_margin, progress=progress)
         if c["outcome"] != "approach":
             continuations.append(c)
             held, t = c["outcome"] == "held", c["t"]
