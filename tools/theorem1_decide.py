@@ -42,6 +42,7 @@ import numpy as np
 import wmr_ftc
 from wmr_ftc.studies import theorem
 from wmr_ftc import laws, precision
+from wmr_ftc.engines import radau
 from wmr_ftc.presets import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -68,23 +69,10 @@ def start_state(scn, margin: float) -> tuple[float, np.ndarray]:
 
 CRAWL = 1e-11   # s: a float64 DOP853 step this short is an explicit method inside a stiff burst
 SLOW, SLOW_STEPS = 1e-7, 1000  # ... and so are this many consecutive steps each shorter than SLOW
-STIFF_WINDOW = 1e-3            # s of implicit float64 (scipy Radau) after each crawl of DOP853
+STIFF_WINDOW = 1e-3            # s of implicit float64 (RADAU5) after each crawl of DOP853
 STIFF_RTOLS = (1e-10, 1e-11)   # the Radau stretch at both; the tighter one goes on
 STIFF_AGREE = 0.1              # ... and it stands where their smallest margins agree to this, relative
-STIFF_STEPS = 200_000          # Radau steps in one stretch before extended precision takes it
-
-
-def fd_jacobian(params, t: float, y: np.ndarray) -> np.ndarray:
-    """Forward differences of ``laws.closed_loop_rhs`` with steps of 1e-10 max(1, |y_i|). scipy's own
-    (~1e-8 relative) leaves the envelopes: measured on admissible-1200-155 at an e margin of
-    7.9e-5, a step of 5.7e-8 in x moves the z4 margin from 0.0105 to -0.0196 (NaN)."""
-    f = laws.closed_loop_rhs(params, t, y)
-    jac = np.empty((len(y), len(y)))
-    for i in range(len(y)):
-        shifted = np.array(y, dtype=float)
-        shifted[i] += 1e-10 * max(1.0, abs(y[i]))
-        jac[:, i] = (laws.closed_loop_rhs(params, t, shifted) - f) / (shifted[i] - y[i])
-    return jac
+STIFF_STEPS = 1_000_000        # Radau steps in one stretch before extended precision takes it
 
 
 def _margins(params, t: float, y: np.ndarray) -> np.ndarray:
@@ -93,60 +81,45 @@ def _margins(params, t: float, y: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(m), m, -np.inf)
 
 
-def _radau(params, t0: float, y0: np.ndarray, t1: float, below: float, rtol: float) -> dict:
-    """One implicit float64 run (scipy Radau, order 5, L-stable) from (t0, y0) to t1, stopped at the first
-    accepted state below ``below``, after ``SLOW_STEPS`` steps in a row under ``CRAWL`` (stuck), or after
-    ``STIFF_STEPS``. A single short step is not stuck: measured on admissible-1200-155 at an e margin of
-    5e-3 and a z4 margin of 9e-3 (chattering in its 7th digit), the steps go 5e-7 s, 2e-9 s (a
-    rejection), 5e-7 s, ... and once below 1e-11 s, 4,155 steps into 0.8 ms."""
-    from scipy.integrate import Radau
+RADAU_OUTCOME = {radau.DONE: "done", radau.BELOW: "approach", radau.STUCK: "stiff", radau.BUDGET: "stiff",
+                 radau.FAILED: "stall"}
 
-    solver = Radau(lambda tt, yy: laws.closed_loop_rhs(params, tt, yy), t0, y0, t1, rtol=rtol, atol=rtol * 1e-2,
-                   jac=lambda tt, yy: fd_jacobian(params, tt, yy))
-    smallest, steps, tiny = np.full(4, np.inf), 0, 0
-    while solver.status == "running":
-        t_prev, y_prev = solver.t, solver.y.copy()
-        message = solver.step()
-        steps += 1
-        if solver.status == "failed":
-            return {"outcome": "stall", "t": float(t_prev), "state": y_prev, "message": message,
-                    "smallest": smallest, "steps": steps}
-        m = _margins(params, solver.t, solver.y)
-        if m.min() < below:
-            return {"outcome": "approach", "t": float(solver.t), "state": solver.y.copy(),
-                    "smallest": np.minimum(smallest, m), "steps": steps}
-        tiny = tiny + 1 if solver.t - t_prev < CRAWL and solver.t < t1 else 0
-        if tiny >= SLOW_STEPS or steps >= STIFF_STEPS:
-            return {"outcome": "stiff", "t": float(t_prev), "state": y_prev, "smallest": smallest, "steps": steps}
-        smallest = np.minimum(smallest, m)
-    return {"outcome": "done", "t": float(solver.t), "state": solver.y.copy(), "smallest": smallest, "steps": steps}
+
+def _radau(params, t0: float, y0: np.ndarray, t1: float, below: float, rtol: float) -> dict:
+    """One implicit float64 run (:func:`wmr_ftc.engines.radau.integrate`, RADAU5 compiled) from (t0, y0) to
+    t1, stopped at the first accepted state below ``below``, after ``SLOW_STEPS`` steps in a row under
+    ``CRAWL`` (stuck), or after ``STIFF_STEPS``. A single short step is not stuck: measured on
+    admissible-1200-155 at an e margin of 5e-3 and a z4 margin of 9e-3 (chattering in its 7th digit),
+    the steps go 5e-7 s, 2e-9 s (a rejection), 5e-7 s, ... and once below 1e-11 s, 4,155 steps into
+    0.8 ms."""
+    code, t, y, smallest, steps, _ = radau.integrate(params, float(t0), np.asarray(y0, dtype=float), float(t1),
+                                                     rtol, rtol * 1e-2, below, STIFF_STEPS, CRAWL, SLOW_STEPS)
+    return {"outcome": RADAU_OUTCOME[code], "t": float(t), "state": y, "smallest": smallest, "steps": steps}
 
 
 def stiff_stretch(params, t0: float, y0: np.ndarray, t1: float, below: float) -> dict:
     """Implicit float64 through a stiff stretch where DOP853 crawls, [t0, min(t1, t0 + STIFF_WINDOW)], at
-    both ``STIFF_RTOLS``. It stands (``"done"``, the tighter run's end state) where neither run falls
-    below ``below`` or crawls and their smallest margins agree to ``STIFF_AGREE`` relative for every
-    constraint. Otherwise extended precision takes over: ``"approach"`` at the tighter run's first state
-    below ``below`` where both runs fall below it, ``"stiff"`` from t0 where they differ in outcome or
-    margin, or either crawls or fails. Measured over 1 ms of theorem1-near-barrier-ci-5985-2's crawl
-    at z2 margins 1.4e-7 .. 2e-7: rtol 1e-10 / 1e-11 take 1.5 s / 7.7 s (949 / 3,185 steps), their
-    smallest margins agree to 2.4e-5, and the end state agrees with the extended-precision run
-    (Radau IIA, 40 digits, tol 1e-21: 715 steps, 12 min) to 1e-9 relative."""
+    both ``STIFF_RTOLS``. It stands where both runs either reach the end (``"done"``) or fall below
+    ``below`` (``"approach"``), and their smallest margins agree to ``STIFF_AGREE`` relative for every
+    constraint: the tighter run's outcome and state go on. Otherwise (a run stuck, failed, or the
+    margins apart) extended precision takes over from t0 (``"stiff"``). Measured over 1 ms of
+    theorem1-near-barrier-ci-5985-2's crawl at z2 margins 1.4e-7 .. 2e-7 with scipy's Radau (the
+    same algorithm): rtol 1e-10 / 1e-11 take 949 / 3,185 steps, their smallest margins agree to
+    2.4e-5, and the end state agrees with the extended-precision run (Radau IIA, 40 digits, tol
+    1e-21: 715 steps, 12 min) to 1e-9 relative. Compiled, the two runs take 0.15 s (scipy: 5.5 s)."""
     t_end = min(t1, t0 + STIFF_WINDOW)
     loose, tight = (_radau(params, t0, y0, t_end, below, rtol) for rtol in STIFF_RTOLS)
     base = {"t0": float(t0), "t1": float(t_end), "steps": [loose["steps"], tight["steps"]]}
     restart = {"outcome": "stiff", "t": float(t0), "state": np.asarray(y0, dtype=float)}
-    if tight["outcome"] != loose["outcome"] or tight["outcome"] not in ("done", "approach"):
+    if {loose["outcome"], tight["outcome"]} - {"done", "approach"}:
         return {**tight, **base, **restart}
-    if tight["outcome"] == "approach":
-        return {**tight, **base}
-    disagree = float(np.max(np.abs(loose["smallest"] - tight["smallest"]) / tight["smallest"]))
+    disagree = float(np.max(np.abs(loose["smallest"] - tight["smallest"]) / np.abs(tight["smallest"])))
     return {**tight, **base, "disagree": disagree, **({} if disagree <= STIFF_AGREE else restart)}
 
 
 def float_continuation(scn, t0: float, y0: np.ndarray, below: float, rtol: float = 1e-12, progress=None) -> dict:
     """Float64 from (t0, y0) to the horizon, each fault breakpoint a segment end: DOP853 (scipy, rtol
-    ``rtol``, the same laws) step by step, and :func:`stiff_stretch` (scipy Radau) wherever DOP853
+    ``rtol``, the same laws) step by step, and :func:`stiff_stretch` (RADAU5) wherever DOP853
     crawls, a step below ``CRAWL`` or ``SLOW_STEPS`` steps in a row below ``SLOW`` (an explicit
     method in a stiff stretch). ``{"outcome": "held", ...}`` if every accepted state keeps every
     margin at least ``below``; ``"approach"`` at the first accepted state below it (``why``
