@@ -72,7 +72,8 @@ SLOW, SLOW_STEPS = 1e-7, 1000  # ... and so are this many consecutive steps each
 STIFF_WINDOW = 1e-3            # s of implicit float64 (RADAU5) after each crawl of DOP853
 STIFF_RTOLS = (1e-10, 1e-11)   # the Radau stretch at both; the tighter one goes on
 STIFF_AGREE = 0.1              # ... and it stands where their smallest margins agree to this, relative
-STIFF_STEPS = 1_000_000        # Radau steps in one stretch before extended precision takes it
+STIFF_STEPS = 300_000          # Radau steps in one stretch before extended precision takes it (the
+                               # stretches that stand took up to 83,408 at rtol 1e-11; 10 s compiled)
 
 
 def _margins(params, t: float, y: np.ndarray) -> np.ndarray:
@@ -108,10 +109,13 @@ def stiff_stretch(params, t0: float, y0: np.ndarray, t1: float, below: float) ->
     2.4e-5, and the end state agrees with the extended-precision run (Radau IIA, 40 digits, tol
     1e-21: 715 steps, 12 min) to 1e-9 relative. Compiled, the two runs take 0.15 s (scipy: 5.5 s)."""
     t_end = min(t1, t0 + STIFF_WINDOW)
-    loose, tight = (_radau(params, t0, y0, t_end, below, rtol) for rtol in STIFF_RTOLS)
-    base = {"t0": float(t0), "t1": float(t_end), "steps": [loose["steps"], tight["steps"]]}
     restart = {"outcome": "stiff", "t": float(t0), "state": np.asarray(y0, dtype=float)}
-    if {loose["outcome"], tight["outcome"]} - {"done", "approach"}:
+    loose = _radau(params, t0, y0, t_end, below, STIFF_RTOLS[0])
+    if loose["outcome"] not in ("done", "approach"):  # the tighter run would not stand either
+        return {**loose, "t0": float(t0), "t1": float(t_end), "steps": [loose["steps"], 0], **restart}
+    tight = _radau(params, t0, y0, t_end, below, STIFF_RTOLS[1])
+    base = {"t0": float(t0), "t1": float(t_end), "steps": [loose["steps"], tight["steps"]]}
+    if tight["outcome"] not in ("done", "approach"):
         return {**tight, **base, **restart}
     disagree = float(np.max(np.abs(loose["smallest"] - tight["smallest"]) / np.abs(tight["smallest"])))
     return {**tight, **base, "disagree": disagree, **({} if disagree <= STIFF_AGREE else restart)}
