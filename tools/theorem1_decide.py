@@ -155,8 +155,9 @@ def float_continuation(scn, t0: float, y0: np.ndarray, below: float, rtol: float
                 m = float(_margins(params, solver.t, solver.y).min())
                 if m < below:
                     return approach(solver.t, solver.y, m, "margin")
+                landed = solver.t == t_next  # the last step, cut to the segment's end: short, not a crawl
                 slow = slow + 1 if solver.t - t_prev < SLOW else 0
-                if solver.t - t_prev < CRAWL or slow >= SLOW_STEPS:
+                if not landed and (solver.t - t_prev < CRAWL or slow >= SLOW_STEPS):
                     crawled = True
                     break
                 smallest = min(smallest, m)
