@@ -113,3 +113,27 @@ def test_float_continuation_goes_implicit_where_the_explicit_method_crawls():
     assert t0 < c["t"] < t0 + 1e-3 + 1e-4
     m = min(laws.constraint_margins(scn.encode(), c["t"], np.array(c["state"])))
     assert 1.3e-7 < m < 1.5e-7 and c["min_margin"] == pytest.approx(m, rel=1e-12)
+
+
+# admissible-1200-155 at t = 0.229749927836 s, where the loop chatters: e margin 4.9e-3, z2 margin
+# 3.24e-5, z4 margin 9.1e-3 moving in its 7th digit from step to step (the state DOP853 and RADAU5
+# at rtol 1e-11 reach from DOP853's crawl at t = 0.2236 s; a starting point, not a result)
+CHATTER = (0.229749927836, [-5.668104378055373, -4.2835734677187505, 6.013386215145594, 42.43781281492598,
+                            -37.44037119749282])
+
+
+def test_stiff_stretch_stands_with_lsoda_where_the_loop_chatters():
+    """Over 0.1 ms from CHATTER, LSODA's runs stand (rtol 1e-10 and 1e-11: 493 and 2,426 steps,
+    measured), and its smallest z2 margin is RADAU5's at rtol 1e-11 (49,217 steps): the two methods
+    agree to 3e-6 relative (measured). Bound 1e-4: each method's error in |z2|/k2 is of its rtol
+    times a state of ~40 (4e-10 at 1e-11), 1e-5 of the 3.2e-5 margin."""
+    tool = _tool()
+    scn = load_scenario(EXAMPLES / "theorem1-near-barrier" / "admissible-1200-155.toml")
+    params = scn.encode()
+    t0, y0 = CHATTER[0], np.array(CHATTER[1])
+    s = tool.stiff_stretch(params, t0, y0, t0 + 1e-4, 1e-8)
+    assert s["outcome"] == "done" and s["method"] == "LSODA" and len(s["steps"]) == 2
+    code, _, _, smallest, _, _ = tool.radau.integrate(params, t0, y0, t0 + 1e-4, 1e-11, 1e-13, 1e-8, 10**6,
+                                                      1e-11, 1000)
+    assert code == tool.radau.DONE
+    assert s["smallest"][1] == pytest.approx(smallest[1], rel=1e-4) and 3e-5 < s["smallest"][1] < 3.3e-5

@@ -5,8 +5,8 @@ For every kept scenario (``examples/scenarios/theorem1-*.toml`` and
 
 1. the float64 run (compiled engine, the scenario's tolerances): status, time, margin;
 2. with ``--horizon --start-margin M`` (the whole run): float64 while every margin is at least
-   M (DOP853, rtol 1e-12; scipy Radau at rtol 1e-10 and 1e-11 through the stiff stretches where
-   the explicit steps crawl), then
+   M (DOP853, rtol 1e-12; LSODA, or the compiled RADAU5, at rtol 1e-10 and 1e-11 through the stiff
+   stretches where the explicit steps crawl), then
    :func:`wmr_ftc.precision.decide` at ``--dps`` digits and ``--tol`` through the approach
    until every margin is back above M, float64 again, and so on to the horizon. Without
    ``--horizon``: one window, from t = 0 (or the float64 state where the margin first falls
@@ -69,11 +69,11 @@ def start_state(scn, margin: float) -> tuple[float, np.ndarray]:
 
 CRAWL = 1e-11   # s: a float64 DOP853 step this short is an explicit method inside a stiff burst
 SLOW, SLOW_STEPS = 1e-7, 1000  # ... and so are this many consecutive steps each shorter than SLOW
-STIFF_WINDOW = 1e-3            # s of implicit float64 (RADAU5) after each crawl of DOP853
-STIFF_RTOLS = (1e-10, 1e-11)   # the Radau stretch at both; the tighter one goes on
+STIFF_WINDOW = 1e-3            # s of implicit float64 (LSODA, or RADAU5) after each crawl of DOP853
+STIFF_RTOLS = (1e-10, 1e-11)   # the stretch at both; the tighter one goes on
 STIFF_AGREE = 0.1              # ... and it stands where their smallest margins agree to this, relative
-STIFF_STEPS = 300_000          # Radau steps in one stretch before extended precision takes it (the
-                               # stretches that stand took up to 83,408 at rtol 1e-11; 10 s compiled)
+STIFF_STEPS = 300_000          # steps of one run before it is given up (RADAU5's runs that stood took
+                               # up to 83,408 at rtol 1e-11: 10 s compiled)
 
 
 def _margins(params, t: float, y: np.ndarray) -> np.ndarray:
@@ -87,9 +87,9 @@ RADAU_OUTCOME = {radau.DONE: "done", radau.BELOW: "approach", radau.STUCK: "stif
 
 
 def _radau(params, t0: float, y0: np.ndarray, t1: float, below: float, rtol: float) -> dict:
-    """One implicit float64 run (:func:`wmr_ftc.engines.radau.integrate`, RADAU5 compiled) from (t0, y0) to
-    t1, stopped at the first accepted state below ``below``, after ``SLOW_STEPS`` steps in a row under
-    ``CRAWL`` (stuck), or after ``STIFF_STEPS``. A single short step is not stuck: measured on
+    """One RADAU5 run (:func:`wmr_ftc.engines.radau.integrate`, compiled) from (t0, y0) to t1, stopped at
+    the first accepted state below ``below``, after ``SLOW_STEPS`` steps in a row under ``CRAWL``
+    (stuck), or after ``STIFF_STEPS``. A single short step is not stuck: measured on
     admissible-1200-155 at an e margin of 5e-3 and a z4 margin of 9e-3 (chattering in its 7th digit),
     the steps go 5e-7 s, 2e-9 s (a rejection), 5e-7 s, ... and once below 1e-11 s, 4,155 steps into
     0.8 ms."""
@@ -98,39 +98,87 @@ def _radau(params, t0: float, y0: np.ndarray, t1: float, below: float, rtol: flo
     return {"outcome": RADAU_OUTCOME[code], "t": float(t), "state": y, "smallest": smallest, "steps": steps}
 
 
-def stiff_stretch(params, t0: float, y0: np.ndarray, t1: float, below: float) -> dict:
-    """Implicit float64 through a stiff stretch where DOP853 crawls, [t0, min(t1, t0 + STIFF_WINDOW)], at
-    both ``STIFF_RTOLS``. It stands where both runs either reach the end (``"done"``) or fall below
-    ``below`` (``"approach"``), and their smallest margins agree to ``STIFF_AGREE`` relative for every
-    constraint: the tighter run's outcome and state go on. Otherwise (a run stuck, failed, or the
-    margins apart) extended precision takes over from t0 (``"stiff"``). Measured over 1 ms of
-    theorem1-near-barrier-ci-5985-2's crawl at z2 margins 1.4e-7 .. 2e-7 with scipy's Radau (the
-    same algorithm): rtol 1e-10 / 1e-11 take 949 / 3,185 steps, their smallest margins agree to
-    2.4e-5, and the end state agrees with the extended-precision run (Radau IIA, 40 digits, tol
-    1e-21: 715 steps, 12 min) to 1e-9 relative. Compiled, the two runs take 0.15 s (scipy: 5.5 s)."""
-    t_end = min(t1, t0 + STIFF_WINDOW)
+def _lsoda(params, t0: float, y0: np.ndarray, t1: float, below: float, rtol: float) -> dict:
+    """One LSODA run (scipy's, ODEPACK: Adams, and BDF of order up to 5 where stiff) with the compiled
+    forward-difference Jacobian (its own differences leave the envelopes), with the stops of
+    :func:`_radau`. A state that is not finite is a failure (scipy's LSODA reports one as finished)."""
+    from scipy.integrate import LSODA
+
+    solver = LSODA(lambda tt, yy: laws.closed_loop_rhs(params, tt, yy), t0, np.asarray(y0, dtype=float), t1,
+                   rtol=rtol, atol=rtol * 1e-2,
+                   jac=lambda tt, yy: radau.fd_jacobian(params, tt, yy, laws.closed_loop_rhs(params, tt, yy)))
+    smallest, steps, short = np.full(4, np.inf), 0, 0
+    while solver.status == "running":
+        t_prev, y_prev = solver.t, solver.y.copy()
+        solver.step()
+        steps += 1
+        if solver.status == "failed" or not np.all(np.isfinite(solver.y)):
+            return {"outcome": "stall", "t": float(t_prev), "state": y_prev, "smallest": smallest, "steps": steps}
+        m = _margins(params, solver.t, solver.y)
+        if m.min() < below:
+            return {"outcome": "approach", "t": float(solver.t), "state": solver.y.copy(),
+                    "smallest": np.minimum(smallest, m), "steps": steps}
+        short = short + 1 if solver.t - t_prev < CRAWL and solver.t < t1 else 0
+        if short >= SLOW_STEPS or steps >= STIFF_STEPS:
+            return {"outcome": "stiff", "t": float(t_prev), "state": y_prev, "smallest": smallest, "steps": steps}
+        smallest = np.minimum(smallest, m)
+    return {"outcome": "done", "t": float(solver.t), "state": solver.y.copy(), "smallest": smallest, "steps": steps}
+
+
+STIFF_METHODS = {"LSODA": _lsoda, "RADAU5": _radau}  # in the order tried
+
+
+def _stretch(method, params, t0: float, y0: np.ndarray, t_end: float, below: float) -> dict:
+    """One method's run of a stiff stretch at both ``STIFF_RTOLS``; see :func:`stiff_stretch`."""
+    run = STIFF_METHODS[method]
     restart = {"outcome": "stiff", "t": float(t0), "state": np.asarray(y0, dtype=float)}
-    loose = _radau(params, t0, y0, t_end, below, STIFF_RTOLS[0])
+    base = {"t0": float(t0), "t1": float(t_end), "method": method}
+    loose = run(params, t0, y0, t_end, below, STIFF_RTOLS[0])
     if loose["outcome"] not in ("done", "approach"):  # the tighter run would not stand either
-        return {**loose, "t0": float(t0), "t1": float(t_end), "steps": [loose["steps"], 0], **restart}
-    tight = _radau(params, t0, y0, t_end, below, STIFF_RTOLS[1])
-    base = {"t0": float(t0), "t1": float(t_end), "steps": [loose["steps"], tight["steps"]]}
+        return {**loose, **base, "steps": [loose["steps"], 0], **restart}
+    tight = run(params, t0, y0, t_end, below, STIFF_RTOLS[1])
+    base["steps"] = [loose["steps"], tight["steps"]]
     if tight["outcome"] not in ("done", "approach"):
         return {**tight, **base, **restart}
     disagree = float(np.max(np.abs(loose["smallest"] - tight["smallest"]) / np.abs(tight["smallest"])))
     return {**tight, **base, "disagree": disagree, **({} if disagree <= STIFF_AGREE else restart)}
 
 
+def stiff_stretch(params, t0: float, y0: np.ndarray, t1: float, below: float) -> dict:
+    """Implicit float64 through a stiff stretch where DOP853 crawls, [t0, min(t1, t0 + STIFF_WINDOW)]:
+    LSODA at both ``STIFF_RTOLS``, and RADAU5 where LSODA's runs do not stand. A method's runs stand
+    where both either reach the end (``"done"``) or fall below ``below`` (``"approach"``) and their
+    smallest margins agree to ``STIFF_AGREE`` relative for every constraint: the tighter run's outcome
+    and state go on. Where neither method stands (a run stuck, failed, or the margins apart),
+    extended precision takes over from t0 (``"stiff"``). ``steps`` counts the steps of every run.
+
+    Measured over 1 ms of theorem1-near-barrier-ci-5985-2's crawl at z2 margins 1.4e-7 .. 2e-7:
+    LSODA at rtol 1e-10 / 1e-11 takes 1,221 / 2,827 steps (0.2 s), RADAU5 952 / 3,136; every run's
+    smallest margin agrees with the extended-precision run's (Radau IIA, 40 digits, tol 1e-21:
+    715 steps, 12 min) to 2e-4, its end state to 1e-8 absolute. Where the loop chatters
+    (admissible-1200-155 at an e margin of 3.2e-5, the z4 margin moving in its 7th digit), RADAU5
+    needs 49,217 steps for 0.1 ms at 1e-11 and more than 1,000,000 later in the same ms, LSODA
+    2,426; the z2 margins of the two methods agree to 3e-6."""
+    t_end = min(t1, t0 + STIFF_WINDOW)
+    steps: list[int] = []
+    for method in STIFF_METHODS:
+        s = _stretch(method, params, t0, y0, t_end, below)
+        steps += s["steps"]
+        if s["outcome"] != "stiff":
+            break
+    return {**s, "steps": steps}
+
+
 def float_continuation(scn, t0: float, y0: np.ndarray, below: float, rtol: float = 1e-12, progress=None) -> dict:
     """Float64 from (t0, y0) to the horizon, each fault breakpoint a segment end: DOP853 (scipy, rtol
-    ``rtol``, the same laws) step by step, and :func:`stiff_stretch` (RADAU5) wherever DOP853
+    ``rtol``, the same laws) step by step, and :func:`stiff_stretch` (LSODA or RADAU5) wherever DOP853
     crawls, a step below ``CRAWL`` or ``SLOW_STEPS`` steps in a row below ``SLOW`` (an explicit
     method in a stiff stretch). ``{"outcome": "held", ...}`` if every accepted state keeps every
     margin at least ``below``; ``"approach"`` at the first accepted state below it (``why``
     "margin"), or where a stiff stretch does not stand (``why`` "stiff"): there extended precision
-    takes over; ``"stall"`` if DOP853 fails first. ``stiff_stretches`` counts the Radau stretches,
+    takes over; ``"stall"`` if DOP853 fails first. ``stiff_stretches`` counts the implicit stretches,
     ``stiff_time`` the s they cover, ``stiff_disagree`` the largest relative difference of the
-    smallest margins at the two Radau tolerances."""
+    smallest margins at the two tolerances."""
     from scipy.integrate import DOP853
 
     params = scn.encode()
@@ -169,8 +217,8 @@ def float_continuation(scn, t0: float, y0: np.ndarray, below: float, rtol: float
             stiff["stiff_steps"] += sum(s["steps"])
             stiff["stiff_disagree"] = max(stiff["stiff_disagree"], s.get("disagree", 0.0))
             if progress is not None:
-                progress(f"stiff stretch {stiff['stiff_stretches']} from t = {t_prev:.12g} s: {s['outcome']}, Radau "
-                         f"steps {s['steps']}, smallest margin {s['smallest'].min():.3e}, "
+                progress(f"stiff stretch {stiff['stiff_stretches']} from t = {t_prev:.12g} s: {s['outcome']}, "
+                         f"{s.get('method')} steps {s['steps']}, smallest margin {s['smallest'].min():.3e}, "
                          f"disagree {s.get('disagree', float('nan')):.1e}")
             if s["outcome"] == "approach":
                 return approach(s["t"], s["state"], float(s["smallest"].min()), "margin")
