@@ -4,8 +4,8 @@ method for the stiff stretches near an envelope where an explicit method crawls.
 The algorithm is scipy's ``Radau`` (``scipy.integrate._ivp.radau``, itself Hairer & Wanner,
 *Solving ODEs II*, Sec. IV.8), line for line: the same simplified Newton iteration on the
 collocation system decoupled by the eigenvalues of A, the same error estimate, step-size
-predictor and Jacobian reuse, and scipy's starting step. Only the Jacobian is ours: forward
-differences with steps of 1e-10 max(1, |y_i|) (:func:`fd_jacobian`). ``tests/engines/test_radau.py``
+predictor and Jacobian reuse, and scipy's starting step. Only the Jacobian is ours: one-sided
+differences with steps of 1e-10 max(1, |y_i|) that stay inside the envelopes (:func:`fd_jacobian`). ``tests/engines/test_radau.py``
 checks it against scipy's solver step for step. It runs in compiled code, without scipy's
 Python overhead (about 1.5 ms a step on the kept Theorem 1 cases; here some 30 µs).
 
@@ -99,17 +99,31 @@ def _lu_solve(lu, piv, b):
 
 @jit
 def fd_jacobian(params: np.ndarray, t: float, y: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """Forward differences of :func:`wmr_ftc.laws.closed_loop_rhs` at (t, y), f its value there,
-    with steps of ``JAC_STEP`` max(1, |y_i|)."""
+    """One-sided differences of :func:`wmr_ftc.laws.closed_loop_rhs` at (t, y), f its value there, with
+    steps of ``JAC_STEP`` max(1, |y_i|): forwards, else backwards where the forward state is outside an
+    envelope (NaN), else 100 times shorter, down to 1e-6 of the step. Measured on admissible-1400-128 at a
+    z2 margin of 3.4e-8: a step of 4.5e-10 in x leaves the envelope, and without the fallback every
+    Newton iteration of the first step failed."""
     n = y.shape[0]
     jac = np.empty((n, n))
     shifted = y.copy()
     for i in range(n):
-        shifted[i] = y[i] + JAC_STEP * max(1.0, abs(y[i]))
-        d = shifted[i] - y[i]
-        g = laws.closed_loop_rhs(params, t, shifted)
-        for k in range(n):
-            jac[k, i] = (g[k] - f[k]) / d
+        base = JAC_STEP * max(1.0, abs(y[i]))
+        done = False
+        for shrink in range(4):
+            for sign in (1.0, -1.0):
+                shifted[i] = y[i] + sign * base * 0.01 ** shrink
+                g = laws.closed_loop_rhs(params, t, shifted)
+                if np.all(np.isfinite(g)):
+                    d = shifted[i] - y[i]
+                    for k in range(n):
+                        jac[k, i] = (g[k] - f[k]) / d
+                    done = True
+                    break
+            if done:
+                break
+        if not done:
+            jac[:, i] = np.nan
         shifted[i] = y[i]
     return jac
 
