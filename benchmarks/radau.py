@@ -26,8 +26,7 @@ from wmr_ftc.engines import radau
 from wmr_ftc.presets import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
-CASE = ROOT / "examples" / "scenarios" / "theorem1-near-barrier-ci-5985-2.toml"
-JOURNAL = ROOT / "docs" / "theorem1-decisions.journal" / f"{CASE.stem}.json"
+STATES = ROOT / "tests" / "data" / "stiff_states.json"  # where DOP853 crawls on the case
 
 
 def _scipy(cls, params, t0, y0, t1, rtol, **kw) -> int:
@@ -54,8 +53,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--out", type=Path, default=Path(__file__).with_suffix(".json"))
     args = ap.parse_args(argv)
-    params = load_scenario(CASE).encode()
-    crawl = json.loads(JOURNAL.read_text())[0]["continuation"]
+    crawl = json.loads(STATES.read_text())["crawl"]
+    params = load_scenario(ROOT / crawl["scenario"]).encode()
     t0, y0 = crawl["t"], np.array(crawl["state"])
     jac = lambda t, y: radau.fd_jacobian(params, t, y, laws.closed_loop_rhs(params, t, y))  # noqa: E731
     rows = []

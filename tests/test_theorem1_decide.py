@@ -65,14 +65,12 @@ def test_decide_horizon_resumes_from_its_journal(tmp_path):
     assert second["steps"] == sum(e["steps"] for e in second["episodes"])
 
 
-def _ci_5985_2_crawl():
-    """The state where DOP853 (rtol 1e-12) first crawls on theorem1-near-barrier-ci-5985-2: t = 0.4332 s,
-    z2 margin 2.0e-7, falling by ~6e-8 per ms (kept in the journal of the committed decisions)."""
-    path = EXAMPLES / "theorem1-near-barrier-ci-5985-2.toml"
-    journal = json.loads((ROOT / "docs" / "theorem1-decisions.journal" / f"{path.stem}.json").read_text())
-    c = journal[0]["continuation"]
-    assert c["why"] == "crawl"
-    return load_scenario(path), c["t"], np.array(c["state"])
+def _stiff_state(name: str):
+    """(scenario, t, state) of ``tests/data/stiff_states.json``: where DOP853 (rtol 1e-12) first crawls on
+    theorem1-near-barrier-ci-5985-2 ("crawl": t = 0.4332 s, z2 margin 2.0e-7, falling by ~6e-8 per
+    ms), and where admissible-1200-155 chatters ("chatter")."""
+    s = json.loads((ROOT / "tests" / "data" / "stiff_states.json").read_text())[name]
+    return load_scenario(ROOT / s["scenario"]), s["t"], np.array(s["state"])
 
 
 def test_stiff_stretch_agrees_with_the_explicit_method():
@@ -87,7 +85,7 @@ def test_stiff_stretch_agrees_with_the_explicit_method():
     from scipy.integrate import solve_ivp
 
     tool = _tool()
-    scn, t0, y0 = _ci_5985_2_crawl()
+    scn, t0, y0 = _stiff_state("crawl")
     params = scn.encode()
     s = tool.stiff_stretch(params, t0, y0, t0 + 2e-4, 1e-8)
     assert s["outcome"] == "done" and s["t"] == pytest.approx(t0 + 2e-4, abs=1e-15)
@@ -107,7 +105,7 @@ def test_float_continuation_goes_implicit_where_the_explicit_method_crawls():
     2.0e-7 to 1.3e-7 there): the hand-off to extended precision is that state, with the margin the
     reason and one stiff stretch counted."""
     tool = _tool()
-    scn, t0, y0 = _ci_5985_2_crawl()
+    scn, t0, y0 = _stiff_state("crawl")
     c = tool.float_continuation(scn, t0, y0, 1.5e-7)
     assert c["outcome"] == "approach" and c["why"] == "margin" and c["stiff_stretches"] == 1
     assert t0 < c["t"] < t0 + 1e-3 + 1e-4
@@ -115,22 +113,15 @@ def test_float_continuation_goes_implicit_where_the_explicit_method_crawls():
     assert 1.3e-7 < m < 1.5e-7 and c["min_margin"] == pytest.approx(m, rel=1e-12)
 
 
-# admissible-1200-155 at t = 0.229749927836 s, where the loop chatters: e margin 4.9e-3, z2 margin
-# 3.24e-5, z4 margin 9.1e-3 moving in its 7th digit from step to step (the state DOP853 and RADAU5
-# at rtol 1e-11 reach from DOP853's crawl at t = 0.2236 s; a starting point, not a result)
-CHATTER = (0.229749927836, [-5.668104378055373, -4.2835734677187505, 6.013386215145594, 42.43781281492598,
-                            -37.44037119749282])
-
-
 def test_stiff_stretch_stands_with_lsoda_where_the_loop_chatters():
-    """Over 0.1 ms from CHATTER, LSODA's runs stand (rtol 1e-10 and 1e-11: 493 and 2,426 steps,
+    """Over 0.1 ms from where admissible-1200-155 chatters (e margin 4.9e-3, z2 margin 3.24e-5, the z4
+    margin 9.1e-3 moving in its 7th digit from step to step), LSODA's runs stand (rtol 1e-10 and 1e-11: 493 and 2,426 steps,
     measured), and its smallest z2 margin is RADAU5's at rtol 1e-11 (49,217 steps): the two methods
     agree to 3e-6 relative (measured). Bound 1e-4: each method's error in |z2|/k2 is of its rtol
     times a state of ~40 (4e-10 at 1e-11), 1e-5 of the 3.2e-5 margin."""
     tool = _tool()
-    scn = load_scenario(EXAMPLES / "theorem1-near-barrier" / "admissible-1200-155.toml")
+    scn, t0, y0 = _stiff_state("chatter")
     params = scn.encode()
-    t0, y0 = CHATTER[0], np.array(CHATTER[1])
     s = tool.stiff_stretch(params, t0, y0, t0 + 1e-4, 1e-8)
     assert s["outcome"] == "done" and s["method"] == "LSODA" and len(s["steps"]) == 2
     code, _, _, smallest, _, _ = tool.radau.integrate(params, t0, y0, t0 + 1e-4, 1e-11, 1e-13, 1e-8, 10**6,

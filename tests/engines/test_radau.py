@@ -79,10 +79,9 @@ def test_radau_error_falls_with_its_tolerance(paper_window):
 
 def _crawl():
     """theorem1-near-barrier-ci-5985-2 where DOP853 crawls (t = 0.4332 s, z2 margin 2.0e-7, falling by
-    ~6e-8 per ms), from the journal of the committed decisions."""
-    path = ROOT / "examples" / "scenarios" / "theorem1-near-barrier-ci-5985-2.toml"
-    c = json.loads((ROOT / "docs" / "theorem1-decisions.journal" / f"{path.stem}.json").read_text())[0]["continuation"]
-    return load_scenario(path).encode(), c["t"], np.array(c["state"])
+    ~6e-8 per ms): ``tests/data/stiff_states.json``."""
+    s = json.loads((ROOT / "tests" / "data" / "stiff_states.json").read_text())["crawl"]
+    return load_scenario(ROOT / s["scenario"]).encode(), s["t"], np.array(s["state"])
 
 
 def test_radau_stops_at_the_first_state_below_the_margin():
