@@ -670,7 +670,6 @@ def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0
     loop = _BarrierLoop(scenario, mp)
     loop.jac_eps = mp.mpf(10) ** (-(2 * dps) // 5)  # central differences: truncation eps^2, rounding 10^-dps / eps
     loop.jac_floor = mp.mpf(10) ** (12 - dps)
-    t_stop = mp.mpf(float(t1))
     x0 = [mp.mpf(float(v)) for v in y0]
     margins = loop.margins(mp.mpf(float(t0)), x0)
     if min(margins) <= 0:
@@ -683,7 +682,7 @@ def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0
     F0 = loop.rhs(Y)
     if F0 is None:
         raise ValueError(f"`y0`: the closed loop is not finite at t = {t0:g} s")
-    stops = sorted(mp.mpf(float(b)) for b in scenario.breakpoints() if t0 < b < t1) + [t_stop]
+    w = _Window(scenario, t0, t1, mp, dps, max_steps, h0)
     c, A = radau_tableau(stages, mp)
     tab = (c, A, RadauNewton(A, mp))
     tol_mp = mp.mpf(tol)
@@ -691,35 +690,18 @@ def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0
     # order's 1/(s + 1) rejected every other step), a cut after a rejection like h^(s + 1) (the
     # stiff components): cautious both ways
     exponent, cut_exponent = mp.mpf(1) / (2 * stages), mp.mpf(1) / (stages + 1)
-    land = mp.mpf(10) ** (COLLAPSE_DIGITS - dps)
-    H = mp.mpf(h0)
-    steps = rejected = 0
-    min_step = math.inf
-    crossed = completed = False
-    message = ""
     prev_min = min(margins)
     J = None
     previous = None  # (stage values, step) of the last accepted step: the next step's starting guess
     newton_failures = 0
     last_rejected = -1
-    while True:
+    while not w.ended(Y[0]):
         t = Y[0]
-        target = next((b for b in stops if b > t + land * max(1, abs(t))), None)
-        if target is None:
-            completed = True
-            message = f"integrated to t = {float(t):.9g} s; every margin stayed positive"
-            break
-        if steps >= max_steps:
-            message = f"step budget of {max_steps} steps exhausted at t = {float(t):.12g} s"
-            break
-        if progress is not None and steps % 20 == 0:
-            progress(f"step {steps}: t = {float(t):.15g} s, margin {float(min(margins)):.3e}, "
-                     f"h = {float(H):.2e} s, peak |u| {track.u_peak:.3e}, rejected {rejected} "
+        if progress is not None and w.steps % 20 == 0:
+            progress(f"step {w.steps}: t = {float(t):.15g} s, margin {float(min(margins)):.3e}, "
+                     f"h = {float(w.H):.2e} s, peak |u| {track.u_peak:.3e}, rejected {w.rejected} "
                      f"({newton_failures} by Newton)")
-        step, landing = H, False
-        if t + H * 1.2 >= target:  # land on the breakpoint or the end
-            step, landing = target - t, True
-        steps += 1
+        step, landing = w.next_step(t)
         if J is None:
             J = loop.jacobian(Y, loop.jac_eps, loop.jac_floor)
         weights = [tol_mp * (1 + abs(v)) for v in Y]
@@ -738,41 +720,34 @@ def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0
                 half = _radau_step(loop, mid[0], mid[1], mid[2], step / 2, tab, weights,
                                    Z0=[[v - guess[-1][p] for p, v in enumerate(z)] for z in second])
         if half is None:
-            rejected += 1
+            w.rejected += 1
             newton_failures += 1
-            last_rejected = steps
-            H = step * NEWTON_FAIL_FACTOR
-            if H < land * max(1, abs(t)):
-                crossed = min(margins) < prev_min
-                message = (f"the step collapsed at t = {float(t):.15g} s, margin {float(min(margins)):.3e}"
-                           + (" and falling: a crossing to within the working precision" if crossed else ""))
+            last_rejected = w.steps
+            w.H = step * NEWTON_FAIL_FACTOR
+            if w.collapsed(t):
+                w.collapse(t, margins, prev_min)
                 break
             continue
         Y_new, F_new = half[0], half[1]
         err = max(abs(Y_new[i] - full[0][i]) / (tol_mp * (1 + max(abs(Y[i]), abs(Y_new[i]))))
                   for i in range(len(Y)))  # step doubling: the local error of the full step
         if not mp.isfinite(err) or err > 1:
-            rejected += 1
-            H = step * (MIN_FACTOR if not mp.isfinite(err) else max(MIN_FACTOR, SAFETY * err ** (-cut_exponent)))
-            last_rejected = steps
-            if H < land * max(1, abs(t)):
-                message = f"the step collapsed at t = {float(t):.15g} s (error control), margin {float(min(margins)):.3e}"
+            last_rejected = w.steps
+            if w.reject(step, err, cut_exponent, t, margins):
                 break
             continue
         x_new = loop.state(Y_new)
         new_margins = loop.margins(Y_new[0], x_new)
         if min(new_margins) <= 0:  # the margin underflowed the working precision: on the envelope
-            crossed = True
+            w.crossed = True
             track.add(Y_new[0], x_new)
             Y = Y_new
             i = min(range(4), key=lambda j: new_margins[j])
-            message = (f"the margin of {laws.CONSTRAINT_NAMES[i]} fell below the working precision "
-                       f"(10^-{dps}) at t = {float(Y[0]):.12g} s")
+            w.message = (f"the margin of {laws.CONSTRAINT_NAMES[i]} fell below the working precision "
+                         f"(10^-{dps}) at t = {float(Y[0]):.12g} s")
             break
-        min_step = min(min_step, float(Y_new[0] - Y[0]))
         prev_min = min(margins)
-        if landing:
-            Y_new[0] = target  # t advances by exactly the step (dt/dt = 1)
+        w.accept(Y, Y_new, landing)
         Y, F0, margins, J = Y_new, F_new, new_margins, None
         previous = (full[3], step)
         track.add(Y[0], x_new)
@@ -780,20 +755,15 @@ def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0
         if recover is not None and min(margins) < recover:
             dipped = True
         elif dipped:
-            completed = True
-            message = (f"integrated to t = {float(Y[0]):.12g} s, where every margin is back above {recover:g}; "
-                       f"every margin stayed positive")
+            w.completed = True
+            w.message = (f"integrated to t = {float(Y[0]):.12g} s, where every margin is back above {recover:g}; "
+                         f"every margin stayed positive")
             break
-        factor = MAX_FACTOR if err == 0 else min(MAX_FACTOR, max(MIN_FACTOR, SAFETY * err ** (-exponent)))
-        if last_rejected == steps - 1:
+        factor = w.growth(err, exponent)
+        if last_rejected == w.steps - 1:
             factor = min(factor, 1)  # no growth right after a rejection
-        H = max(H, step * factor) if landing else step * factor
-    return Decision(name=scenario.name, window=(float(t0), float(t1)), t_end=float(Y[0]), crossed=crossed,
-                    completed=completed, min_margin=tuple(track.min_m),  # type: ignore[arg-type]
-                    min_margin_time=tuple(track.min_t), u_peak=track.u_peak,  # type: ignore[arg-type]
-                    u_peak_time=track.u_time, tau_peak=track.tau_peak, steps=steps, rejected=rejected,
-                    rhs_evaluations=loop.nfev, min_step=min_step, dps=dps, tol=tol, message=message,
-                    end_state=tuple(float(v) for v in x_end), trace=track.trace)
+        w.grow(step, factor, landing)
+    return w.decision(scenario, t0, t1, Y[0], track, loop, dps, tol, x_end)
 
 
 def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: Sequence[float] | None = None,
@@ -850,6 +820,84 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
         mpmath.mp.dps = old_dps
 
 
+class _Window:
+    """What both integrators share: the stops (the breakpoints inside the window and its end), the
+    step budget, a step that lands on a stop, the collapse of the step, its growth, and the
+    :class:`Decision` at the end."""
+
+    def __init__(self, scenario: Scenario, t0, t1, mp: Any, dps: int, max_steps: int, h0: float) -> None:
+        self.stops = sorted(mp.mpf(float(b)) for b in scenario.breakpoints() if t0 < b < t1) + [mp.mpf(float(t1))]
+        self.land = mp.mpf(10) ** (COLLAPSE_DIGITS - dps)
+        self.max_steps = max_steps
+        self.H = mp.mpf(h0)
+        self.steps = self.rejected = 0
+        self.min_step = math.inf
+        self.crossed = self.completed = False
+        self.message = ""
+        self.target = None
+        self.mp = mp
+
+    def ended(self, t) -> bool:
+        """Whether the window ends at t: every stop reached (completed) or the step budget spent."""
+        self.target = next((b for b in self.stops if b > t + self.land * max(1, abs(t))), None)
+        if self.target is None:
+            self.completed = True
+            self.message = f"integrated to t = {float(t):.9g} s; every margin stayed positive"
+        elif self.steps >= self.max_steps:
+            self.message = f"step budget of {self.max_steps} steps exhausted at t = {float(t):.12g} s"
+        else:
+            return False
+        return True
+
+    def next_step(self, t) -> tuple[Any, bool]:
+        """(step, lands on the next stop), counted."""
+        self.steps += 1
+        if t + self.H * 1.2 >= self.target:
+            return self.target - t, True
+        return self.H, False
+
+    def collapsed(self, t) -> bool:
+        return self.H < self.land * max(1, abs(t))
+
+    def collapse(self, t, margins, prev_min) -> None:
+        """The step collapsed after a failed step: a crossing where the margin was still falling."""
+        self.crossed = min(margins) < prev_min
+        self.message = (f"the step collapsed at t = {float(t):.15g} s, margin {float(min(margins)):.3e}"
+                        + (" and falling: a crossing to within the working precision" if self.crossed else ""))
+
+    def reject(self, step, err, exponent, t, margins) -> bool:
+        """Shrink after an error test failed (err > 1 or not finite); True where the step collapsed."""
+        self.rejected += 1
+        finite = self.mp.isfinite(err)
+        self.H = step * (MIN_FACTOR if not finite else max(MIN_FACTOR, SAFETY * err ** (-exponent)))
+        if self.collapsed(t):
+            self.message = (f"the step collapsed at t = {float(t):.15g} s (error control), margin "
+                            f"{float(min(margins)):.3e}")
+            return True
+        return False
+
+    def accept(self, Y, Y_new, landing) -> None:
+        self.min_step = min(self.min_step, float(Y_new[0] - Y[0]))
+        if landing:
+            Y_new[0] = self.target  # t advances by exactly the step (dt/dt = 1)
+
+    @staticmethod
+    def growth(err, exponent):
+        return MAX_FACTOR if err == 0 else min(MAX_FACTOR, max(MIN_FACTOR, SAFETY * err ** (-exponent)))
+
+    def grow(self, step, factor, landing) -> None:
+        self.H = max(self.H, step * factor) if landing else step * factor
+
+    def decision(self, scenario: Scenario, t0, t1, t_end, track: "_Tracker", loop: _Loop, dps: int, tol: float,
+                 end_state) -> Decision:
+        return Decision(name=scenario.name, window=(float(t0), float(t1)), t_end=float(t_end), crossed=self.crossed,
+                        completed=self.completed, min_margin=tuple(track.min_m),  # type: ignore[arg-type]
+                        min_margin_time=tuple(track.min_t), u_peak=track.u_peak,  # type: ignore[arg-type]
+                        u_peak_time=track.u_time, tau_peak=track.tau_peak, steps=self.steps,
+                        rejected=self.rejected, rhs_evaluations=loop.nfev, min_step=self.min_step, dps=dps, tol=tol,
+                        message=self.message, end_state=tuple(float(v) for v in end_state), trace=track.trace)
+
+
 class _Tracker:
     """Smallest margins, peaks and the trace over the accepted states."""
 
@@ -880,7 +928,6 @@ class _Tracker:
 
 def _integrate(scenario, t0, t1, y0, mp, dps, tol, columns, max_steps, h0, progress) -> Decision:
     loop = _Loop(scenario, mp)
-    t_stop = mp.mpf(float(t1))
     Y = [mp.mpf(float(t0))] + [mp.mpf(float(v)) for v in y0]
     margins = loop.margins(Y[0], Y[1:])
     if min(margins) <= 0:
@@ -890,93 +937,63 @@ def _integrate(scenario, t0, t1, y0, mp, dps, tol, columns, max_steps, h0, progr
     F0 = loop.rhs(Y)
     if F0 is None:
         raise ValueError(f"`y0`: the closed loop is not finite at t = {t0:g} s")
-    stops = sorted(mp.mpf(float(b)) for b in scenario.breakpoints() if t0 < b < t1) + [t_stop]
+    w = _Window(scenario, t0, t1, mp, dps, max_steps, h0)
     tol_mp = mp.mpf(tol)
     exponent = mp.mpf(1) / columns
     eps = mp.mpf(10) ** (-(2 * dps) // 5)  # central differences: truncation eps^2, rounding 10^-dps / eps
     jac_floor = mp.mpf(10) ** (12 - dps)
-    land = mp.mpf(10) ** (COLLAPSE_DIGITS - dps)
-    H = mp.mpf(h0)
-    steps = rejected = 0
-    min_step = math.inf
-    crossed = completed = False
-    message = ""
     prev_min = min(margins)
     J = None
     last_rejected = 0
-    while True:
+    while not w.ended(Y[0]):
         t = Y[0]
-        target = next((b for b in stops if b > t + land * max(1, abs(t))), None)
-        if target is None:
-            completed = True
-            message = f"integrated to t = {float(t):.9g} s; every margin stayed positive"
-            break
-        if steps >= max_steps:
-            message = f"step budget of {max_steps} steps exhausted at t = {float(t):.12g} s"
-            break
-        if rejected > last_rejected and min(margins) < BRACKET_MARGIN:
+        if w.rejected > last_rejected and min(margins) < BRACKET_MARGIN:
             # after a rejection near an envelope: does the state leave within BRACKET_STEP?
             after = loop.margins(t + BRACKET_STEP, [Y[i + 1] + BRACKET_STEP * F0[i + 1] for i in range(5)])
             if min(after) <= 0:
-                crossed = True
+                w.crossed = True
                 i = min(range(4), key=lambda j: after[j])
-                message = (f"the margin of {laws.CONSTRAINT_NAMES[i]} changes sign within {BRACKET_STEP:g} s of "
-                           f"t = {float(t):.15g} s (margin {float(margins[i]):.3e} -> {float(after[i]):.3e})")
+                w.message = (f"the margin of {laws.CONSTRAINT_NAMES[i]} changes sign within {BRACKET_STEP:g} s of "
+                             f"t = {float(t):.15g} s (margin {float(margins[i]):.3e} -> {float(after[i]):.3e})")
                 break
-        last_rejected = rejected
-        if progress is not None and steps % 200 == 0:
-            progress(f"step {steps}: t = {float(t):.15g} s, margin {float(min(margins)):.3e}, "
-                     f"h = {float(H):.2e} s, peak |u| {track.u_peak:.3e}")
-        step, landing = H, False
-        if t + H * 1.2 >= target:  # land on the breakpoint or the end
-            step, landing = target - t, True
-        steps += 1
+        last_rejected = w.rejected
+        if progress is not None and w.steps % 200 == 0:
+            progress(f"step {w.steps}: t = {float(t):.15g} s, margin {float(min(margins)):.3e}, "
+                     f"h = {float(w.H):.2e} s, peak |u| {track.u_peak:.3e}")
+        step, landing = w.next_step(t)
         if J is None:
             J = loop.jacobian(Y, eps, jac_floor)
         trial = None if J is None else _step(loop, Y, F0, J, step, columns)
         if trial is None:
-            rejected += 1
-            H = step * REJECT_FACTOR
-            if H < land * max(1, abs(t)):
-                crossed = min(margins) < prev_min
-                message = (f"the step collapsed at t = {float(t):.15g} s, margin {float(min(margins)):.3e}"
-                           + (" and falling: a crossing to within the working precision" if crossed else ""))
+            w.rejected += 1
+            w.H = step * REJECT_FACTOR
+            if w.collapsed(t):
+                w.collapse(t, margins, prev_min)
                 break
             continue
         Y_new, err_vec = trial
         err = mp.sqrt(sum((err_vec[i] / (tol_mp + tol_mp * max(abs(Y[i]), abs(Y_new[i])))) ** 2
                           for i in range(6)) / 6)
         if not mp.isfinite(err) or err > 1:
-            rejected += 1
-            H = step * (MIN_FACTOR if not mp.isfinite(err) else max(MIN_FACTOR, SAFETY * err ** (-exponent)))
-            if H < land * max(1, abs(t)):
-                message = f"the step collapsed at t = {float(t):.15g} s (error control), margin {float(min(margins)):.3e}"
+            if w.reject(step, err, exponent, t, margins):
                 break
             continue
         new_margins = loop.margins(Y_new[0], Y_new[1:])
         if min(new_margins) <= 0:  # an accepted state outside: the margin changed sign
-            crossed = True
+            w.crossed = True
             track.add(Y_new[0], Y_new[1:])
             Y = Y_new
             i = min(range(4), key=lambda j: new_margins[j])
-            message = f"the margin of {laws.CONSTRAINT_NAMES[i]} changed sign at t = {float(Y[0]):.12g} s"
+            w.message = f"the margin of {laws.CONSTRAINT_NAMES[i]} changed sign at t = {float(Y[0]):.12g} s"
             break
         F_new = loop.rhs(Y_new)
         if F_new is None:
-            rejected += 1
-            H = step * REJECT_FACTOR
+            w.rejected += 1
+            w.H = step * REJECT_FACTOR
             continue
-        min_step = min(min_step, float(Y_new[0] - Y[0]))
         prev_min = min(margins)
-        if landing:
-            Y_new[0] = target  # t advances by exactly the step (dt/dt = 1)
+        w.accept(Y, Y_new, landing)
         Y, F0, margins, J = Y_new, F_new, new_margins, None
         track.add(Y[0], Y[1:])
-        factor = MAX_FACTOR if err == 0 else min(MAX_FACTOR, max(MIN_FACTOR, SAFETY * err ** (-exponent)))
-        H = max(H, step * factor) if landing else step * factor
-    return Decision(name=scenario.name, window=(float(t0), float(t1)), t_end=float(Y[0]), crossed=crossed,
-                    completed=completed, min_margin=tuple(track.min_m),  # type: ignore[arg-type]
-                    min_margin_time=tuple(track.min_t), u_peak=track.u_peak,  # type: ignore[arg-type]
-                    u_peak_time=track.u_time, tau_peak=track.tau_peak, steps=steps, rejected=rejected,
-                    rhs_evaluations=loop.nfev, min_step=min_step, dps=dps, tol=tol, message=message,
-                    end_state=tuple(float(v) for v in Y[1:]), trace=track.trace)
+        w.grow(step, w.growth(err, exponent), landing)
+    return w.decision(scenario, t0, t1, Y[0], track, loop, dps, tol, Y[1:])
