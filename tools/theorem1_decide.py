@@ -230,10 +230,15 @@ def float_continuation(scn, t0: float, y0: np.ndarray, below: float, rtol: float
     return {"outcome": "held", "t": float(scn.horizon), "min_margin": smallest, **stiff}
 
 
-def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, episodes_max: int = 20,
+RECOVER = 2.0  # extended precision hands back once every margin is above RECOVER x the start margin: a
+               # margin that turns just below the start margin would hand over and back at every step
+               # (measured: admissible-1400-128, 4 hand-offs within 24 us at 1e-9 without it)
+
+
+def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, episodes_max: int = 200,
                    journal: Path | None = None, **kw) -> dict:
     """The whole horizon: float64 while every margin is at least ``start_margin`` (and DOP853 does not
-    crawl), extended precision (:func:`wmr_ftc.precision.decide` with ``recover=start_margin``) from
+    crawl), extended precision (:func:`wmr_ftc.precision.decide` with ``recover=RECOVER * start_margin``) from
     each hand-off until the margins are back above it after a dip, or ``window`` s if they never dip
     (a crawl in a stiff stretch), float64 again from there. The combined row of
     :meth:`Decision.row` (smallest margins, peaks and counts over the episodes) with ``episodes``
@@ -266,7 +271,8 @@ def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, e
             held, message = False, f"more than {episodes_max} hand-offs; undecided from t = {c['t']:.9g} s"
             break
         progress(f"hand-off {len(episodes) + 1} ({c['why']}) at t = {c['t']:.12g} s, margin {c['min_margin']:.3e}")
-        d = precision.decide(scn, c["t"], min(scn.horizon, c["t"] + window), y0=c["state"], recover=start_margin,
+        d = precision.decide(scn, c["t"], min(scn.horizon, c["t"] + window), y0=c["state"],
+                             recover=RECOVER * start_margin,
                              progress=progress, **kw)
         continuations.append(c)
         episodes.append(d.row())
