@@ -272,7 +272,7 @@ def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, e
             break
         progress(f"hand-off {len(episodes) + 1} ({c['why']}) at t = {c['t']:.12g} s, margin {c['min_margin']:.3e}")
         d = precision.decide(scn, c["t"], min(scn.horizon, c["t"] + window), y0=c["state"],
-                             recover=RECOVER * start_margin,
+                             recover=min(RECOVER * start_margin, (1 + start_margin) / 2),  # a margin is < 1
                              progress=progress, **kw)
         continuations.append(c)
         episodes.append(d.row())
