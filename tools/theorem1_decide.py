@@ -128,15 +128,15 @@ def _lsoda(params, t0: float, y0: np.ndarray, t1: float, below: float, rtol: flo
 STIFF_METHODS = {"LSODA": _lsoda, "RADAU5": _radau}  # in the order tried
 
 
-def _stretch(method, params, t0: float, y0: np.ndarray, t_end: float, below: float) -> dict:
-    """One method's run of a stiff stretch at both ``STIFF_RTOLS``; see :func:`stiff_stretch`."""
+def _stretch(method, params, t0: float, y0: np.ndarray, t_end: float, below: float, rtols=STIFF_RTOLS) -> dict:
+    """One method's run of a stiff stretch at both ``rtols``; see :func:`stiff_stretch`."""
     run = STIFF_METHODS[method]
     restart = {"outcome": "stiff", "t": float(t0), "state": np.asarray(y0, dtype=float)}
     base = {"t0": float(t0), "t1": float(t_end), "method": method}
-    loose = run(params, t0, y0, t_end, below, STIFF_RTOLS[0])
+    loose = run(params, t0, y0, t_end, below, rtols[0])
     if loose["outcome"] not in ("done", "approach"):  # the tighter run would not stand either
         return {**loose, **base, "steps": [loose["steps"], 0], **restart}
-    tight = run(params, t0, y0, t_end, below, STIFF_RTOLS[1])
+    tight = run(params, t0, y0, t_end, below, rtols[1])
     base["steps"] = [loose["steps"], tight["steps"]]
     if tight["outcome"] not in ("done", "approach"):
         return {**tight, **base, **restart}
@@ -144,9 +144,9 @@ def _stretch(method, params, t0: float, y0: np.ndarray, t_end: float, below: flo
     return {**tight, **base, "disagree": disagree, **({} if disagree <= STIFF_AGREE else restart)}
 
 
-def stiff_stretch(params, t0: float, y0: np.ndarray, t1: float, below: float) -> dict:
+def stiff_stretch(params, t0: float, y0: np.ndarray, t1: float, below: float, rtols=STIFF_RTOLS) -> dict:
     """Implicit float64 through a stiff stretch where DOP853 crawls, [t0, min(t1, t0 + STIFF_WINDOW)]:
-    LSODA at both ``STIFF_RTOLS``, and RADAU5 where LSODA's runs do not stand. A method's runs stand
+    LSODA at both ``rtols``, and RADAU5 where LSODA's runs do not stand. A method's runs stand
     where both either reach the end (``"done"``) or fall below ``below`` (``"approach"``) and their
     smallest margins agree to ``STIFF_AGREE`` relative for every constraint: the tighter run's outcome
     and state go on. Where neither method stands (a run stuck, failed, or the margins apart),
@@ -162,14 +162,15 @@ def stiff_stretch(params, t0: float, y0: np.ndarray, t1: float, below: float) ->
     t_end = min(t1, t0 + STIFF_WINDOW)
     steps: list[int] = []
     for method in STIFF_METHODS:
-        s = _stretch(method, params, t0, y0, t_end, below)
+        s = _stretch(method, params, t0, y0, t_end, below, rtols)
         steps += s["steps"]
         if s["outcome"] != "stiff":
             break
     return {**s, "steps": steps}
 
 
-def float_continuation(scn, t0: float, y0: np.ndarray, below: float, rtol: float = 1e-12, progress=None) -> dict:
+def float_continuation(scn, t0: float, y0: np.ndarray, below: float, rtol: float = 1e-12, progress=None,
+                       stiff_rtols=STIFF_RTOLS) -> dict:
     """Float64 from (t0, y0) to the horizon, each fault breakpoint a segment end: DOP853 (scipy, rtol
     ``rtol``, the same laws) step by step, and :func:`stiff_stretch` (LSODA or RADAU5) wherever DOP853
     crawls, a step below ``CRAWL`` or ``SLOW_STEPS`` steps in a row below ``SLOW`` (an explicit
@@ -212,7 +213,7 @@ def float_continuation(scn, t0: float, y0: np.ndarray, below: float, rtol: float
             if not crawled:
                 t, y = t_next, solver.y
                 continue
-            s = stiff_stretch(params, t_prev, y_prev, t_next, below)
+            s = stiff_stretch(params, t_prev, y_prev, t_next, below, stiff_rtols)
             stiff["stiff_stretches"] += 1
             stiff["stiff_steps"] += sum(s["steps"])
             stiff["stiff_disagree"] = max(stiff["stiff_disagree"], s.get("disagree", 0.0))
@@ -236,7 +237,7 @@ RECOVER = 2.0  # extended precision hands back once every margin is above RECOVE
 
 
 def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, episodes_max: int = 200,
-                   journal: Path | None = None, **kw) -> dict:
+                   journal: Path | None = None, stiff_rtols=STIFF_RTOLS, **kw) -> dict:
     """The whole horizon: float64 while every margin is at least ``start_margin`` (and DOP853 does not
     crawl), extended precision (:func:`wmr_ftc.precision.decide` with ``recover=RECOVER * start_margin``) from
     each hand-off until the margins are back above it after a dip, or ``window`` s if they never dip
@@ -259,7 +260,7 @@ def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, e
         if t >= scn.horizon:
             held, message = True, f"decided over the whole horizon ({scn.horizon:g} s): {episodes[-1]['message']}"
             break
-        c = float_continuation(scn, t, y, start_margin, progress=progress)
+        c = float_continuation(scn, t, y, start_margin, progress=progress, stiff_rtols=stiff_rtols)
         if c["outcome"] != "approach":
             continuations.append(c)
             held, t = c["outcome"] == "held", c["t"]
@@ -305,7 +306,8 @@ def journal_path(out: Path, name: str) -> Path:
 
 def decide_case(path: Path, dps: int, tol: float, max_steps: int, method: str = precision.DEFAULT_METHOD,
                 stages: int = precision.DEFAULT_STAGES, start_margin: float | None = None,
-                window: float = WINDOW, horizon: bool = False, out: Path | None = None) -> dict:
+                window: float = WINDOW, horizon: bool = False, out: Path | None = None,
+                stiff_rtols: tuple[float, float] = STIFF_RTOLS) -> dict:
     scn = load_scenario(path)
     started = time.perf_counter()
     r = wmr_ftc.simulate(scn, engine="compiled")
@@ -313,7 +315,7 @@ def decide_case(path: Path, dps: int, tol: float, max_steps: int, method: str = 
     progress = lambda text: print(f"{path.stem}: {text}", flush=True)  # noqa: E731
     if horizon:
         row = decide_horizon(scn, start_margin, progress, window=window, dps=dps, tol=tol, method=method,
-                             stages=stages, max_steps=max_steps,
+                             stages=stages, max_steps=max_steps, stiff_rtols=stiff_rtols,
                              journal=None if out is None else journal_path(out, path.stem))
         trace = []
     else:
@@ -330,7 +332,7 @@ def decide_case(path: Path, dps: int, tol: float, max_steps: int, method: str = 
     return {"file": str(path.relative_to(ROOT)), "float64": {"status": r.status, "message": r.message,
                                                          "t_end": float(r.t[-1]) if len(r.t) else 0.0, **stall},
             "precision": {**row, "method": method, "stages": stages, "start_margin": start_margin,
-                          "whole_horizon": horizon},
+                          "whole_horizon": horizon, "stiff_rtols": list(stiff_rtols)},
             "saturated": saturated, "wall_s": time.perf_counter() - started,
             "trace": trace}
 
@@ -438,6 +440,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--horizon", action="store_true", help="decide the whole horizon: float64 while every "
                     "margin is at least --start-margin, extended precision through each approach below it until "
                     "the margins are back above it (needs --start-margin)")
+    ap.add_argument("--stiff-rtols", type=float, nargs=2, default=STIFF_RTOLS, metavar=("LOOSE", "TIGHT"),
+                    help="with --horizon, the two float64 tolerances of each stiff stretch (they must agree; "
+                    "tighter ones let --start-margin go lower: the margin's error is about TIGHT x 5 / margin)")
     ap.add_argument("--figure", action="store_true", help="draw the mechanism figure of --case to --png "
                     "(with the extended-precision trace from --out where it has one)")
     ap.add_argument("--png", type=Path, default=ROOT / "docs" / "img" / "theorem1_mechanism.png")
@@ -462,7 +467,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.horizon and args.start_margin is None:
         ap.error("--horizon needs --start-margin")
     jobs = [(p, args.dps, args.tol, args.max_steps, args.method, args.stages, args.start_margin, args.window,
-             args.horizon, args.out) for p in paths]
+             args.horizon, args.out, tuple(args.stiff_rtols)) for p in paths]
     if args.jobs > 1:
         from multiprocessing import Pool
 
