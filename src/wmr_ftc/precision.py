@@ -627,7 +627,10 @@ def _radau_step(loop: _Loop, Y, F0, J, H, tableau, weights, max_iter: int = NEWT
     c, A, newton = tableau
     n, s = len(Y), len(c)
 
-    lu = newton.factor(J, H)
+    try:
+        lu = newton.factor(J, H)
+    except ZeroDivisionError:  # a Newton matrix singular to the working precision: the step failed
+        return None
     Z = [[mp.mpf(0)] * n for _ in range(s)]
     F = [F0] * s
     if Z0 is not None:  # a guess from the collocation polynomial of an enclosing step
@@ -637,7 +640,10 @@ def _radau_step(loop: _Loop, Y, F0, J, H, tableau, weights, max_iter: int = NEWT
     prev, refreshed = None, 0
     for _ in range(max_iter):
         g = [-Z[i][p] + H * sum(A[i][j] * F[j][p] for j in range(s)) for i in range(s) for p in range(n)]
-        d = newton.solve(lu, g, H, n)
+        try:
+            d = newton.solve(lu, g, H, n)
+        except ZeroDivisionError:  # a Newton matrix singular to the working precision: the step failed
+            return None
         norm = max(abs(d[i * n + p]) / weights[p] for i in range(s) for p in range(n))
         damp = mp.mpf(1)
         while True:
@@ -659,7 +665,10 @@ def _radau_step(loop: _Loop, Y, F0, J, H, tableau, weights, max_iter: int = NEWT
             J = loop.jacobian([Y[p] + Z[-1][p] for p in range(n)], loop.jac_eps, loop.jac_floor)
             if J is None:
                 return None
-            lu, refreshed, prev = newton.factor(J, H), refreshed + 1, None
+            try:
+                lu, refreshed, prev = newton.factor(J, H), refreshed + 1, None
+            except ZeroDivisionError:
+                return None
             continue
         prev = norm
     return None if Z0 is None else _radau_step(loop, Y, F0, J, H, tableau, weights, max_iter)  # the guess misled
