@@ -100,7 +100,7 @@ def _radau(params, t0: float, y0: np.ndarray, t1: float, below: float, rtol: flo
 
 def _lsoda(params, t0: float, y0: np.ndarray, t1: float, below: float, rtol: float) -> dict:
     """One LSODA run (scipy's, ODEPACK: Adams, and BDF of order up to 5 where stiff) with the compiled
-    forward-difference Jacobian (its own differences leave the envelopes), with the stops of
+    one-sided difference Jacobian (its own differences leave the envelopes), with the stops of
     :func:`_radau`. A state that is not finite is a failure (scipy's LSODA reports one as finished)."""
     from scipy.integrate import LSODA
 

@@ -4,10 +4,12 @@ method for the stiff stretches near an envelope where an explicit method crawls.
 The algorithm is scipy's ``Radau`` (``scipy.integrate._ivp.radau``, itself Hairer & Wanner,
 *Solving ODEs II*, Sec. IV.8), line for line: the same simplified Newton iteration on the
 collocation system decoupled by the eigenvalues of A, the same error estimate, step-size
-predictor and Jacobian reuse, and scipy's starting step. Only the Jacobian is ours: one-sided
-differences with steps of 1e-10 max(1, |y_i|) that stay inside the envelopes (:func:`fd_jacobian`). ``tests/engines/test_radau.py``
-checks it against scipy's solver step for step. It runs in compiled code, without scipy's
-Python overhead (about 1.5 ms a step on the kept Theorem 1 cases; here some 30 µs).
+predictor and Jacobian reuse, and scipy's starting step. Ours are the small LU and the
+Jacobian: one-sided differences with steps of 1e-10 max(1, |y_i|) that stay inside the envelopes
+(:func:`fd_jacobian`). On a smooth window it takes scipy's steps and ends within 1e-13 of it
+(``tests/engines/test_radau.py``); where the Newton matrices are ill-conditioned the two round
+differently and their step counts differ by a few %. Compiled, a step costs some 30 µs against
+scipy's ~1 ms of Python (``benchmarks/radau.py``: 31-33 times faster).
 
 :func:`integrate` stops at the first accepted state whose smallest margin of
 :func:`wmr_ftc.laws.constraint_margins` is below a threshold, so that a caller can hand the
