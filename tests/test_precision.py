@@ -123,6 +123,30 @@ def test_decoupled_newton_solves_the_full_collocation_system():
         mpmath.mp.dps = 15
 
 
+def test_a_singular_newton_matrix_fails_the_step():
+    """With J = (gamma / H) I, gamma the real eigenvalue of A^-1, the real block gamma / H I - J of the
+    decoupled Newton system is exactly zero: the Radau step fails (None, so the caller shrinks the
+    step) instead of raising ZeroDivisionError."""
+    scn = load_scenario(EXAMPLES / "theorem1-near-barrier-2.toml")
+    mpmath.mp.dps = 40
+    try:
+        mp = mpmath.mp
+        loop = precision._BarrierLoop(scn, mp)
+        c, A = precision.radau_tableau(3, mp)
+        newton = precision.RadauNewton(A, mp)
+        (gamma,), = next(lam for _, lam in newton.blocks if len(lam) == 1)
+        t, x = mp.mpf(0), [mp.mpf(float(v)) for v in scn.initial.as_array()]
+        Y = [t] + precision.to_barrier(loop.L, loop.params, t, x)
+        H = mp.mpf("1e-6")
+        J = [[gamma / H if i == j else mp.mpf(0) for j in range(6)] for i in range(6)]
+        with pytest.raises(ZeroDivisionError):
+            newton.factor(J, H)
+        weights = [mp.mpf("1e-21") * (1 + abs(v)) for v in Y]
+        assert precision._radau_step(loop, Y, loop.rhs(Y), J, H, (c, A, newton), weights) is None
+    finally:
+        mpmath.mp.dps = 15
+
+
 def test_collocation_values_reproduce_polynomials():
     """The starting guess interpolates on the nodes 0, c_1..c_s: a polynomial of degree <= s
     that vanishes at 0 is reproduced exactly (to rounding, 1e-45 at 50 digits) anywhere, in the
