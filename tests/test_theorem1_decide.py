@@ -53,7 +53,7 @@ def test_decide_horizon_resumes_from_its_journal(tmp_path):
     said: list[str] = []
     first = tool.decide_horizon(scn, 0.5, said.append, episodes_max=1, **kw)
     assert not first["completed"] and "more than 1 hand-offs" in first["message"]
-    assert len(json.loads(journal.read_text())) == 1
+    assert [item["start_margin"] for item in json.loads(journal.read_text())] == [0.5]
     (e1,) = first["episodes"]
     (c1,) = first["continuations"]
     assert c1["why"] == "margin" and c1["min_margin"] < 0.5 and e1["window"][0] == c1["t"]

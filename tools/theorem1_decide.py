@@ -246,11 +246,12 @@ def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, e
     and ``continuations``. ``journal``: a JSON file that keeps each finished episode, so that a
     stopped run resumes after the last one."""
     t, y = 0.0, scn.initial.as_array()
-    episodes, continuations = [], []
+    episodes, continuations, margins_used = [], [], []
     if journal is not None and journal.exists():
         for item in json.loads(journal.read_text()):
             continuations.append(item["continuation"])
             episodes.append(item["episode"])
+            margins_used.append(item.get("start_margin"))  # None: a journal from before it was recorded
         t, y = episodes[-1]["t_end"], np.array(episodes[-1]["end_state"])
         progress(f"resumed from {journal} after {len(episodes)} episode(s), at t = {t:.12g} s")
     while True:
@@ -277,10 +278,12 @@ def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, e
                              progress=progress, **kw)
         continuations.append(c)
         episodes.append(d.row())
+        margins_used.append(start_margin)
         if journal is not None:
             journal.parent.mkdir(parents=True, exist_ok=True)
-            journal.write_text(json.dumps([{"continuation": cc, "episode": e}
-                                           for cc, e in zip(continuations, episodes)], indent=1) + "\n")
+            journal.write_text(json.dumps([{"continuation": cc, "episode": e, "start_margin": m}
+                                           for cc, e, m in zip(continuations, episodes, margins_used)],
+                                          indent=1) + "\n")
         t, y = d.t_end, np.array(d.end_state)
     if not episodes:
         raise ValueError(f"{scn.name}: the float64 run never comes within a margin of {start_margin:g}")
