@@ -208,7 +208,8 @@ def test_toml_names_the_law_and_its_gains_and_round_trips():
     text += "\n[controller.gains]\nk_v = 8.0\nk_x = 2.0\n"
     scn = scenario_from_toml(text)
     assert scn.controller.law == KANAYAMA and scn.controller.gains == {"k_v": 8.0, "k_x": 2.0}
-    assert user_laws.law_slot(scn.controller)[1] == (2.0, 4.0, 4.0, 8.0)  # declared order, defaults filled in
+    # declared order, defaults filled in, zeros to the shared width
+    assert user_laws.law_slot(scn.controller)[1] == (2.0, 4.0, 4.0, 8.0) + (0.0,) * (user_laws.SHARED_GAINS - 4)
     assert scenario_from_toml(scenario_to_toml(scn)) == scn
     assert scenario_from_toml(scenario_to_toml(scn, comments=True)) == scn
     # the gains change the law's output: u = k_v (command - v), doubled k_v doubles u at rest... up to k_x
@@ -341,3 +342,15 @@ def test_cli_compare_with_an_unimportable_law_exits_2(capsys):
     code = main(["compare", "paper", "--laws", "mixed_gain,no_such_module_xyz:law", "--engine", "compiled"])
     assert code == 2
     assert "`controller.law`: expected an importable" in capsys.readouterr().err
+
+
+def test_laws_of_any_number_of_gains_share_one_engine_kernel():
+    """A kernel specialization costs minutes of compilation: a law of one gain and one of four
+    (and the built-in law) run on the same two, the built-in's and the user laws'."""
+    from wmr_ftc.engines import compiled
+
+    for scn in (tracking_scenario(horizon=0.2), with_law(paper_scenario(horizon=0.2), KANAYAMA)):
+        assert len(user_laws.law_slot(scn.controller)[1]) == user_laws.SHARED_GAINS
+        assert wmr_ftc.simulate(scn, engine="compiled").t[-1] > 0.0
+    user = {str(sig[0]) for sig in compiled._kernel.signatures if "FunctionType" in str(sig[0])}
+    assert len(user) == 1, user

@@ -56,9 +56,10 @@ Declare the gains with :func:`control_law`::
     def my_law(t, state, ref, env, ppc, robot, gains):
         ...
 
-A law is compiled once per process for its number of gains (a numba ``cfunc`` of the
-signature above, ``error_model="numpy"``); the engines call it through a function
-pointer, so one compiled kernel (cached on disk) serves every user law. A function that
+A law is compiled once per process for its number of gains (numba, ``error_model="numpy"``),
+behind a ``cfunc`` that takes ``SHARED_GAINS`` gains (the law's own, then zeros) and passes the
+law its own: the engines call that through a function pointer, so one compiled kernel (cached
+on disk) serves every user law of up to ``SHARED_GAINS`` gains. A function that
 cannot be imported, does not compile, or returns a non-finite u at the initial state is
 refused with a :class:`~wmr_ftc.errors.ConfigError` naming ``controller.law`` and the law;
 a law whose u becomes non-finite during a run ends it with ``integration_failure`` and a
@@ -96,9 +97,18 @@ _F = types.float64
 _STATE, _REF, _ENV, _PPC, _ROBOT = (types.UniTuple(_F, n) for n in (5, 6, 4, len(laws.PPC_NAMES), 2))
 
 
+SHARED_GAINS = 16  # the engines see every law with this many gains: one kernel specialization for all
+                   # (each other width compiles the engine kernels again: measured 2-4 min on 2 cores)
+
+
 def law_signature(n_gains: int) -> Any:
     """The numba signature of a law with ``n_gains`` gains (see the module notes)."""
     return types.UniTuple(_F, 2)(_F, _STATE, _REF, _ENV, _PPC, _ROBOT, types.UniTuple(_F, n_gains))
+
+
+def slot_width(n_gains: int) -> int:
+    """How many gains the engines pass a law of ``n_gains`` gains: ``SHARED_GAINS``, or more."""
+    return max(n_gains, SHARED_GAINS)
 
 
 def control_law(gains: Mapping[str, float] | None = None) -> Callable[[Callable], Callable]:
@@ -253,19 +263,27 @@ def _import(name: str, field: str) -> Callable:
     return function
 
 
+def _adapter(function: Callable, n_gains: int) -> Callable:
+    """``function`` behind the engines' signature: it gets the first ``n_gains`` of the gains passed."""
+    def law_of_the_slot(t, state, ref, env, ppc, robot, gains):
+        return function(t, state, ref, env, ppc, robot, gains[:n_gains])  # a constant slice: a tuple again
+    return law_of_the_slot
+
+
 def compiled(law: UserLaw, n_gains: int, field: str = FIELD) -> Any:
-    """``law`` compiled for ``n_gains`` gains: a numba ``cfunc`` of :func:`law_signature`
-    (plain Python under ``NUMBA_DISABLE_JIT=1``). Compilation errors become a ConfigError
-    naming the law and the signature."""
+    """``law`` compiled for ``n_gains`` gains, behind a numba ``cfunc`` of
+    ``law_signature(slot_width(n_gains))`` that passes it its own gains (plain Python under
+    ``NUMBA_DISABLE_JIT=1``). Compilation errors become a ConfigError naming the law and the
+    signature."""
     if os.environ.get("NUMBA_DISABLE_JIT", "0") not in ("", "0"):
-        return law.function
+        return _adapter(law.function, n_gains)
     key = (id(law.function), n_gains)
     with _LOCK:
         if key in _COMPILED:
             return _COMPILED[key]
         try:
-            fn = numba.cfunc(law_signature(n_gains), error_model="numpy", cache=_cacheable(law.function))(
-                law.function)
+            inner = numba.njit(error_model="numpy", cache=_cacheable(law.function))(law.function)
+            fn = numba.cfunc(law_signature(slot_width(n_gains)), error_model="numpy")(_adapter(inner, n_gains))
         except Exception as exc:  # noqa: BLE001 - numba's typing and lowering errors
             first = _first_line(str(exc))
             raise ConfigError(f"`{field}`: the law {law.name} does not compile as {SIGNATURE} with "
@@ -289,12 +307,13 @@ def _first_line(text: str) -> str:
 
 def law_slot(controller: Any) -> Any:
     """The engines' law slot of a :class:`~wmr_ftc.controllers.Controller`: None for a
-    built-in law, else ``(compiled function, gains tuple)`` (see :func:`wmr_ftc.laws.controller_with`)."""
+    built-in law, else ``(compiled function, gains tuple)`` (see :func:`wmr_ftc.laws.controller_with`);
+    the tuple is padded with zeros to :func:`slot_width` (the function passes the law its own)."""
     if not is_user_law(controller.law):
         return None
     law = resolve(controller.law)
     gains = law.gains_tuple(controller.gains)
-    return compiled(law, len(gains)), gains
+    return compiled(law, len(gains)), gains + (0.0,) * (slot_width(len(gains)) - len(gains))
 
 
 def check_output(scenario: Any, t: float, state: Sequence[float]) -> tuple[float, float] | None:
