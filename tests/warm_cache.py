@@ -66,7 +66,8 @@ def warm(families=tuple(FAMILIES)) -> str:
     for name, proc in procs.items():
         out, _ = proc.communicate()
         if proc.returncode != 0:
-            failed.append(f"{name} (exit {proc.returncode}: {out.strip().splitlines()[-1:] or ''})")
+            last = (out.strip().splitlines() or ["no output"])[-1]
+            failed.append(f"{name} (exit {proc.returncode}: {last})")
     took = time.perf_counter() - started
     if failed:
         return f"warm_cache: {', '.join(failed)} failed after {took:.0f} s; the tests compile on their own"
