@@ -345,8 +345,8 @@ def test_cli_compare_with_an_unimportable_law_exits_2(capsys):
 
 
 def test_laws_of_any_number_of_gains_share_one_engine_kernel():
-    """A kernel specialization costs minutes of compilation: a law of one gain and one of four
-    (and the built-in law) run on the same two, the built-in's and the user laws'."""
+    """A kernel specialization costs minutes of compilation: a law of one gain and a law of
+    four run on one user-law specialization of the engine kernel."""
     from wmr_ftc.engines import compiled
 
     for scn in (tracking_scenario(horizon=0.2), with_law(paper_scenario(horizon=0.2), KANAYAMA)):
