@@ -3,6 +3,7 @@ and its verdicts on a smooth window and on a genuine crossing."""
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -179,6 +180,33 @@ def test_decide_recover_ends_where_the_margins_are_back():
     assert precision.decide(scn, 0.0, 0.002, dps=40, tol=1e-24, recover=0.5).t_end == pytest.approx(0.002, abs=1e-30)
     with pytest.raises(ValueError, match=r"`recover`: expected a margin in \(0, 1\) with method 'barrier'"):
         precision.decide(scn, 0.0, 0.05, recover=1e-2, method="extrapolation")
+
+
+def test_a_window_resumes_from_its_checkpoint():
+    """A checkpoint (through JSON) taken mid-window and resumed ends where the uninterrupted run
+    ends. The resumed Newton iteration starts cold instead of from the last step's polynomial,
+    so its stage values differ at the Newton tolerance (3e-2 of tol = 1e-24): the states agree far
+    below float64's resolution, which is what the floats compared here carry. The steps after
+    the checkpoint are not the same ones (a cold start changes the step sequence), so the
+    smallest margins, taken at accepted states, sample the e margin's smooth dip at other
+    points (measured 3.7e-7 apart, with states ~1e-3 s apart); those before the checkpoint
+    are carried exactly."""
+    scn = load_scenario(EXAMPLES / "theorem1-near-barrier-2.toml")
+    kept = []
+    whole = precision.decide(scn, 0.0, 0.01, dps=40, tol=1e-24, checkpoint=kept.append, checkpoint_every=4)
+    assert whole.completed and len(kept) >= 2
+    cp = json.loads(json.dumps(kept[1]))
+    assert cp["steps"] < whole.steps and cp["window"] == [0.0, 0.01]
+    resumed = precision.decide(scn, 0.0, 0.01, dps=40, tol=1e-24, resume=cp)
+    assert resumed.completed and resumed.t_end == whole.t_end
+    np.testing.assert_allclose(resumed.end_state, whole.end_state, rtol=1e-14, atol=0.0)
+    assert resumed.min_margin == pytest.approx(whole.min_margin, rel=1e-5)
+    assert all(m <= c for m, c in zip(resumed.min_margin, cp["min_margin"]))
+    assert resumed.min_margin[2] == whole.min_margin[2] == cp["min_margin"][2]  # z3's, at t = 0
+    assert resumed.steps > cp["steps"] and resumed.rhs_evaluations > cp["rhs_evaluations"]
+    with pytest.raises(ValueError, match=r"^`resume`: the checkpoint was made with .*'tol': 1e-24.*asks for .*"
+                                         r"'tol': 1e-23"):
+        precision.decide(scn, 0.0, 0.01, dps=40, tol=1e-23, resume=cp)
 
 
 def test_barrier_coordinates_invert_and_differentiate_the_laws():

@@ -65,6 +65,45 @@ def test_decide_horizon_resumes_from_its_journal(tmp_path):
     assert second["steps"] == sum(e["steps"] for e in second["episodes"])
 
 
+def test_decide_horizon_resumes_inside_an_episode(tmp_path, monkeypatch):
+    """A run stopped in the middle of an extended-precision episode keeps the episode's last
+    checkpoint in the journal; the next run goes on from it and ends the episode where an
+    uninterrupted run ends it (the end states to 1e-14: a cold Newton start changes the
+    stage values at the Newton tolerance, 3e-2 of tol = 1e-21, far below float64)."""
+    tool = _tool()
+    scn = load_scenario(EXAMPLES / "theorem1-near-barrier-2.toml")
+    kw = dict(window=0.004, dps=40, tol=1e-21, stages=5, max_steps=300, episodes_max=1)
+    whole = tool.decide_horizon(scn, 0.5, lambda text: None, journal=tmp_path / "whole.json", **kw)
+    monkeypatch.setattr(tool, "CHECKPOINT_EVERY", 3)
+    real_decide = tool.precision.decide
+
+    class Stopped(Exception):
+        pass
+
+    def stopped_after_one_checkpoint(*args, checkpoint=None, **kwargs):
+        def keep_then_stop(cp):
+            checkpoint(cp)
+            raise Stopped
+        return real_decide(*args, checkpoint=keep_then_stop, **kwargs)
+
+    journal = tmp_path / "run.json"
+    monkeypatch.setattr(tool.precision, "decide", stopped_after_one_checkpoint)
+    with pytest.raises(Stopped):
+        tool.decide_horizon(scn, 0.5, lambda text: None, journal=journal, **kw)
+    (item,) = json.loads(journal.read_text())
+    assert item["checkpoint"]["steps"] >= 3 and item["start_margin"] == 0.5
+    monkeypatch.setattr(tool.precision, "decide", real_decide)
+    said: list[str] = []
+    with pytest.raises(ValueError, match=r"^`start_margin`: the journal's running episode was made with 0.5, got 0.4"):
+        tool.decide_horizon(scn, 0.4, said.append, journal=journal, **kw)
+    resumed = tool.decide_horizon(scn, 0.5, said.append, journal=journal, **kw)
+    assert any("in an episode at step" in line for line in said)
+    (e_whole,), (e_resumed,) = whole["episodes"], resumed["episodes"]
+    assert e_resumed["window"] == e_whole["window"] and e_resumed["t_end"] == e_whole["t_end"]
+    np.testing.assert_allclose(e_resumed["end_state"], e_whole["end_state"], rtol=1e-14, atol=0.0)
+    assert "checkpoint" not in json.loads(journal.read_text())[-1]  # the finished episode replaced it
+
+
 def _stiff_state(name: str):
     """(scenario, t, state) of ``tests/data/stiff_states.json``: where DOP853 (rtol 1e-12) first crawls on
     theorem1-near-barrier-ci-5985-2 ("crawl": t = 0.4332 s, z2 margin 2.0e-7, falling by ~6e-8 per

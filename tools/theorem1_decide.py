@@ -231,6 +231,8 @@ def float_continuation(scn, t0: float, y0: np.ndarray, below: float, rtol: float
     return {"outcome": "held", "t": float(scn.horizon), "min_margin": smallest, **stiff}
 
 
+CHECKPOINT_EVERY = 50  # accepted extended-precision steps between two checkpoints in the journal (a deep
+                       # approach takes 20-60 steps a minute: measured on admissible-1200-147 and -1200-91)
 RECOVER = 2.0  # extended precision hands back once every margin is above RECOVER x the start margin: a
                # margin that turns just below the start margin would hand over and back at every step
                # (measured: admissible-1400-128, 4 hand-offs within 24 us at 1e-9 without it)
@@ -243,17 +245,34 @@ def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, e
     each hand-off until the margins are back above it after a dip, or ``window`` s if they never dip
     (a crawl in a stiff stretch), float64 again from there. The combined row of
     :meth:`Decision.row` (smallest margins, peaks and counts over the episodes) with ``episodes``
-    and ``continuations``. ``journal``: a JSON file that keeps each finished episode, so that a
-    stopped run resumes after the last one."""
+    and ``continuations``. ``journal``: a JSON file that keeps each finished episode, and the
+    running one's checkpoint every ``CHECKPOINT_EVERY`` accepted steps, so that a stopped run
+    resumes where it was (the same ``start_margin``, ``window`` and extended-precision options)."""
     t, y = 0.0, scn.initial.as_array()
     episodes, continuations, margins_used = [], [], []
+    partial = None  # the running episode's hand-off and last checkpoint
     if journal is not None and journal.exists():
         for item in json.loads(journal.read_text()):
+            if "checkpoint" in item:
+                partial = item
+                continue
             continuations.append(item["continuation"])
             episodes.append(item["episode"])
             margins_used.append(item.get("start_margin"))  # None: a journal from before it was recorded
-        t, y = episodes[-1]["t_end"], np.array(episodes[-1]["end_state"])
-        progress(f"resumed from {journal} after {len(episodes)} episode(s), at t = {t:.12g} s")
+        if episodes:
+            t, y = episodes[-1]["t_end"], np.array(episodes[-1]["end_state"])
+        progress(f"resumed from {journal} after {len(episodes)} episode(s), at t = {t:.12g} s"
+                 + ("" if partial is None else f", in an episode at step {partial['checkpoint']['steps']}"))
+        if partial is not None and partial["start_margin"] != start_margin:
+            raise ValueError(f"`start_margin`: the journal's running episode was made with {partial['start_margin']:g}, "
+                             f"got {start_margin:g}")
+
+    def write_journal(running=None):
+        items = [{"continuation": cc, "episode": e, "start_margin": m}
+                 for cc, e, m in zip(continuations, episodes, margins_used)]
+        journal.parent.mkdir(parents=True, exist_ok=True)
+        journal.write_text(json.dumps(items + ([] if running is None else [running]), indent=1) + "\n")
+
     while True:
         if episodes and (episodes[-1]["crossed"] or not episodes[-1]["completed"]):
             held, message = False, episodes[-1]["message"]
@@ -261,7 +280,8 @@ def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, e
         if t >= scn.horizon:
             held, message = True, f"decided over the whole horizon ({scn.horizon:g} s): {episodes[-1]['message']}"
             break
-        c = float_continuation(scn, t, y, start_margin, progress=progress, stiff_rtols=stiff_rtols)
+        c = (float_continuation(scn, t, y, start_margin, progress=progress, stiff_rtols=stiff_rtols)
+             if partial is None else partial["continuation"])
         if c["outcome"] != "approach":
             continuations.append(c)
             held, t = c["outcome"] == "held", c["t"]
@@ -273,17 +293,18 @@ def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, e
             held, message = False, f"more than {episodes_max} hand-offs; undecided from t = {c['t']:.9g} s"
             break
         progress(f"hand-off {len(episodes) + 1} ({c['why']}) at t = {c['t']:.12g} s, margin {c['min_margin']:.3e}")
+        keep = None if journal is None else (
+            lambda cp, c=c: write_journal({"continuation": c, "checkpoint": cp, "start_margin": start_margin}))
         d = precision.decide(scn, c["t"], min(scn.horizon, c["t"] + window), y0=c["state"],
                              recover=min(RECOVER * start_margin, (1 + start_margin) / 2),  # a margin is < 1
-                             progress=progress, **kw)
+                             progress=progress, checkpoint=keep, checkpoint_every=CHECKPOINT_EVERY,
+                             resume=None if partial is None else partial["checkpoint"], **kw)
+        partial = None
         continuations.append(c)
         episodes.append(d.row())
         margins_used.append(start_margin)
         if journal is not None:
-            journal.parent.mkdir(parents=True, exist_ok=True)
-            journal.write_text(json.dumps([{"continuation": cc, "episode": e, "start_margin": m}
-                                           for cc, e, m in zip(continuations, episodes, margins_used)],
-                                          indent=1) + "\n")
+            write_journal()
         t, y = d.t_end, np.array(d.end_state)
     if not episodes:
         raise ValueError(f"{scn.name}: the float64 run never comes within a margin of {start_margin:g}")

@@ -674,24 +674,64 @@ def _radau_step(loop: _Loop, Y, F0, J, H, tableau, weights, max_iter: int = NEWT
     return None if Z0 is None else _radau_step(loop, Y, F0, J, H, tableau, weights, max_iter)  # the guess misled
 
 
+def _exact(mp, v) -> list[int]:
+    """An mpf as JSON-ready integers (signed mantissa, exponent): it reads back bit for bit."""
+    v = mp.mpf(v)
+    man, exp = v.man_exp  # of |v|
+    return [int(man) if v >= 0 else -int(man), int(exp)]
+
+
+def _checkpoint(w: "_Window", track: "_Tracker", loop: _Loop, Y, prev_min, dipped: bool, t0, t1, dps: int,
+                tol: float, stages: int) -> dict[str, Any]:
+    """Everything a barrier window needs to go on from its last accepted state (JSON-ready)."""
+    mp = loop.mp
+    return {"window": [float(t0), float(t1)], "dps": dps, "tol": tol, "stages": stages,
+            "Y": [_exact(mp, v) for v in Y], "H": _exact(mp, w.H), "prev_min": _exact(mp, prev_min),
+            "dipped": dipped, "steps": w.steps, "rejected": w.rejected, "min_step": w.min_step,
+            "rhs_evaluations": loop.nfev, "min_margin": list(track.min_m), "min_margin_time": list(track.min_t),
+            "u_peak": track.u_peak, "u_peak_time": track.u_time, "tau_peak": track.tau_peak}
+
+
+def _resumed(cp: dict[str, Any], w: "_Window", track: "_Tracker", loop: _Loop) -> None:
+    """Counters and extremes of checkpoint ``cp`` into a window started at its state."""
+    w.H = loop.mp.mpf(tuple(cp["H"]))
+    w.steps, w.rejected, w.min_step = cp["steps"], cp["rejected"], cp["min_step"]
+    loop.nfev = cp["rhs_evaluations"]
+    for i in range(4):
+        if cp["min_margin"][i] < track.min_m[i]:
+            track.min_m[i], track.min_t[i] = cp["min_margin"][i], cp["min_margin_time"][i]
+    if cp["u_peak"] > track.u_peak:
+        track.u_peak, track.u_time = cp["u_peak"], cp["u_peak_time"]
+    track.tau_peak = max(track.tau_peak, cp["tau_peak"])
+
+
 def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0, progress,
-                       recover=None) -> Decision:
+                       recover=None, checkpoint=None, checkpoint_every=100, resume=None) -> Decision:
     loop = _BarrierLoop(scenario, mp)
     loop.jac_eps = mp.mpf(10) ** (-(2 * dps) // 5)  # central differences: truncation eps^2, rounding 10^-dps / eps
     loop.jac_floor = mp.mpf(10) ** (12 - dps)
-    x0 = [mp.mpf(float(v)) for v in y0]
-    margins = loop.margins(mp.mpf(float(t0)), x0)
+    if resume is None:
+        x0 = [mp.mpf(float(v)) for v in y0]
+        Y = [mp.mpf(float(t0))] + to_barrier(loop.L, loop.params, mp.mpf(float(t0)), x0)
+    else:
+        Y = [mp.mpf(tuple(v)) for v in resume["Y"]]
+        x0 = loop.state(Y)
+    margins = loop.margins(Y[0], x0)
     if min(margins) <= 0:
-        raise ValueError(f"`y0`: the state at t = {t0:g} s is outside an envelope (margins "
+        raise ValueError(f"`y0`: the state at t = {float(Y[0]):g} s is outside an envelope (margins "
                          f"{[float(m) for m in margins]})")
-    Y = [mp.mpf(float(t0))] + to_barrier(loop.L, loop.params, mp.mpf(float(t0)), x0)
     track = _Tracker(loop, Y[0], x0)
     x_end = x0
     dipped = recover is not None and min(margins) < recover
     F0 = loop.rhs(Y)
     if F0 is None:
-        raise ValueError(f"`y0`: the closed loop is not finite at t = {t0:g} s")
+        raise ValueError(f"`y0`: the closed loop is not finite at t = {float(Y[0]):g} s")
     w = _Window(scenario, t0, t1, mp, dps, max_steps, h0)
+    prev_min = min(margins)
+    if resume is not None:
+        _resumed(resume, w, track, loop)
+        dipped = dipped or resume["dipped"]
+        prev_min = mp.mpf(tuple(resume["prev_min"]))
     c, A = radau_tableau(stages, mp)
     tab = (c, A, RadauNewton(A, mp))
     tol_mp = mp.mpf(tol)
@@ -699,11 +739,11 @@ def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0
     # order's 1/(s + 1) rejected every other step), a cut after a rejection like h^(s + 1) (the
     # stiff components): cautious both ways
     exponent, cut_exponent = mp.mpf(1) / (2 * stages), mp.mpf(1) / (stages + 1)
-    prev_min = min(margins)
     J = None
     previous = None  # (stage values, step) of the last accepted step: the next step's starting guess
     newton_failures = 0
     last_rejected = -1
+    accepted = 0
     while not w.ended(Y[0]):
         t = Y[0]
         if progress is not None and w.steps % 20 == 0:
@@ -772,13 +812,18 @@ def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0
         if last_rejected == w.steps - 1:
             factor = min(factor, 1)  # no growth right after a rejection
         w.grow(step, factor, landing)
+        accepted += 1
+        if checkpoint is not None and accepted % checkpoint_every == 0:
+            checkpoint(_checkpoint(w, track, loop, Y, prev_min, dipped, t0, t1, dps, tol, stages))
     return w.decision(scenario, t0, t1, Y[0], track, loop, dps, tol, x_end)
 
 
 def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: Sequence[float] | None = None,
            dps: int = DEFAULT_DPS, tol: float = DEFAULT_TOL, method: str = DEFAULT_METHOD,
            stages: int = DEFAULT_STAGES, columns: int = DEFAULT_COLUMNS, max_steps: int = 100_000, h0: float = 1e-4,
-           recover: float | None = None, progress: Callable[[str], None] | None = None) -> Decision:
+           recover: float | None = None, progress: Callable[[str], None] | None = None,
+           checkpoint: Callable[[dict[str, Any]], None] | None = None, checkpoint_every: int = 100,
+           resume: dict[str, Any] | None = None) -> Decision:
     """Integrate ``scenario``'s closed loop in multiple precision over ``[t0, t1]`` and decide
     whether an envelope is crossed (see the module docstring for the method and the rule).
 
@@ -797,6 +842,11 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
         margins are all at least this after some margin has been below it (the approach is over
         and float64 resolves the margins again to ~1e-16 / recover relative; continue from
         ``end_state`` in float64).
+    checkpoint : (barrier method) called every ``checkpoint_every`` accepted steps with a
+        JSON-ready dict of the window's state (barrier coordinates as exact mantissa and exponent,
+        step, counters, extremes so far); ``resume`` takes such a dict and goes on from it, with
+        the same window, ``dps``, ``tol`` and ``stages`` (a deep approach takes hours: a stopped
+        run need not start again). The trace of a resumed window starts at the checkpoint.
 
     Returns
     -------
@@ -813,6 +863,15 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
     if recover is not None and (method != "barrier" or not 0 < recover < 1):
         raise ValueError(f"`recover`: expected a margin in (0, 1) with method 'barrier', got {recover!r} "
                          f"with method {method!r}")
+    if resume is not None:
+        if method != "barrier":
+            raise ValueError(f"`resume`: checkpoints are of the barrier method, got method {method!r}")
+        made = {"window": resume.get("window"), "dps": resume.get("dps"), "tol": resume.get("tol"),
+                "stages": resume.get("stages")}
+        asked = {"window": [float(t0), float(scenario.horizon if t1 is None else t1)], "dps": dps, "tol": tol,
+                 "stages": stages}
+        if made != asked:
+            raise ValueError(f"`resume`: the checkpoint was made with {made}, this call asks for {asked}")
     if is_user_law(scenario.controller.law):
         raise UnsupportedByEngine(f"`controller.law`: extended precision evaluates the built-in laws only (their "
                                   f"Python source in mpmath), got the user law {scenario.controller.law!r}")
@@ -823,7 +882,7 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
         window = (t0, scenario.horizon if t1 is None else t1, scenario.initial.as_array() if y0 is None else y0)
         if method == "barrier":
             return _integrate_barrier(scenario, *window, mpmath.mp, dps, tol, stages, max_steps, h0, progress,
-                                      recover)
+                                      recover, checkpoint, checkpoint_every, resume)
         return _integrate(scenario, *window, mpmath.mp, dps, tol, columns, max_steps, h0, progress)
     finally:
         mpmath.mp.dps = old_dps
