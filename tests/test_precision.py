@@ -209,6 +209,16 @@ def test_a_window_resumes_from_its_checkpoint():
         precision.decide(scn, 0.0, 0.01, dps=40, tol=1e-23, resume=cp)
 
 
+def test_growth_at_the_error_floor_ends_where_the_default_ends():
+    """``grow_at_floor`` changes the steps, not the error test: on the smooth window both runs
+    are accurate to far below float64 (tol 1e-24), so their end states agree to its resolution."""
+    scn = load_scenario(EXAMPLES / "theorem1-near-barrier-2.toml")
+    default = precision.decide(scn, 0.0, 0.01, dps=40, tol=1e-24)
+    floor = precision.decide(scn, 0.0, 0.01, dps=40, tol=1e-24, grow_at_floor=True)
+    assert floor.completed and floor.t_end == default.t_end
+    np.testing.assert_allclose(floor.end_state, default.end_state, rtol=1e-14, atol=0.0)
+
+
 def test_barrier_coordinates_invert_and_differentiate_the_laws():
     """from_barrier inverts to_barrier: at 50 digits the round trip loses at most the
     conditioning of the logarithms (1/margin <= 1e9 here) times 1e-50, so 1e-38 absolute. The

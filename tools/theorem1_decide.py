@@ -298,7 +298,8 @@ def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, e
         d = precision.decide(scn, c["t"], min(scn.horizon, c["t"] + window), y0=c["state"],
                              recover=min(RECOVER * start_margin, (1 + start_margin) / 2),  # a margin is < 1
                              progress=progress, checkpoint=keep, checkpoint_every=CHECKPOINT_EVERY,
-                             resume=None if partial is None else partial["checkpoint"], **kw)
+                             resume=None if partial is None else partial["checkpoint"],
+                             grow_at_floor=kw.get("method", precision.DEFAULT_METHOD) == "barrier", **kw)
         partial = None
         continuations.append(c)
         episodes.append(d.row())

@@ -92,6 +92,8 @@ NEWTON_MAX_ITER = 30
 NEWTON_SLOW = 0.3           # a contraction slower than this refreshes the Jacobian
 NEWTON_REFRESH = 3          # at most this many refreshes per step
 NEWTON_FAIL_FACTOR = 0.25   # shrink after a Newton failure (the step was far too long)
+FLOOR_ERR, FLOOR_GROWTH = 0.2, 2.0  # grow_at_floor: an accepted step with an error estimate below FLOOR_ERR
+                                    # grows by at least FLOOR_GROWTH (see decide)
 
 
 def _import_mpmath():
@@ -706,7 +708,8 @@ def _resumed(cp: dict[str, Any], w: "_Window", track: "_Tracker", loop: _Loop) -
 
 
 def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0, progress,
-                       recover=None, checkpoint=None, checkpoint_every=100, resume=None) -> Decision:
+                       recover=None, checkpoint=None, checkpoint_every=100, resume=None,
+                       grow_at_floor=False) -> Decision:
     loop = _BarrierLoop(scenario, mp)
     loop.jac_eps = mp.mpf(10) ** (-(2 * dps) // 5)  # central differences: truncation eps^2, rounding 10^-dps / eps
     loop.jac_floor = mp.mpf(10) ** (12 - dps)
@@ -809,6 +812,8 @@ def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0
                          f"every margin stayed positive")
             break
         factor = w.growth(err, exponent)
+        if grow_at_floor and err < FLOOR_ERR:
+            factor = max(factor, FLOOR_GROWTH)
         if last_rejected == w.steps - 1:
             factor = min(factor, 1)  # no growth right after a rejection
         w.grow(step, factor, landing)
@@ -823,7 +828,7 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
            stages: int = DEFAULT_STAGES, columns: int = DEFAULT_COLUMNS, max_steps: int = 100_000, h0: float = 1e-4,
            recover: float | None = None, progress: Callable[[str], None] | None = None,
            checkpoint: Callable[[dict[str, Any]], None] | None = None, checkpoint_every: int = 100,
-           resume: dict[str, Any] | None = None) -> Decision:
+           resume: dict[str, Any] | None = None, grow_at_floor: bool = False) -> Decision:
     """Integrate ``scenario``'s closed loop in multiple precision over ``[t0, t1]`` and decide
     whether an envelope is crossed (see the module docstring for the method and the rule).
 
@@ -847,6 +852,13 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
         step, counters, extremes so far); ``resume`` takes such a dict and goes on from it, with
         the same window, ``dps``, ``tol`` and ``stages`` (a deep approach takes hours: a stopped
         run need not start again). The trace of a resumed window starts at the checkpoint.
+    grow_at_floor : (barrier method) an accepted step whose error estimate is below ``FLOOR_ERR``
+        of the tolerance grows by at least ``FLOOR_GROWTH``. The growth rule assumes the estimate
+        falls like h^(2s); deep in an approach it does not. Measured at admissible-1200-147's
+        z2 margin of 8e-17, the estimate (0.02-0.09, in phi3 and phi4) was the same for steps of
+        7e-19, 7e-18 and 7e-17 s, so the step stayed at 5e-20 s for 900 steps (0.8 x 0.03^(-1/18) < 1).
+        With it, the steps grew to 1e-17 to 8e-17 s from the same checkpoint. Each step still
+        passes the error test; at worst a longer step is tried and rejected.
 
     Returns
     -------
@@ -882,7 +894,7 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
         window = (t0, scenario.horizon if t1 is None else t1, scenario.initial.as_array() if y0 is None else y0)
         if method == "barrier":
             return _integrate_barrier(scenario, *window, mpmath.mp, dps, tol, stages, max_steps, h0, progress,
-                                      recover, checkpoint, checkpoint_every, resume)
+                                      recover, checkpoint, checkpoint_every, resume, grow_at_floor)
         return _integrate(scenario, *window, mpmath.mp, dps, tol, columns, max_steps, h0, progress)
     finally:
         mpmath.mp.dps = old_dps
