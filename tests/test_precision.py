@@ -207,6 +207,8 @@ def test_a_window_resumes_from_its_checkpoint():
     with pytest.raises(ValueError, match=r"^`resume`: the checkpoint was made with .*'tol': 1e-24.*asks for .*"
                                          r"'tol': 1e-23"):
         precision.decide(scn, 0.0, 0.01, dps=40, tol=1e-23, resume=cp)
+    with pytest.raises(ValueError, match=r"^`resume`: an option of the barrier method, got method 'extrapolation'"):
+        precision.decide(scn, 0.0, 0.01, dps=40, tol=1e-24, resume=cp, method="extrapolation")
 
 
 def test_growth_at_the_error_floor_ends_where_the_default_ends():

@@ -293,13 +293,14 @@ def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, e
             held, message = False, f"more than {episodes_max} hand-offs; undecided from t = {c['t']:.9g} s"
             break
         progress(f"hand-off {len(episodes) + 1} ({c['why']}) at t = {c['t']:.12g} s, margin {c['min_margin']:.3e}")
-        keep = None if journal is None else (
+        barrier = kw.get("method", precision.DEFAULT_METHOD) == "barrier"  # checkpoints are the barrier method's
+        keep = None if journal is None or not barrier else (
             lambda cp, c=c: write_journal({"continuation": c, "checkpoint": cp, "start_margin": start_margin}))
         d = precision.decide(scn, c["t"], min(scn.horizon, c["t"] + window), y0=c["state"],
                              recover=min(RECOVER * start_margin, (1 + start_margin) / 2),  # a margin is < 1
                              progress=progress, checkpoint=keep, checkpoint_every=CHECKPOINT_EVERY,
                              resume=None if partial is None else partial["checkpoint"],
-                             grow_at_floor=kw.get("method", precision.DEFAULT_METHOD) == "barrier", **kw)
+                             grow_at_floor=barrier, **kw)
         partial = None
         continuations.append(c)
         episodes.append(d.row())

@@ -857,7 +857,7 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
         falls like h^(2s); deep in an approach it does not. Measured at admissible-1200-147's
         z2 margin of 8e-17, the estimate (0.02-0.09, in phi3 and phi4) was the same for steps of
         7e-19, 7e-18 and 7e-17 s, so the step stayed at 5e-20 s for 900 steps (0.8 x 0.03^(-1/18) < 1).
-        With it, the steps grew to 1e-17 to 8e-17 s from the same checkpoint. Each step still
+        With it, the steps grew to 1e-17 to 3e-15 s from the same checkpoint. Each step still
         passes the error test; at worst a longer step is tried and rejected.
 
     Returns
@@ -875,9 +875,11 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
     if recover is not None and (method != "barrier" or not 0 < recover < 1):
         raise ValueError(f"`recover`: expected a margin in (0, 1) with method 'barrier', got {recover!r} "
                          f"with method {method!r}")
+    for name, value in (("checkpoint", checkpoint is not None), ("resume", resume is not None),
+                        ("grow_at_floor", grow_at_floor)):
+        if value and method != "barrier":
+            raise ValueError(f"`{name}`: an option of the barrier method, got method {method!r}")
     if resume is not None:
-        if method != "barrier":
-            raise ValueError(f"`resume`: checkpoints are of the barrier method, got method {method!r}")
         made = {"window": resume.get("window"), "dps": resume.get("dps"), "tol": resume.get("tol"),
                 "stages": resume.get("stages")}
         asked = {"window": [float(t0), float(scenario.horizon if t1 is None else t1)], "dps": dps, "tol": tol,
