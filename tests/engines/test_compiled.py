@@ -161,6 +161,12 @@ def _exact(t):
     return np.stack([np.sin(t), np.cos(t), 1.0 / (1.0 + t), np.exp(np.sin(t)), np.exp(-t * t)], axis=-1)
 
 
+# integrator_for compiles its kernel per process (not cached on disk, 75 s on 2 cores): one
+# xdist worker runs every test that uses it (--dist loadgroup in pyproject.toml)
+ON_ONE_WORKER = pytest.mark.xdist_group("integrator_for")
+
+
+@ON_ONE_WORKER
 @pytest.mark.parametrize("method, order, dense_order, steps", [
     ("RK45", 5, 4, (0.2, 0.1, 0.05, 0.025)),
     ("DOP853", 8, 7, (0.4, 0.2, 0.1, 0.05)),
@@ -187,6 +193,7 @@ def test_measured_convergence_order(method, order, dense_order, steps):
     assert np.all(dense[1:] > dense_order - 0.3), dense
 
 
+@ON_ONE_WORKER
 @pytest.mark.parametrize("method", compiled.METHODS)
 def test_adaptive_error_follows_tolerance(method):
     kernel = compiled.integrator_for(_known_rhs)
