@@ -211,6 +211,39 @@ def test_a_window_resumes_from_its_checkpoint():
         precision.decide(scn, 0.0, 0.01, dps=40, tol=1e-24, resume=cp, method="extrapolation")
 
 
+def test_mpfr_and_mpmath_agree_to_rounding_and_resume_each_other():
+    """MPFR (gmpy2) and mpmath at the same bits: both round every operation correctly, only the
+    elementary functions may differ in their last bit (1e-41 relative at dps 40), so the two
+    runs' states agree far below the tolerance: measured to 1.5e-41 relative on this smooth
+    window; 1e-30 leaves room for a loop whose condition magnifies that last bit (measured 1e10
+    in the stiff components near a barrier). A coefficient converted through float (1e-17)
+    or a tableau at the wrong precision would be caught. A checkpoint of one resumes in the other."""
+    scn = load_scenario(EXAMPLES / "theorem1-near-barrier-2.toml")
+    runs = {}
+    for arithmetic in ("mpfr", "mpmath"):
+        kept = []
+        d = precision.decide(scn, 0.0, 2e-3, dps=40, tol=1e-24, arithmetic=arithmetic, checkpoint=kept.append,
+                             checkpoint_every=1)
+        assert d.completed and d.arithmetic == arithmetic and d.row()["arithmetic"] == arithmetic
+        runs[arithmetic] = (d, kept)
+    (a, ka), (b, kb) = runs["mpfr"], runs["mpmath"]
+    assert a.steps == b.steps and a.t_end == b.t_end
+
+    def values(cp):
+        return [mpmath.ldexp(mpmath.mpf(m), e) for m, e in cp["Y"]]
+
+    with mpmath.workdps(40):
+        worst = max(abs(x - y) / (1 + abs(y)) for x, y in zip(values(ka[-1]), values(kb[-1])))
+    assert worst < 1e-30, worst
+    resumed = precision.decide(scn, 0.0, 2e-3, dps=40, tol=1e-24, arithmetic="mpfr", resume=kb[len(kb) // 2])
+    assert resumed.completed and resumed.arithmetic == "mpfr"
+    np.testing.assert_allclose(resumed.end_state, b.end_state, rtol=1e-14, atol=0.0)
+    with pytest.raises(ValueError, match=r"^`arithmetic`: expected one of 'auto', 'mpfr', 'mpmath', got 'float'"):
+        precision.decide(scn, 0.0, 2e-3, arithmetic="float")
+    with pytest.raises(ValueError, match=r"^`arithmetic`: an option of the barrier method, got method 'extrapolation'"):
+        precision.decide(scn, 0.0, 2e-3, arithmetic="mpfr", method="extrapolation")
+
+
 def test_growth_at_the_error_floor_ends_where_the_default_ends():
     """``grow_at_floor`` changes the steps, not the error test: on the smooth window both runs
     are accurate to far below float64 (tol 1e-24), so their end states agree to its resolution."""

@@ -1,4 +1,4 @@
-"""Extended-precision decision of a barrier stall: the closed loop integrated in mpmath.
+"""Extended-precision decision of a barrier stall: the closed loop integrated in mpmath or MPFR.
 
 A float64 run that stalls next to an envelope (status ``barrier_stall``, see
 :mod:`wmr_ftc.engines._outcome`) cannot tell an approach to within its resolution from a
@@ -59,7 +59,11 @@ finite time, approached by ever shorter steps until a margin underflows or the s
 (slow: measured on the printed sign of (24), 600 steps end 1e-12 s before the crossing with
 steps of 2e-29 s), so a suspected crossing is quicker to confirm with ``method="extrapolation"``.
 
-mpmath is a test/dev dependency (the ``test`` extra), imported only when this module is used.
+mpmath and gmpy2 are test/dev dependencies (the ``test`` extra), imported only when this module
+is used. The barrier method computes in MPFR (gmpy2's ``mpfr``, :class:`MpfrContext`) where
+gmpy2 is installed: the same bits as mpmath's, 3.6 times faster per evaluation (measured);
+the Radau IIA coefficients and the decoupling of its Newton systems are computed in mpmath
+and converted exactly.
 """
 
 from __future__ import annotations
@@ -103,6 +107,46 @@ def _import_mpmath():
         raise ImportError("wmr_ftc.precision needs mpmath (pip install \"wmr-ftc[test]\" or pip install "
                           "\"mpmath>=1.3\")") from None
     return mpmath
+
+
+ARITHMETICS = ("auto", "mpfr", "mpmath")  # "auto": MPFR (gmpy2) where it is installed, else mpmath
+
+
+class MpfrContext:
+    """The part of an mpmath context that the barrier method computes with, in MPFR (gmpy2).
+
+    mpmath's ``mpf`` is a Python object over gmpy2's integers; gmpy2's ``mpfr`` is MPFR's
+    correctly rounded binary floating point itself. Measured on ``admissible-1400-128``'s
+    right-hand side in barrier coordinates at 40 digits: 2.07 ms per evaluation in mpmath,
+    0.57 ms in MPFR, agreeing to 2e-30 relative (the stiff components; 1e-40 elsewhere).
+    Use it inside :meth:`local` (the precision is gmpy2's thread-local context's: ``bits``,
+    the same as mpmath's at that ``dps``; a division by zero raises ``ZeroDivisionError``
+    as in mpmath)."""
+
+    def __init__(self, bits: int) -> None:
+        import gmpy2
+        self.gmpy2, self.bits = gmpy2, bits
+        self.mpf = gmpy2.mpfr
+        for name in ("exp", "log", "sin", "cos", "tanh", "atan2", "asin", "hypot", "floor", "sqrt"):
+            setattr(self, name, getattr(gmpy2, name))
+        self.isfinite = gmpy2.is_finite
+
+    def local(self):
+        """A context manager: gmpy2's arithmetic at ``bits`` while it is open."""
+        ctx = self.gmpy2.context(self.gmpy2.get_context(), precision=self.bits, trap_divzero=True)
+        self.pi, self.nan, self.inf = self.gmpy2.const_pi(self.bits), self.gmpy2.nan(), self.gmpy2.inf()
+        return ctx
+
+    def ldexp(self, man: int, exp: int):
+        return self.gmpy2.mul_2exp(self.gmpy2.mpfr(man), exp)
+
+
+def mpfr_available() -> bool:
+    try:
+        import gmpy2  # noqa: F401
+    except ImportError:
+        return False
+    return True
 
 
 def mp_math(mp: Any) -> types.SimpleNamespace:
@@ -172,6 +216,7 @@ class Decision:
     u_peak, tau_peak : largest |u_i|, |tau_i| over the accepted states, N·m; u_peak_time : s.
     steps, rejected, rhs_evaluations : counts; min_step : smallest accepted step, s.
     dps, tol : working precision (digits) and tolerance; message : a one-line account.
+    arithmetic : "mpfr" or "mpmath", the numbers computed with (see :func:`decide`).
     end_state : the state (x, y, theta, v1, v2) at ``t_end`` (floats), where float64 can take over
         after a recovery.
     trace : (t, margins, |u|) at every accepted state, for figures (floats).
@@ -195,6 +240,7 @@ class Decision:
     tol: float
     message: str
     end_state: tuple[float, ...] = ()
+    arithmetic: str = "mpmath"
     trace: list[tuple[float, tuple[float, ...], float]] = field(default_factory=list, repr=False)
 
     @property
@@ -212,7 +258,8 @@ class Decision:
                 "u_peak": self.u_peak, "u_peak_time": self.u_peak_time, "tau_peak": self.tau_peak,
                 "steps": self.steps, "rejected": self.rejected, "rhs_evaluations": self.rhs_evaluations,
                 "end_state": list(self.end_state),
-                "min_step": self.min_step, "dps": self.dps, "tol": self.tol, "message": self.message}
+                "min_step": self.min_step, "dps": self.dps, "tol": self.tol, "arithmetic": self.arithmetic,
+                "message": self.message}
 
 
 class _Loop:
@@ -544,9 +591,11 @@ class RadauNewton:
     54 x 54 (22 x fewer operations), the same solution to rounding. T and Lambda are computed at
     100 extra bits."""
 
-    def __init__(self, A: list, mp: Any) -> None:
+    def __init__(self, A: list, mp: Any, number: Callable[[Any], Any] | None = None) -> None:
+        """``mp``: the mpmath context the decoupling is computed in; ``number``: a conversion of
+        its results to the numbers of the integration (default: the same mpf)."""
         s = len(A)
-        self.mp = mp
+        self.number = (lambda v: +v) if number is None else number
         with mp.extraprec(100):
             Ainv = mp.inverse(mp.matrix(A))
             E, ER = mp.eig(Ainv)
@@ -565,11 +614,13 @@ class RadauNewton:
             Tinv = mp.inverse(T)
             Lam = Tinv * Ainv * T
             P = Lam * Tinv
-        self.T = [[+T[i, j] for j in range(s)] for i in range(s)]
-        self.P = [[+P[i, j] for j in range(s)] for i in range(s)]   # Lambda T^-1: maps g to the W system
+        num = self.number
+        self.zero = num(mp.mpf(0))
+        self.T = [[num(T[i, j]) for j in range(s)] for i in range(s)]
+        self.P = [[num(P[i, j]) for j in range(s)] for i in range(s)]   # Lambda T^-1: maps g to the W system
         self.blocks, k = [], 0
         for size in sizes:
-            self.blocks.append((k, [[+Lam[k + a, k + b] for b in range(size)] for a in range(size)]))
+            self.blocks.append((k, [[num(Lam[k + a, k + b]) for b in range(size)] for a in range(size)]))
             k += size
         self.s = s
 
@@ -578,7 +629,7 @@ class RadauNewton:
         out = []
         for k, lam in self.blocks:
             m = len(lam)
-            M = [[self.mp.mpf(0)] * (m * n) for _ in range(m * n)]
+            M = [[self.zero] * (m * n) for _ in range(m * n)]
             for a in range(m):
                 for b in range(m):
                     for p in range(n):
@@ -677,10 +728,19 @@ def _radau_step(loop: _Loop, Y, F0, J, H, tableau, weights, max_iter: int = NEWT
 
 
 def _exact(mp, v) -> list[int]:
-    """An mpf as JSON-ready integers (signed mantissa, exponent): it reads back bit for bit."""
+    """An mpf or mpfr as JSON-ready integers (signed mantissa, exponent): it reads back bit for
+    bit in either arithmetic (:func:`_from_exact`)."""
     v = mp.mpf(v)
+    if isinstance(mp, MpfrContext):
+        man, exp = v.as_mantissa_exp()  # signed
+        return [int(man), int(exp)]
     man, exp = v.man_exp  # of |v|
     return [int(man) if v >= 0 else -int(man), int(exp)]
+
+
+def _from_exact(mp, pair) -> Any:
+    man, exp = pair
+    return mp.ldexp(man, exp) if isinstance(mp, MpfrContext) else mp.mpf((int(man), int(exp)))
 
 
 def _checkpoint(w: "_Window", track: "_Tracker", loop: _Loop, Y, prev_min, dipped: bool, t0, t1, dps: int,
@@ -696,7 +756,7 @@ def _checkpoint(w: "_Window", track: "_Tracker", loop: _Loop, Y, prev_min, dippe
 
 def _resumed(cp: dict[str, Any], w: "_Window", track: "_Tracker", loop: _Loop) -> None:
     """Counters and extremes of checkpoint ``cp`` into a window started at its state."""
-    w.H = loop.mp.mpf(tuple(cp["H"]))
+    w.H = _from_exact(loop.mp, cp["H"])
     w.steps, w.rejected, w.min_step = cp["steps"], cp["rejected"], cp["min_step"]
     loop.nfev = cp["rhs_evaluations"]
     for i in range(4):
@@ -709,7 +769,8 @@ def _resumed(cp: dict[str, Any], w: "_Window", track: "_Tracker", loop: _Loop) -
 
 def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0, progress,
                        recover=None, checkpoint=None, checkpoint_every=100, resume=None,
-                       grow_at_floor=False) -> Decision:
+                       grow_at_floor=False, tableau_mp=None) -> Decision:
+    tableau_mp = mp if tableau_mp is None else tableau_mp
     loop = _BarrierLoop(scenario, mp)
     loop.jac_eps = mp.mpf(10) ** (-(2 * dps) // 5)  # central differences: truncation eps^2, rounding 10^-dps / eps
     loop.jac_floor = mp.mpf(10) ** (12 - dps)
@@ -717,7 +778,7 @@ def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0
         x0 = [mp.mpf(float(v)) for v in y0]
         Y = [mp.mpf(float(t0))] + to_barrier(loop.L, loop.params, mp.mpf(float(t0)), x0)
     else:
-        Y = [mp.mpf(tuple(v)) for v in resume["Y"]]
+        Y = [_from_exact(mp, v) for v in resume["Y"]]
         x0 = loop.state(Y)
     margins = loop.margins(Y[0], x0)
     if min(margins) <= 0:
@@ -734,9 +795,12 @@ def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0
     if resume is not None:
         _resumed(resume, w, track, loop)
         dipped = dipped or resume["dipped"]
-        prev_min = mp.mpf(tuple(resume["prev_min"]))
-    c, A = radau_tableau(stages, mp)
-    tab = (c, A, RadauNewton(A, mp))
+        prev_min = _from_exact(mp, resume["prev_min"])
+    c, A = radau_tableau(stages, tableau_mp)  # mpmath (its roots and eigenvectors), then exact in mp
+    newton = RadauNewton(A, tableau_mp, number=lambda v: _from_exact(mp, _exact(tableau_mp, v)))
+    c = [newton.number(v) for v in c]
+    A = [[newton.number(v) for v in row] for row in A]
+    tab = (c, A, newton)
     tol_mp = mp.mpf(tol)
     # growth assumes the error falls like h^(2s) (the slow components; measured, the stage
     # order's 1/(s + 1) rejected every other step), a cut after a rejection like h^(s + 1) (the
@@ -828,7 +892,8 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
            stages: int = DEFAULT_STAGES, columns: int = DEFAULT_COLUMNS, max_steps: int = 100_000, h0: float = 1e-4,
            recover: float | None = None, progress: Callable[[str], None] | None = None,
            checkpoint: Callable[[dict[str, Any]], None] | None = None, checkpoint_every: int = 100,
-           resume: dict[str, Any] | None = None, grow_at_floor: bool = False) -> Decision:
+           resume: dict[str, Any] | None = None, grow_at_floor: bool = False,
+           arithmetic: str = "auto") -> Decision:
     """Integrate ``scenario``'s closed loop in multiple precision over ``[t0, t1]`` and decide
     whether an envelope is crossed (see the module docstring for the method and the rule).
 
@@ -859,6 +924,11 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
         7e-19, 7e-18 and 7e-17 s, so the step stayed at 5e-20 s for 900 steps (0.8 x 0.03^(-1/18) < 1).
         With it, the steps grew to 1e-17 to 3e-15 s from the same checkpoint. Each step still
         passes the error test; at worst a longer step is tried and rejected.
+    arithmetic : (barrier method) "mpfr": MPFR through gmpy2 (:class:`MpfrContext`), at the
+        precision mpmath has at ``dps``; "mpmath"; "auto" (default): MPFR where gmpy2 is
+        installed. Both round correctly at the same precision, so they agree to rounding (not
+        bit for bit: the elementary functions may differ in the last bit), and a checkpoint of
+        one resumes in the other.
 
     Returns
     -------
@@ -875,8 +945,12 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
     if recover is not None and (method != "barrier" or not 0 < recover < 1):
         raise ValueError(f"`recover`: expected a margin in (0, 1) with method 'barrier', got {recover!r} "
                          f"with method {method!r}")
+    if arithmetic not in ARITHMETICS:
+        raise ValueError(f"`arithmetic`: expected one of {', '.join(map(repr, ARITHMETICS))}, got {arithmetic!r}")
+    if arithmetic == "mpfr" and not mpfr_available():
+        raise ImportError("`arithmetic`: 'mpfr' needs gmpy2 (pip install \"wmr-ftc[test]\" or pip install gmpy2)")
     for name, value in (("checkpoint", checkpoint is not None), ("resume", resume is not None),
-                        ("grow_at_floor", grow_at_floor)):
+                        ("grow_at_floor", grow_at_floor), ("arithmetic", arithmetic == "mpfr")):
         if value and method != "barrier":
             raise ValueError(f"`{name}`: an option of the barrier method, got method {method!r}")
     if resume is not None:
@@ -895,8 +969,13 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
     try:
         window = (t0, scenario.horizon if t1 is None else t1, scenario.initial.as_array() if y0 is None else y0)
         if method == "barrier":
-            return _integrate_barrier(scenario, *window, mpmath.mp, dps, tol, stages, max_steps, h0, progress,
-                                      recover, checkpoint, checkpoint_every, resume, grow_at_floor)
+            options = (dps, tol, stages, max_steps, h0, progress, recover, checkpoint, checkpoint_every, resume,
+                       grow_at_floor)
+            if arithmetic == "mpmath" or not mpfr_available():
+                return _integrate_barrier(scenario, *window, mpmath.mp, *options)
+            mpfr = MpfrContext(mpmath.mp.prec)  # the same bits as mpmath's at this dps
+            with mpfr.local():
+                return _integrate_barrier(scenario, *window, mpfr, *options, tableau_mp=mpmath.mp)
         return _integrate(scenario, *window, mpmath.mp, dps, tol, columns, max_steps, h0, progress)
     finally:
         mpmath.mp.dps = old_dps
@@ -977,7 +1056,8 @@ class _Window:
                         min_margin_time=tuple(track.min_t), u_peak=track.u_peak,  # type: ignore[arg-type]
                         u_peak_time=track.u_time, tau_peak=track.tau_peak, steps=self.steps,
                         rejected=self.rejected, rhs_evaluations=loop.nfev, min_step=self.min_step, dps=dps, tol=tol,
-                        message=self.message, end_state=tuple(float(v) for v in end_state), trace=track.trace)
+                        message=self.message, end_state=tuple(float(v) for v in end_state), trace=track.trace,
+                        arithmetic="mpfr" if isinstance(loop.mp, MpfrContext) else "mpmath")
 
 
 class _Tracker:
