@@ -68,6 +68,7 @@ and converted exactly.
 
 from __future__ import annotations
 
+import importlib.util
 import math
 import types
 import warnings
@@ -133,7 +134,7 @@ class MpfrContext:
 
     def local(self):
         """A context manager: gmpy2's arithmetic at ``bits`` while it is open."""
-        ctx = self.gmpy2.context(self.gmpy2.get_context(), precision=self.bits, trap_divzero=True)
+        ctx = self.gmpy2.context(precision=self.bits, trap_divzero=True)  # from gmpy2's defaults
         self.pi, self.nan, self.inf = self.gmpy2.const_pi(self.bits), self.gmpy2.nan(), self.gmpy2.inf()
         return ctx
 
@@ -142,11 +143,7 @@ class MpfrContext:
 
 
 def mpfr_available() -> bool:
-    try:
-        import gmpy2  # noqa: F401
-    except ImportError:
-        return False
-    return True
+    return importlib.util.find_spec("gmpy2") is not None
 
 
 def mp_math(mp: Any) -> types.SimpleNamespace:
