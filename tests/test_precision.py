@@ -148,6 +148,44 @@ def test_a_singular_newton_matrix_fails_the_step():
         mpmath.mp.dps = 15
 
 
+class _LinearWithZeroJacobian:
+    """y' = lam y as Y = (t, y), with a Jacobian of zeros: simplified Newton is then the fixed-point
+    iteration Z = H (A x I) F(Y + Z), which contracts by about H |lam| rho(A) per iteration."""
+
+    def __init__(self, mp, lam) -> None:
+        self.mp, self.lam, self.nfev = mp, mp.mpf(lam), 0
+        self.jac_eps = self.jac_floor = None
+
+    def rhs(self, Y):
+        self.nfev += 1
+        return [self.mp.mpf(1), self.lam * Y[1]]
+
+    def jacobian(self, Y, eps, floor):
+        return [[self.mp.mpf(0)] * 2 for _ in range(2)]
+
+
+def test_a_diverging_newton_iteration_stops_early():
+    """RADAU5's exits: once its Jacobian refreshes are spent, an iteration that diverges (contraction
+    >= NEWTON_DIVERGE) fails the step. Here H lam = -50: every iteration multiplies the update by
+    about 50 rho(A), so refreshes happen at every other iteration (3), then the next diverging one ends
+    it: at most 2 (NEWTON_REFRESH + 1) iterations of 9 evaluations, against NEWTON_MAX_ITER (30)
+    without the exits. With H lam = -0.01 the same iteration contracts by 0.01 and the step is
+    exp(H lam) to the tolerance."""
+    with mpmath.workdps(40):
+        mp = mpmath.mp
+        c, A = precision.radau_tableau(9, mp)
+        tab = (c, A, precision.RadauNewton(A, mp))
+        Y = [mp.mpf(0), mp.mpf(1)]
+        weights = [mp.mpf("1e-21") * (1 + abs(v)) for v in Y]
+        zero = [[mp.mpf(0)] * 2 for _ in range(2)]
+        loop = _LinearWithZeroJacobian(mp, -50)
+        assert precision._radau_step(loop, Y, loop.rhs(Y), zero, mp.mpf(1), tab, weights) is None
+        assert loop.nfev - 1 <= 9 * 2 * (precision.NEWTON_REFRESH + 1) < 9 * 30
+        loop = _LinearWithZeroJacobian(mp, -0.01)
+        out = precision._radau_step(loop, Y, loop.rhs(Y), zero, mp.mpf(1), tab, weights)
+        assert out is not None and abs(out[0][1] - mp.exp(mp.mpf(-0.01))) < 1e-20
+
+
 def test_collocation_values_reproduce_polynomials():
     """The starting guess interpolates on the nodes 0, c_1..c_s: a polynomial of degree <= s
     that vanishes at 0 is reproduced exactly (to rounding, 1e-45 at 50 digits) anywhere, in the

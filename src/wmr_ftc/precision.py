@@ -97,6 +97,7 @@ NEWTON_MAX_ITER = 30
 NEWTON_SLOW = 0.3           # a contraction slower than this refreshes the Jacobian
 NEWTON_REFRESH = 3          # at most this many refreshes per step
 NEWTON_FAIL_FACTOR = 0.25   # shrink after a Newton failure (the step was far too long)
+NEWTON_DIVERGE = 0.99       # a contraction this slow, once the refreshes are spent, fails the step
 FLOOR_ERR, FLOOR_GROWTH = 0.2, 2.0  # grow_at_floor: an accepted step with an error estimate below FLOOR_ERR
                                     # grows by at least FLOOR_GROWTH (see decide)
 
@@ -688,7 +689,7 @@ def _radau_step(loop: _Loop, Y, F0, J, H, tableau, weights, max_iter: int = NEWT
         if all(f is not None for f in F0s):
             Z, F = Z0, F0s
     prev, refreshed = None, 0
-    for _ in range(max_iter):
+    for it in range(max_iter):
         g = [-Z[i][p] + H * sum(A[i][j] * F[j][p] for j in range(s)) for i in range(s) for p in range(n)]
         try:
             d = newton.solve(lu, g, H, n)
@@ -720,6 +721,9 @@ def _radau_step(loop: _Loop, Y, F0, J, H, tableau, weights, max_iter: int = NEWT
             except ZeroDivisionError:
                 return None
             continue
+        if theta is not None and (theta >= NEWTON_DIVERGE
+                                  or theta ** (max_iter - it - 1) / (1 - theta) * norm > NEWTON_KAPPA):
+            break  # RADAU5's early exits: diverging, or too slow to converge in the iterations left
         prev = norm
     return None if Z0 is None else _radau_step(loop, Y, F0, J, H, tableau, weights, max_iter)  # the guess misled
 
