@@ -53,6 +53,7 @@ LAZY_THIRD_PARTY = {
     "dask": "campaign runner (campaign extra)",
     "optuna": "tune (tune extra)",
     "mpmath": "extended-precision decision (test extra)",
+    "gmpy2": "its MPFR arithmetic (test extra)",
     "xarray": "export to NetCDF / xarray (export extra)",
     "h5netcdf": "export to NetCDF (export extra)",
     "hypothesis": "the property-test strategies (test extra)",
