@@ -282,6 +282,23 @@ def test_mpfr_and_mpmath_agree_to_rounding_and_resume_each_other():
         precision.decide(scn, 0.0, 2e-3, arithmetic="mpfr", method="extrapolation")
 
 
+def test_float64_takes_over_only_where_the_rounded_state_is_inside():
+    """admissible-1200-155 where an extended-precision episode once ended (every margin above 2e-8
+    at 40 digits): rounded to float64 the state has z3 and z4 margins of -1.3e-7 and -9.3e-7, so
+    float64 cannot take over; the scenario's initial state (smallest margin 0.27) can, for a
+    threshold below that margin and not above it."""
+    L = precision.generic_laws(math)
+    scn = load_scenario(EXAMPLES / "theorem1-near-barrier" / "admissible-1200-155.toml")
+    params = [float(p) for p in scn.encode()]
+    t, state = 0.23232245901940607, [-5.666309817843515, -4.283998957987821, -0.19449530470134255,
+                                     33.641826172620526, -34.003386969109926]
+    assert not precision.float64_takes_over(L, params, t, state, 2e-8)
+    x0 = list(scn.initial.as_array())
+    smallest = min(laws.constraint_margins(scn.encode(), 0.0, scn.initial.as_array()))
+    assert precision.float64_takes_over(L, params, 0.0, x0, smallest * 0.99)
+    assert not precision.float64_takes_over(L, params, 0.0, x0, smallest * 1.01)
+
+
 def test_growth_at_the_error_floor_ends_where_the_default_ends():
     """``grow_at_floor`` changes the steps, not the error test: on the smooth window both runs
     are accurate to far below float64 (tol 1e-24), so their end states agree to its resolution."""

@@ -40,6 +40,23 @@ def test_float_continuation_hands_off_below_the_start_margin():
     assert 0 < min(m) < 1e-8 and min(m) == pytest.approx(c["min_margin"], rel=1e-12)
 
 
+# admissible-1200-155 at the end of an extended-precision episode (every margin above 2e-8 at 40
+# digits), rounded to float64: z3 and z4 are outside there (see precision.float64_takes_over)
+ROUNDED_OUTSIDE = (0.23232245901940607, [-5.666309817843515, -4.283998957987821, -0.19449530470134255,
+                                        33.641826172620526, -34.003386969109926])
+
+
+def test_float_continuation_refuses_a_state_outside_in_float64():
+    """A clear error, not scipy's DOP853 looping for ever on its NaN first step (measured: the
+    whole-horizon run of admissible-1200-155 hung there for 10 min before this check)."""
+    tool = _tool()
+    scn = load_scenario(EXAMPLES / "theorem1-near-barrier" / "admissible-1200-155.toml")
+    t, state = ROUNDED_OUTSIDE
+    with pytest.raises(ValueError, match=r"^`y0`: float64 cannot start at t = 0\.232322459019 s: margins \[4\.26\d*e-06, "
+                                         r"0\.0015\d*, -1\.2\d*e-07, -9\.2\d*e-07\] \(the state rounded to float64 is outside"):
+        tool.float_continuation(scn, t, np.array(state), 1e-8)
+
+
 def test_decide_horizon_resumes_from_its_journal(tmp_path):
     """theorem1-near-barrier-2 with a start margin of 0.5 (crossed near t = 0.1 s): the first
     run, allowed one hand-off, keeps it in the journal and stops undecided at the second; the

@@ -185,6 +185,11 @@ def float_continuation(scn, t0: float, y0: np.ndarray, below: float, rtol: float
     params = scn.encode()
     t, y, smallest = t0, np.asarray(y0, dtype=float), math.inf
     stiff = {"stiff_stretches": 0, "stiff_steps": 0, "stiff_time": 0.0, "stiff_disagree": 0.0}
+    start = _margins(params, t, y)
+    if start.min() <= 0 or not np.isfinite(laws.closed_loop_rhs(params, t, y)).all():
+        # scipy's DOP853 would loop for ever on a NaN first step (its h stays NaN, never below min_step)
+        raise ValueError(f"`y0`: float64 cannot start at t = {t:.12g} s: margins {start.tolist()} "
+                         f"(the state rounded to float64 is outside an envelope or the closed loop is not finite)")
 
     def approach(t_at, y_at, m, why):
         return {"outcome": "approach", "t": float(t_at), "state": np.asarray(y_at).tolist(),

@@ -728,6 +728,23 @@ def _radau_step(loop: _Loop, Y, F0, J, H, tableau, weights, max_iter: int = NEWT
     return None if Z0 is None else _radau_step(loop, Y, F0, J, H, tableau, weights, max_iter)  # the guess misled
 
 
+def float64_takes_over(L: Any, params: Sequence[float], t, x, margin: float) -> bool:
+    """Whether float64 can go on from state ``x`` at ``t``: rounded to float64 and evaluated in
+    float64 (``L = generic_laws(math)``), every margin is at least ``margin`` and the closed
+    loop is finite. A margin back above ``margin`` in extended precision is not enough: measured
+    on ``admissible-1200-155`` at an e margin of 4.3e-6, an accepted state with every margin
+    above 2e-8 at 40 digits had z3 and z4 margins of -1.3e-7 and -9.3e-7 once rounded, since the
+    virtual controls (14), (15) are that steep in the pose there; float64 from it was NaN."""
+    tf, xf = float(t), [float(v) for v in x]
+    out = [0.0] * 5
+    try:
+        margins = L.constraint_margins(params, tf, xf)
+        L.closed_loop_rhs_into(params, tf, xf, out)
+    except (ZeroDivisionError, ValueError, OverflowError):
+        return False
+    return min(margins) >= margin and all(math.isfinite(v) for v in out)
+
+
 def _exact(mp, v) -> list[int]:
     """An mpf or mpfr as JSON-ready integers (signed mantissa, exponent): it reads back bit for
     bit in either arithmetic (:func:`_from_exact`)."""
@@ -788,6 +805,7 @@ def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0
     track = _Tracker(loop, Y[0], x0)
     x_end = x0
     dipped = recover is not None and min(margins) < recover
+    float_laws, params64 = generic_laws(math), [float(p) for p in scenario.encode()]
     F0 = loop.rhs(Y)
     if F0 is None:
         raise ValueError(f"`y0`: the closed loop is not finite at t = {float(Y[0]):g} s")
@@ -871,10 +889,10 @@ def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0
         x_end = x_new
         if recover is not None and min(margins) < recover:
             dipped = True
-        elif dipped:
+        elif dipped and float64_takes_over(float_laws, params64, Y[0], x_new, recover):
             w.completed = True
-            w.message = (f"integrated to t = {float(Y[0]):.12g} s, where every margin is back above {recover:g}; "
-                         f"every margin stayed positive")
+            w.message = (f"integrated to t = {float(Y[0]):.12g} s, where every margin is back above {recover:g} "
+                         f"(in float64 too); every margin stayed positive")
             break
         factor = w.growth(err, exponent)
         if grow_at_floor and err < FLOOR_ERR:
@@ -910,9 +928,9 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
         (linearly implicit Euler extrapolation in x, ``columns`` columns); see the module docstring.
     max_steps : budget of accepted + rejected steps; h0 : first trial step (s).
     recover : (barrier method) end the window early, *held*, at the first accepted state whose
-        margins are all at least this after some margin has been below it (the approach is over
-        and float64 resolves the margins again to ~1e-16 / recover relative; continue from
-        ``end_state`` in float64).
+        margins are all at least this after some margin has been below it, in extended precision
+        and in float64 at the state rounded to float64 (:func:`float64_takes_over`): the approach
+        is over and float64 can continue from ``end_state``.
     checkpoint : (barrier method) called every ``checkpoint_every`` accepted steps with a
         JSON-ready dict of the window's state (barrier coordinates as exact mantissa and exponent,
         step, counters, extremes so far); ``resume`` takes such a dict and goes on from it, with
