@@ -132,12 +132,11 @@ class MpfrContext:
         for name in ("exp", "log", "sin", "cos", "tanh", "atan2", "asin", "hypot", "floor", "sqrt"):
             setattr(self, name, getattr(gmpy2, name))
         self.isfinite = gmpy2.is_finite
+        self.pi, self.nan, self.inf = gmpy2.const_pi(bits), gmpy2.nan(), gmpy2.inf()
 
     def local(self):
         """A context manager: gmpy2's arithmetic at ``bits`` while it is open."""
-        ctx = self.gmpy2.context(precision=self.bits, trap_divzero=True)  # from gmpy2's defaults
-        self.pi, self.nan, self.inf = self.gmpy2.const_pi(self.bits), self.gmpy2.nan(), self.gmpy2.inf()
-        return ctx
+        return self.gmpy2.context(precision=self.bits, trap_divzero=True)  # from gmpy2's defaults
 
     def ldexp(self, man: int, exp: int):
         return self.gmpy2.mul_2exp(self.gmpy2.mpfr(man), exp)
