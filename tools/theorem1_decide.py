@@ -23,9 +23,9 @@ prints the markdown table of ``docs/theorem1.md``. Run from the repository root:
         --case admissible-2200-78 --out docs/theorem1-decisions.json
     python tools/theorem1_decide.py --figure --case theorem1-near-barrier-2
 
-Needs the ``test`` extra (mpmath; gmpy2, if installed, makes mpmath about 1.2x faster). The
-default integrator is Radau IIA in barrier coordinates (``--method barrier``); its cost per
-case is in docs/theorem1.md.
+Needs the ``test`` extra (mpmath and gmpy2: the barrier method computes in MPFR through gmpy2,
+about 4x faster than in mpmath, and falls back to mpmath without it). The default integrator is
+Radau IIA in barrier coordinates (``--method barrier``); its cost per case is in docs/theorem1.md.
 """
 
 from __future__ import annotations
@@ -438,7 +438,8 @@ def figure(scn, entry: dict | None, path: Path) -> None:
         ok = lm > 0
         for j in range(4):
             ax1.plot(lm[ok], np.maximum(mm[ok, j], 1e-30), color=f"C{j}", ls="--", lw=1.0)
-        ax2.plot(lm[ok], um[ok], color="k", ls="--", lw=1.0, label=f"mpmath {entry['precision']['dps']} digits")
+        digits = f"{entry['precision'].get('arithmetic', 'mpmath')} {entry['precision']['dps']} digits"
+        ax2.plot(lm[ok], um[ok], color="k", ls="--", lw=1.0, label=digits)
     ax1.axhline(2.2e-16, color="k", ls=":", lw=0.8, label="float64 resolution (2.2e-16)")
     ax1.set_ylim(1e-17, 2.0)
     for ax in (ax1, ax2):
