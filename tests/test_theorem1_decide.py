@@ -57,6 +57,22 @@ def test_float_continuation_refuses_a_state_outside_in_float64():
         tool.float_continuation(scn, t, np.array(state), 1e-8)
 
 
+def test_a_dop853_failure_hands_off_to_extended_precision():
+    """admissible-1200-155 at the end of its second extended-precision episode (every margin above
+    1e-7 in float64): DOP853 fails within its first step there (the step falls below the spacing
+    of t before one is accepted, so no crawl is seen). That is a hand-off from the last accepted
+    state, as a stiff stretch that does not stand, not the end of the decision."""
+    tool = _tool()
+    scn = load_scenario(EXAMPLES / "theorem1-near-barrier" / "admissible-1200-155.toml")
+    t = 0.2323224599606294
+    state = np.array([-5.666309817892889, -4.2839989579780955, -0.19449528220349402, 32.62053041189879,
+                      -32.981885060037555])
+    c = tool.float_continuation(scn, t, state, 1e-8)
+    assert c["outcome"] == "approach" and c["why"] == "stall" and c["t"] == t
+    assert c["min_margin"] == pytest.approx(min(laws.constraint_margins(scn.encode(), t, state)), rel=1e-12)
+    assert c["min_margin"] > 1e-8
+
+
 def test_decide_horizon_resumes_from_its_journal(tmp_path):
     """theorem1-near-barrier-2 with a start margin of 0.5 (crossed near t = 0.1 s): the first
     run, allowed one hand-off, keeps it in the journal and stops undecided at the second; the

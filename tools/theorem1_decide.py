@@ -177,9 +177,11 @@ def float_continuation(scn, t0: float, y0: np.ndarray, below: float, rtol: float
     method in a stiff stretch). ``{"outcome": "held", ...}`` if every accepted state keeps every
     margin at least ``below``; ``"approach"`` at the first accepted state below it (``why``
     "margin"), or where a stiff stretch does not stand (``why`` "stiff"): there extended precision
-    takes over; ``"stall"`` if DOP853 fails first. ``stiff_stretches`` counts the implicit stretches,
-    ``stiff_time`` the s they cover, ``stiff_disagree`` the largest relative difference of the
-    smallest margins at the two tolerances."""
+    takes over; also (``why`` "stall") where DOP853 fails within one step, its step falling below
+    the spacing of t (measured on admissible-1200-155 at t = 0.23232246 s, margins above 1e-8).
+    ``stiff_stretches`` counts the implicit stretches, ``stiff_time`` the s they cover,
+    ``stiff_disagree`` the largest relative difference of the smallest margins at the two
+    tolerances."""
     from scipy.integrate import DOP853
 
     params = scn.encode()
@@ -202,10 +204,10 @@ def float_continuation(scn, t0: float, y0: np.ndarray, below: float, rtol: float
             slow, crawled = 0, False
             while solver.status == "running":
                 t_prev, y_prev = solver.t, solver.y.copy()
-                message = solver.step()
-                if solver.status == "failed":
-                    return {"outcome": "stall", "t": float(t_prev), "message": message, "min_margin": smallest,
-                            **stiff}
+                solver.step()
+                if solver.status == "failed":  # within one step() (so not seen as a crawl): as a stiff stretch
+                    # that does not stand, extended precision takes over from the last accepted state
+                    return approach(t_prev, y_prev, float(_margins(params, t_prev, y_prev).min()), "stall")
                 m = float(_margins(params, solver.t, solver.y).min())
                 if m < below:
                     return approach(solver.t, solver.y, m, "margin")
@@ -243,12 +245,18 @@ RECOVER = 2.0  # extended precision hands back once every margin is above RECOVE
                # (measured: admissible-1400-128, 4 hand-offs within 24 us at 1e-9 without it)
 
 
+FLOAT_LAWS = precision.generic_laws(math)  # the laws in Python floats: can float64 take over?
+
+
 def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, episodes_max: int = 200,
                    journal: Path | None = None, stiff_rtols=STIFF_RTOLS, **kw) -> dict:
     """The whole horizon: float64 while every margin is at least ``start_margin`` (and DOP853 does not
-    crawl), extended precision (:func:`wmr_ftc.precision.decide` with ``recover=RECOVER * start_margin``) from
-    each hand-off until the margins are back above it after a dip, or ``window`` s if they never dip
-    (a crawl in a stiff stretch), float64 again from there. The combined row of
+    crawl), extended precision (:func:`wmr_ftc.precision.decide`) from each hand-off, float64 again
+    from there. After a margin approach the episode ends where the margins are back above
+    ``RECOVER * start_margin`` after a dip (in float64 too), or after ``window`` s if they never dip;
+    where float64 could not go on (a stiff stretch that does not stand, a DOP853 failure) it lasts
+    the whole ``window``. A window that ends where float64 cannot take over leaves the case
+    undecided. The combined row of
     :meth:`Decision.row` (smallest margins, peaks and counts over the episodes) with ``episodes``
     and ``continuations``. ``journal``: a JSON file that keeps each finished episode, and the
     running one's checkpoint every ``CHECKPOINT_EVERY`` accepted steps, so that a stopped run
@@ -287,12 +295,11 @@ def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, e
             break
         c = (float_continuation(scn, t, y, start_margin, progress=progress, stiff_rtols=stiff_rtols)
              if partial is None else partial["continuation"])
-        if c["outcome"] != "approach":
+        if c["outcome"] == "held":
             continuations.append(c)
-            held, t = c["outcome"] == "held", c["t"]
+            held, t = True, c["t"]
             message = (f"decided over the whole horizon ({scn.horizon:g} s): {len(episodes)} hand-off(s) to extended "
-                       f"precision, float64 elsewhere at margins >= {start_margin:g}" if held else
-                       f"float64 failed at t = {c['t']:.9g} s above margin {start_margin:g}: {c['message']}")
+                       f"precision, float64 elsewhere at margins >= {start_margin:g}")
             break
         if len(episodes) == episodes_max:
             held, message = False, f"more than {episodes_max} hand-offs; undecided from t = {c['t']:.9g} s"
@@ -301,8 +308,12 @@ def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, e
         barrier = kw.get("method", precision.DEFAULT_METHOD) == "barrier"  # checkpoints are the barrier method's
         keep = None if journal is None or not barrier else (
             lambda cp, c=c: write_journal({"continuation": c, "checkpoint": cp, "start_margin": start_margin}))
-        d = precision.decide(scn, c["t"], min(scn.horizon, c["t"] + window), y0=c["state"],
-                             recover=min(RECOVER * start_margin, (1 + start_margin) / 2),  # a margin is < 1
+        # after a margin approach, back to float64 where the margins are back; where float64 itself
+        # could not go on (a stiff stretch that does not stand, a DOP853 failure), the whole window:
+        # measured on admissible-1200-155, a dip and recovery 3e-16 s after such a hand-off, then DOP853
+        # failed at once again
+        recover = min(RECOVER * start_margin, (1 + start_margin) / 2) if c["why"] == "margin" else None
+        d = precision.decide(scn, c["t"], min(scn.horizon, c["t"] + window), y0=c["state"], recover=recover,
                              progress=progress, checkpoint=keep, checkpoint_every=CHECKPOINT_EVERY,
                              resume=None if partial is None else partial["checkpoint"],
                              grow_at_floor=barrier, **kw)
@@ -313,6 +324,11 @@ def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, e
         if journal is not None:
             write_journal()
         t, y = d.t_end, np.array(d.end_state)
+        if (d.completed and not d.crossed and t < scn.horizon
+                and not precision.float64_takes_over(FLOAT_LAWS, list(scn.encode()), t, y, 0.0)):
+            held, message = False, (f"undecided: float64 cannot take over at t = {t:.12g} s, the end of an "
+                                    f"extended-precision window (the state rounded to float64 is outside)")
+            break
     if not episodes:
         raise ValueError(f"{scn.name}: the float64 run never comes within a margin of {start_margin:g}")
     worst = {name: min(e["min_margin"][name] for e in episodes) for name in laws.CONSTRAINT_NAMES}
