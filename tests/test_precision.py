@@ -245,6 +245,11 @@ def test_a_window_resumes_from_its_checkpoint():
     with pytest.raises(ValueError, match=r"^`resume`: the checkpoint was made with .*'tol': 1e-24.*asks for .*"
                                          r"'tol': 1e-23"):
         precision.decide(scn, 0.0, 0.01, dps=40, tol=1e-23, resume=cp)
+    deeper = precision.decide(scn, 0.0, 0.01, dps=50, tol=1e-24, resume=cp)  # the exact state, at more digits
+    assert deeper.completed and deeper.dps == 50
+    np.testing.assert_allclose(deeper.end_state, whole.end_state, rtol=1e-14, atol=0.0)
+    with pytest.raises(ValueError, match=r"^`dps`: a checkpoint made at 50 digits resumes at as many or more, got 40"):
+        precision.decide(scn, 0.0, 0.01, dps=40, tol=1e-24, resume={**cp, "dps": 50})
     with pytest.raises(ValueError, match=r"^`resume`: an option of the barrier method, got method 'extrapolation'"):
         precision.decide(scn, 0.0, 0.01, dps=40, tol=1e-24, resume=cp, method="extrapolation")
 

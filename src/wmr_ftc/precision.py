@@ -933,8 +933,11 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
     checkpoint : (barrier method) called every ``checkpoint_every`` accepted steps with a
         JSON-ready dict of the window's state (barrier coordinates as exact mantissa and exponent,
         step, counters, extremes so far); ``resume`` takes such a dict and goes on from it, with
-        the same window, ``dps``, ``tol`` and ``stages`` (a deep approach takes hours: a stopped
-        run need not start again). The trace of a resumed window starts at the checkpoint.
+        the same window, ``tol`` and ``stages`` and at least its ``dps`` (a deep approach takes
+        hours: a stopped run need not start again; its exact state goes on at more digits where
+        the approach gets deeper than the precision: measured at admissible-1200-91's z2 margin of
+        6.3e-20, no Radau step of 1e-27 to 1e-22 s converged at 40 digits, every one at 60, in 2 to
+        8 Newton iterations). The trace of a resumed window starts at the checkpoint.
     grow_at_floor : (barrier method) an accepted step whose error estimate is below ``FLOOR_ERR``
         of the tolerance grows by at least ``FLOOR_GROWTH``. The growth rule assumes the estimate
         falls like h^(2s); deep in an approach it does not. Measured at admissible-1200-147's
@@ -972,12 +975,13 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
         if value and method != "barrier":
             raise ValueError(f"`{name}`: an option of the barrier method, got method {method!r}")
     if resume is not None:
-        made = {"window": resume.get("window"), "dps": resume.get("dps"), "tol": resume.get("tol"),
-                "stages": resume.get("stages")}
-        asked = {"window": [float(t0), float(scenario.horizon if t1 is None else t1)], "dps": dps, "tol": tol,
-                 "stages": stages}
+        made = {"window": resume.get("window"), "tol": resume.get("tol"), "stages": resume.get("stages")}
+        asked = {"window": [float(t0), float(scenario.horizon if t1 is None else t1)], "tol": tol, "stages": stages}
         if made != asked:
             raise ValueError(f"`resume`: the checkpoint was made with {made}, this call asks for {asked}")
+        if not isinstance(resume.get("dps"), int) or dps < resume["dps"]:
+            raise ValueError(f"`dps`: a checkpoint made at {resume.get('dps')} digits resumes at as many or more, "
+                             f"got {dps}")
     if is_user_law(scenario.controller.law):
         raise UnsupportedByEngine(f"`controller.law`: extended precision evaluates the built-in laws only (their "
                                   f"Python source in mpmath), got the user law {scenario.controller.law!r}")
