@@ -304,6 +304,28 @@ def test_float64_takes_over_only_where_the_rounded_state_is_inside():
     assert not precision.float64_takes_over(L, params, 0.0, x0, smallest * 1.01)
 
 
+def test_digits_needed_by_hand():
+    """2 log10(1/m) + log10(1/tol), rounded up, + 5: the two states measured on admissible-1200-91."""
+    assert precision.digits_needed(6.2838e-20, 1e-21) == math.ceil(2 * 19.2018 + 21) + 5 == 65
+    assert precision.digits_needed(2.462e-31, 1e-21) == 88
+    assert precision.digits_needed(0.5, 1e-24) == 30
+    assert precision.digits_needed(0.0, 1e-21) == 626  # a margin that underflowed: the cap of 1e-300
+
+
+def test_grow_dps_raises_the_precision_and_keeps_the_trajectory():
+    """At tol 1e-36 the smallest margin of theorem1-near-barrier-2's first 2 ms asks for more than 40
+    digits: the run starts at 40 and goes on at digits_needed of it; its end state is the one of a
+    run at those digits throughout, to far below float64 (both meet the tolerance 1e-36)."""
+    scn = load_scenario(EXAMPLES / "theorem1-near-barrier-2.toml")
+    grown = precision.decide(scn, 0.0, 2e-3, dps=40, tol=1e-36, grow_dps=True)
+    need = precision.digits_needed(min(grown.min_margin), 1e-36)
+    assert grown.completed and need > 40 and grown.dps == need
+    fixed = precision.decide(scn, 0.0, 2e-3, dps=need, tol=1e-36)
+    np.testing.assert_allclose(grown.end_state, fixed.end_state, rtol=1e-14, atol=0.0)
+    with pytest.raises(ValueError, match=r"^`grow_dps`: an option of the barrier method, got method 'extrapolation'"):
+        precision.decide(scn, 0.0, 2e-3, grow_dps=True, method="extrapolation")
+
+
 def test_growth_at_the_error_floor_ends_where_the_default_ends():
     """``grow_at_floor`` changes the steps, not the error test: on the smooth window both runs
     are accurate to far below float64 (tol 1e-24), so their end states agree to its resolution."""

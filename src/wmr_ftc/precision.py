@@ -138,8 +138,28 @@ class MpfrContext:
         """A context manager: gmpy2's arithmetic at ``bits`` while it is open."""
         return self.gmpy2.context(precision=self.bits, trap_divzero=True)  # from gmpy2's defaults
 
+    def set_bits(self, bits: int) -> None:
+        """More bits from now on (inside :meth:`local`); the numbers so far are kept exactly."""
+        self.bits = bits
+        self.gmpy2.get_context().precision = bits
+        self.pi = self.gmpy2.const_pi(bits)
+
     def ldexp(self, man: int, exp: int):
         return self.gmpy2.mul_2exp(self.gmpy2.mpfr(man), exp)
+
+
+DPS_PER_DECADE, DPS_SPARE = 2, 5  # grow_dps: digits for a margin m at tolerance tol (see digits_needed)
+
+
+def digits_needed(margin, tol: float) -> int:
+    """Decimal digits at which the barrier method resolves a state of smallest margin ``margin`` at
+    tolerance ``tol``: 2 log10(1/m) + log10(1/tol) + 5. The loop's stiffness grows like
+    1/margin^2 (its Jacobian's eigenvalues), and so does the rounding of an evaluation, relative.
+    Measured on admissible-1200-91 at tol 1e-21: at a z2 margin of 6.3e-20 no Radau step of
+    1e-27 to 1e-22 s converged at 40 digits (this gives 65), every one at 60; at 2.5e-31 the
+    steps stalled at 60 digits (this gives 88)."""
+    m = max(float(margin), 1e-300)
+    return math.ceil(DPS_PER_DECADE * math.log10(1 / m) + math.log10(1 / tol)) + DPS_SPARE
 
 
 def mpfr_available() -> bool:
@@ -786,11 +806,20 @@ def _resumed(cp: dict[str, Any], w: "_Window", track: "_Tracker", loop: _Loop) -
 
 def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0, progress,
                        recover=None, checkpoint=None, checkpoint_every=100, resume=None,
-                       grow_at_floor=False, tableau_mp=None) -> Decision:
+                       grow_at_floor=False, grow_dps=False, tableau_mp=None) -> Decision:
     tableau_mp = mp if tableau_mp is None else tableau_mp
     loop = _BarrierLoop(scenario, mp)
-    loop.jac_eps = mp.mpf(10) ** (-(2 * dps) // 5)  # central differences: truncation eps^2, rounding 10^-dps / eps
-    loop.jac_floor = mp.mpf(10) ** (12 - dps)
+
+    def at_precision(digits):
+        """What depends on the working precision: the difference steps of the Jacobian, and the
+        Radau IIA coefficients (computed in mpmath, then exact in mp)."""
+        loop.jac_eps = mp.mpf(10) ** (-(2 * digits) // 5)  # central differences: truncation eps^2, rounding 10^-dps / eps
+        loop.jac_floor = mp.mpf(10) ** (12 - digits)
+        c_mp, A_mp = radau_tableau(stages, tableau_mp)
+        newton = RadauNewton(A_mp, tableau_mp, number=lambda v: _from_exact(mp, _exact(tableau_mp, v)))
+        return [newton.number(v) for v in c_mp], [[newton.number(v) for v in row] for row in A_mp], newton
+
+    tab = at_precision(dps)
     if resume is None:
         x0 = [mp.mpf(float(v)) for v in y0]
         Y = [mp.mpf(float(t0))] + to_barrier(loop.L, loop.params, mp.mpf(float(t0)), x0)
@@ -814,11 +843,21 @@ def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0
         _resumed(resume, w, track, loop)
         dipped = dipped or resume["dipped"]
         prev_min = _from_exact(mp, resume["prev_min"])
-    c, A = radau_tableau(stages, tableau_mp)  # mpmath (its roots and eigenvectors), then exact in mp
-    newton = RadauNewton(A, tableau_mp, number=lambda v: _from_exact(mp, _exact(tableau_mp, v)))
-    c = [newton.number(v) for v in c]
-    A = [[newton.number(v) for v in row] for row in A]
-    tab = (c, A, newton)
+
+    def more_digits(t, margins):
+        """(dps, tableau) at the digits the smallest margin needs (grow_dps)."""
+        digits = digits_needed(min(margins), tol)
+        tableau_mp.dps = digits
+        if isinstance(mp, MpfrContext):
+            mp.set_bits(tableau_mp.prec)
+        w.land = mp.mpf(10) ** (COLLAPSE_DIGITS - digits)
+        if progress is not None:
+            progress(f"precision raised to {digits} digits at t = {float(t):.15g} s, margin {float(min(margins)):.3e}")
+        return digits, at_precision(digits)
+
+    if grow_dps and digits_needed(min(margins), tol) > dps:
+        dps, tab = more_digits(Y[0], margins)
+    c = tab[0]
     tol_mp = mp.mpf(tol)
     # growth assumes the error falls like h^(2s) (the slow components; measured, the stage
     # order's 1/(s + 1) rejected every other step), a cut after a rejection like h^(s + 1) (the
@@ -893,6 +932,9 @@ def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0
             w.message = (f"integrated to t = {float(Y[0]):.12g} s, where every margin is back above {recover:g} "
                          f"(in float64 too); every margin stayed positive")
             break
+        if grow_dps and digits_needed(min(margins), tol) > dps:
+            dps, tab = more_digits(Y[0], margins)
+            c = tab[0]
         factor = w.growth(err, exponent)
         if grow_at_floor and err < FLOOR_ERR:
             factor = max(factor, FLOOR_GROWTH)
@@ -911,7 +953,7 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
            recover: float | None = None, progress: Callable[[str], None] | None = None,
            checkpoint: Callable[[dict[str, Any]], None] | None = None, checkpoint_every: int = 100,
            resume: dict[str, Any] | None = None, grow_at_floor: bool = False,
-           arithmetic: str = "auto") -> Decision:
+           arithmetic: str = "auto", grow_dps: bool = False) -> Decision:
     """Integrate ``scenario``'s closed loop in multiple precision over ``[t0, t1]`` and decide
     whether an envelope is crossed (see the module docstring for the method and the rule).
 
@@ -950,6 +992,10 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
         installed. Both round correctly at the same precision, so they agree to rounding (not
         bit for bit: the elementary functions may differ in the last bit), and a checkpoint of
         one resumes in the other.
+    grow_dps : (barrier method) raise the working precision, at an accepted state, to
+        :func:`digits_needed` of its smallest margin where that is more than ``dps`` (the state so
+        far is kept exactly; the coefficients are recomputed). A resumed window starts at the
+        checkpoint's digits where those are more. ``Decision.dps`` is the last precision.
 
     Returns
     -------
@@ -971,7 +1017,8 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
     if arithmetic == "mpfr" and not mpfr_available():
         raise ImportError("`arithmetic`: 'mpfr' needs gmpy2 (pip install \"wmr-ftc[test]\" or pip install gmpy2)")
     for name, value in (("checkpoint", checkpoint is not None), ("resume", resume is not None),
-                        ("grow_at_floor", grow_at_floor), ("arithmetic", arithmetic == "mpfr")):
+                        ("grow_at_floor", grow_at_floor), ("arithmetic", arithmetic == "mpfr"),
+                        ("grow_dps", grow_dps)):
         if value and method != "barrier":
             raise ValueError(f"`{name}`: an option of the barrier method, got method {method!r}")
     if resume is not None:
@@ -979,6 +1026,8 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
         asked = {"window": [float(t0), float(scenario.horizon if t1 is None else t1)], "tol": tol, "stages": stages}
         if made != asked:
             raise ValueError(f"`resume`: the checkpoint was made with {made}, this call asks for {asked}")
+        if grow_dps and isinstance(resume.get("dps"), int):
+            dps = max(dps, resume["dps"])  # the digits the checkpoint's approach had grown to
         if not isinstance(resume.get("dps"), int) or dps < resume["dps"]:
             raise ValueError(f"`dps`: a checkpoint made at {resume.get('dps')} digits resumes at as many or more, "
                              f"got {dps}")
@@ -992,7 +1041,7 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
         window = (t0, scenario.horizon if t1 is None else t1, scenario.initial.as_array() if y0 is None else y0)
         if method == "barrier":
             options = (dps, tol, stages, max_steps, h0, progress, recover, checkpoint, checkpoint_every, resume,
-                       grow_at_floor)
+                       grow_at_floor, grow_dps)
             if arithmetic == "mpmath" or not mpfr_available():
                 return _integrate_barrier(scenario, *window, mpmath.mp, *options)
             mpfr = MpfrContext(mpmath.mp.prec)  # the same bits as mpmath's at this dps
