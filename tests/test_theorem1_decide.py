@@ -73,6 +73,28 @@ def test_a_dop853_failure_hands_off_to_extended_precision():
     assert c["min_margin"] > 1e-8
 
 
+def test_bearing_race_gain_is_the_change_of_the_heading_rate_along_the_plunge():
+    """Two checkpoints of admissible-1200-155's plunge, z2 margins 1.7e-52 and 3.5e-107
+    (tests/data): the gain of theta' per decade of margin that bearing_race computes from the local
+    rates at the later one is the change of theta' between the two, per decade, measured along the
+    integrated trajectory. Measured, they are equal in all 16 digits at both checkpoints, though
+    the z2 margin's rate drifted by 0.8 % (-6.81e4 to -6.76e4 /s): theta' is an affine function
+    of log(margin) along the plunge, not only at one state. mpmath computes with integers, the same
+    on every CPU; 1e-6 leaves room for nothing else."""
+    tool = _tool()
+    scn = load_scenario(EXAMPLES / "theorem1-near-barrier" / "admissible-1200-155.toml")
+    plunge = json.loads((ROOT / "tests" / "data" / "admissible-1200-155-plunge.json").read_text())
+    early, late = (tool.bearing_race(scn, plunge[k]) for k in ("earlier", "later"))
+    decades = np.log10(early["margins"][1] / late["margins"][1])
+    assert 54 < decades < 56 and early["t"] == late["t"]  # the time stands still to float64
+    observed = abs(late["theta_dot"] - early["theta_dot"]) / decades
+    assert late["theta_dot_gain_per_decade"] == pytest.approx(observed, rel=1e-6)
+    assert early["theta_dot_gain_per_decade"] == pytest.approx(observed, rel=1e-6)
+    assert late["beta_dot"] == pytest.approx(early["beta_dot"], rel=1e-6)  # the pose is frozen
+    assert late["z2_margin_rate"] < 0 and late["decades"] == pytest.approx(late["gap"] / observed, rel=1e-6)
+    assert 6900 < late["decades"] < 7100
+
+
 def test_decide_horizon_resumes_from_its_journal(tmp_path):
     """theorem1-near-barrier-2 with a start margin of 0.5 (crossed near t = 0.1 s): the first
     run, allowed one hand-off, keeps it in the journal and stops undecided at the second; the

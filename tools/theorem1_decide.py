@@ -346,6 +346,43 @@ def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, e
                                                            for c in continuations]}
 
 
+def bearing_race(scn, checkpoint: dict) -> dict:
+    """How far a z2 margin that falls at a steady rate has left to fall, from a checkpoint of its
+    plunge (docs/theorem1.md, admissible-1200-155). Deep in such a plunge the pose is frozen: the
+    margin of |z2| < k2 (11) falls at a near-constant rate because the bearing beta to the target
+    turns faster than the heading theta (z2 = sin(theta - beta), eq 9), and only the wheels can
+    close that gap, with an angular acceleration theta'' that grows like 1/margin. A margin falling
+    at a constant rate then gains theta' a constant amount per decade of margin,
+    |theta''| m / |dm/dt| ln 10, and the turn is where theta' has caught up with beta':
+    ``decades`` = |beta' - theta'| / that gain, below the present margin. An extrapolation (it
+    assumes the gain and beta' stay as they are), not a decision.
+
+    Evaluated at the checkpoint's exact state, at its digits + 20 (mpmath): dm/dt and theta'' by a
+    difference along the vector field in x over 1e-6 of the smallest margin's time scale."""
+    import mpmath
+
+    with mpmath.workdps(checkpoint["dps"] + 20):
+        mp = mpmath.mp
+        loop = precision._BarrierLoop(scn, mp)
+        Y = [mp.mpf((int(m), int(e))) for m, e in checkpoint["Y"]]
+        t, x = Y[0], loop.state(Y)
+        f, f1 = [None] * 5, [None] * 5
+        loop.L.closed_loop_rhs_into(loop.params, t, x, f)
+        m0 = loop.margins(t, x)
+        d = min(m0) * mp.mpf("1e-6")
+        x1 = [x[i] + d * f[i] for i in range(5)]
+        m1 = loop.margins(t + d, x1)
+        loop.L.closed_loop_rhs_into(loop.params, t + d, x1, f1)
+        beta_dot = loop.rhs(Y)[2]
+        m2, m2_dot, theta_dd = m0[1], (m1[1] - m0[1]) / d, (f1[2] - f[2]) / d
+        gain = abs(theta_dd) * m2 / abs(m2_dot) * mp.log(10)
+        gap = abs(beta_dot - f[2])
+        return {"t": float(t), "margins": [float(m) for m in m0], "z2_margin_rate": float(m2_dot),
+                "beta_dot": float(beta_dot), "theta_dot": float(f[2]), "theta_ddot": float(theta_dd),
+                "theta_dot_gain_per_decade": float(gain), "gap": float(gap), "decades": float(gap / gain),
+                "dps": checkpoint["dps"]}
+
+
 def journal_path(out: Path, name: str) -> Path:
     """Where the episodes of ``name``'s horizon run are kept while it runs: beside ``out``."""
     return out.parent / f"{out.stem}.journal" / f"{name}.json"
@@ -495,10 +532,20 @@ def main(argv: list[str] | None = None) -> int:
                     "(with the extended-precision trace from --out where it has one)")
     ap.add_argument("--png", type=Path, default=ROOT / "docs" / "img" / "theorem1_mechanism.png")
     ap.add_argument("--table", type=Path, help="print the table of this JSON")
+    ap.add_argument("--race", action="store_true", help="print bearing_race of --case's running checkpoint "
+                    "(in the journal beside --out)")
     ap.add_argument("--jobs", type=int, default=1, help="cases decided in parallel processes")
     args = ap.parse_args(argv)
     if args.table:
         print(table(json.loads(args.table.read_text())))
+        return 0
+    if args.race:
+        stem = (args.case or ["admissible-1200-155"])[0]
+        running = [item for item in json.loads(journal_path(args.out, stem).read_text()) if "checkpoint" in item]
+        if not running:
+            ap.error(f"--race: the journal of {stem} has no running episode")
+        path = next(p for p in kept_cases() if p.stem == stem)
+        print(json.dumps(bearing_race(load_scenario(path), running[-1]["checkpoint"]), indent=1))
         return 0
     if args.figure:
         stem = (args.case or ["theorem1-near-barrier-2"])[0]
