@@ -364,7 +364,7 @@ def bearing_race(scn, checkpoint: dict) -> dict:
     with mpmath.workdps(checkpoint["dps"] + 20):
         mp = mpmath.mp
         loop = precision._BarrierLoop(scn, mp)
-        Y = [mp.mpf((int(m), int(e))) for m, e in checkpoint["Y"]]
+        Y = [precision._from_exact(mp, v) for v in checkpoint["Y"]]  # exact, as a resume reads it
         t, x = Y[0], loop.state(Y)
         f, f1 = [None] * 5, [None] * 5
         loop.L.closed_loop_rhs_into(loop.params, t, x, f)
