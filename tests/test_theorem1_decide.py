@@ -146,7 +146,7 @@ def test_decide_horizon_resumes_inside_an_episode(tmp_path, monkeypatch):
     with pytest.raises(Stopped):
         tool.decide_horizon(scn, 0.5, lambda text: None, journal=journal, **kw)
     (item,) = json.loads(journal.read_text())
-    assert item["checkpoint"]["steps"] >= 3 and item["start_margin"] == 0.5
+    assert item["checkpoint"]["steps"] >= 3 and item["start_margin"] == 0.5 and item["wall_s"] > 0
     monkeypatch.setattr(tool.precision, "decide", real_decide)
     said: list[str] = []
     with pytest.raises(ValueError, match=r"^`start_margin`: the journal's running episode was made with 0.5, got 0.4"):
@@ -157,6 +157,28 @@ def test_decide_horizon_resumes_inside_an_episode(tmp_path, monkeypatch):
     assert e_resumed["window"] == e_whole["window"] and e_resumed["t_end"] == e_whole["t_end"]
     np.testing.assert_allclose(e_resumed["end_state"], e_whole["end_state"], rtol=1e-14, atol=0.0)
     assert "checkpoint" not in json.loads(journal.read_text())[-1]  # the finished episode replaced it
+    # the episode's wall counts the stopped run's part too
+    assert json.loads(journal.read_text())[-1]["wall_s"] > item["wall_s"]
+    assert resumed["wall_earlier_s"] == item["wall_s"] and resumed["wall_complete"]
+    del item["wall_s"]  # a journal from before the wall was recorded: the wall is a lower bound
+    journal.write_text(json.dumps([item]))
+    old = tool.decide_horizon(scn, 0.5, said.append, journal=journal, **kw)
+    assert old["wall_earlier_s"] == 0 and not old["wall_complete"]
+    assert tool.wall_text({"wall_s": 150.0, "precision": old}) == "≥ 2 min (resumed)"
+
+
+def test_runs_on_one_out_file_each_add_their_case(tmp_path):
+    """Two runs of the tool on one --out, started together and ending one after the other,
+    each add their own case: the out file is read again just before each write."""
+    tool = _tool()
+    out = tmp_path / "d.json"
+    out.write_text(json.dumps([{"file": "b.toml", "n": 0}]))
+    tool.merge_entry(out, {"file": "c.toml", "n": 1})
+    assert [(e["file"], e["n"]) for e in tool.merge_entry(out, {"file": "a.toml", "n": 2})] == [
+        ("a.toml", 2), ("b.toml", 0), ("c.toml", 1)]
+    assert [e["n"] for e in tool.merge_entry(out, {"file": "b.toml", "n": 3})] == [2, 3, 1]
+    assert json.loads(out.read_text())[1] == {"file": "b.toml", "n": 3}
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["d.json"]
 
 
 def _stiff_state(name: str):

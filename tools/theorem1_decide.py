@@ -262,7 +262,7 @@ def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, e
     running one's checkpoint every ``CHECKPOINT_EVERY`` accepted steps, so that a stopped run
     resumes where it was (the same ``start_margin``, ``window`` and extended-precision options)."""
     t, y = 0.0, scn.initial.as_array()
-    episodes, continuations, margins_used = [], [], []
+    episodes, continuations, margins_used, walls, earlier = [], [], [], [], []
     partial = None  # the running episode's hand-off and last checkpoint
     if journal is not None and journal.exists():
         for item in json.loads(journal.read_text()):
@@ -272,6 +272,8 @@ def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, e
             continuations.append(item["continuation"])
             episodes.append(item["episode"])
             margins_used.append(item.get("start_margin"))  # None: a journal from before it was recorded
+            walls.append(item.get("wall_s"))  # None: a journal from before it was recorded
+        earlier = walls + ([] if partial is None else [partial.get("wall_s")])
         if episodes:
             t, y = episodes[-1]["t_end"], np.array(episodes[-1]["end_state"])
         progress(f"resumed from {journal} after {len(episodes)} episode(s), at t = {t:.12g} s"
@@ -281,8 +283,8 @@ def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, e
                              f"got {start_margin:g}")
 
     def write_journal(running=None):
-        items = [{"continuation": cc, "episode": e, "start_margin": m}
-                 for cc, e, m in zip(continuations, episodes, margins_used)]
+        items = [{"continuation": cc, "episode": e, "start_margin": m, "wall_s": w}
+                 for cc, e, m, w in zip(continuations, episodes, margins_used, walls)]
         journal.parent.mkdir(parents=True, exist_ok=True)
         journal.write_text(json.dumps(items + ([] if running is None else [running]), indent=1) + "\n")
 
@@ -293,10 +295,15 @@ def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, e
         if t >= scn.horizon:
             held, message = True, f"decided over the whole horizon ({scn.horizon:g} s): {episodes[-1]['message']}"
             break
+        lap = time.perf_counter()
+        # the wall of an episode: its float64 continuation and its extended precision, over every run
+        # that worked on it (None where a journal written before it was recorded resumed it)
+        before = 0.0 if partial is None else partial.get("wall_s")
         c = (float_continuation(scn, t, y, start_margin, progress=progress, stiff_rtols=stiff_rtols)
              if partial is None else partial["continuation"])
         if c["outcome"] == "held":
             continuations.append(c)
+            walls.append(time.perf_counter() - lap)
             held, t = True, c["t"]
             message = (f"decided over the whole horizon ({scn.horizon:g} s): {len(episodes)} hand-off(s) to extended "
                        f"precision, float64 elsewhere at margins >= {start_margin:g}")
@@ -307,7 +314,9 @@ def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, e
         progress(f"hand-off {len(episodes) + 1} ({c['why']}) at t = {c['t']:.12g} s, margin {c['min_margin']:.3e}")
         barrier = kw.get("method", precision.DEFAULT_METHOD) == "barrier"  # checkpoints are the barrier method's
         keep = None if journal is None or not barrier else (
-            lambda cp, c=c: write_journal({"continuation": c, "checkpoint": cp, "start_margin": start_margin}))
+            lambda cp, c=c, lap=lap, before=before: write_journal(
+                {"continuation": c, "checkpoint": cp, "start_margin": start_margin,
+                 "wall_s": None if before is None else before + time.perf_counter() - lap}))
         # after a margin approach, back to float64 where the margins are back; where float64 itself
         # could not go on (a stiff stretch that does not stand, a DOP853 failure), the whole window:
         # measured on admissible-1200-155, a dip and recovery 3e-16 s after such a hand-off, then DOP853
@@ -321,6 +330,7 @@ def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, e
         continuations.append(c)
         episodes.append(d.row())
         margins_used.append(start_margin)
+        walls.append(None if before is None else before + time.perf_counter() - lap)
         if journal is not None:
             write_journal()
         t, y = d.t_end, np.array(d.end_state)
@@ -342,6 +352,9 @@ def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, e
            "min_step": min(e["min_step"] for e in episodes)}
     for key in ("steps", "rejected", "rhs_evaluations"):
         row[key] = sum(e[key] for e in episodes)
+    # the wall of earlier runs of this horizon (a lower bound where an older journal did not record it)
+    row["wall_earlier_s"] = sum(w for w in earlier if w is not None)
+    row["wall_complete"] = None not in earlier
     return {**row, "episodes": episodes, "continuations": [{k: v for k, v in c.items() if k != "state"}
                                                            for c in continuations]}
 
@@ -417,12 +430,32 @@ def decide_case(path: Path, dps: int, tol: float, max_steps: int, method: str = 
                                                          "t_end": float(r.t[-1]) if len(r.t) else 0.0, **stall},
             "precision": {**row, "method": method, "stages": stages, "start_margin": start_margin,
                           "whole_horizon": horizon, "stiff_rtols": list(stiff_rtols)},
-            "saturated": saturated, "wall_s": time.perf_counter() - started,
+            "saturated": saturated, "wall_s": time.perf_counter() - started + row.get("wall_earlier_s", 0.0),
             "trace": trace}
+
+
+def merge_entry(out: Path, entry: dict) -> list[dict]:
+    """Put ``entry`` in the JSON list ``out`` (replacing the same file's), read again just before
+    writing: several runs of this tool on one ``out`` (one case each, for days) each add their
+    own case instead of writing back the list they read when they started. Written whole to a
+    temporary file first, so that a reader never sees half of it."""
+    entries = json.loads(out.read_text()) if out.exists() else []
+    entries = sorted([e for e in entries if e["file"] != entry["file"]] + [entry], key=lambda e: e["file"])
+    tmp = out.with_name(out.name + ".tmp")
+    tmp.write_text(json.dumps(entries, indent=1) + "\n")
+    tmp.replace(out)
+    return entries
 
 
 def _decide_job(job: tuple) -> dict:
     return decide_case(*job)
+
+
+def wall_text(entry: dict) -> str:
+    """The wall of an entry: over every run of a resumed horizon, "≥" where a journal written before
+    the wall was recorded left a part out."""
+    minutes = f"{entry['wall_s'] / 60:.0f} min"
+    return minutes if entry["precision"].get("wall_complete", True) else f"≥ {minutes} (resumed)"
 
 
 def table(entries: list[dict]) -> str:
@@ -444,7 +477,7 @@ def table(entries: list[dict]) -> str:
         hand = f" ({len(p['episodes'])})" if "episodes" in p else ""
         lines.append(f"| `{name}` | {fl_text} | 10^{math.log10(m):.1f} ({SHORT[c]}, t = {p['min_margin_time'][c]:.6f} s) "
                      f"| {decided} | {p['u_peak']:.2e} N·m ({p['u_peak_time']:.6f} s) | {p['tau_peak']:.2e} N·m | {sat} "
-                     f"| {p['steps']:,}{hand}, {e['wall_s'] / 60:.0f} min |")
+                     f"| {p['steps']:,}{hand}, {wall_text(e)} |")
     return "\n".join(lines) + "\n"
 
 
@@ -572,9 +605,7 @@ def main(argv: list[str] | None = None) -> int:
         done = map(_decide_job, jobs)
     for entry in done:
         path = ROOT / entry["file"]
-        entries = [e for e in entries if e["file"] != entry["file"]] + [entry]
-        entries.sort(key=lambda e: e["file"])
-        args.out.write_text(json.dumps(entries, indent=1) + "\n")
+        entries = merge_entry(args.out, entry)
         p = entry["precision"]
         print(f"{path.stem}: {p['message']}; min margin {min(p['min_margin'].values()):.2e}, "
               f"peak |u| {p['u_peak']:.2e}; {entry['wall_s']:.0f} s", flush=True)
