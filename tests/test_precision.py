@@ -16,7 +16,8 @@ import wmr_ftc  # noqa: E402
 from wmr_ftc import laws, precision  # noqa: E402
 from wmr_ftc.presets import load_scenario, paper_scenario  # noqa: E402
 
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "scenarios"
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLES = ROOT / "examples" / "scenarios"
 
 
 def _states(scn, n=20, seed=0):
@@ -184,6 +185,105 @@ def test_a_diverging_newton_iteration_stops_early():
         loop = _LinearWithZeroJacobian(mp, -0.01)
         out = precision._radau_step(loop, Y, loop.rhs(Y), zero, mp.mpf(1), tab, weights)
         assert out is not None and abs(out[0][1] - mp.exp(mp.mpf(-0.01))) < 1e-20
+
+
+class _ExponentialDecay:
+    """y' = -exp(y) as Y = (t, y), exact Jacobian: y(t) = -ln(exp(-y0) + t). Over a step h from
+    y0 = 0 the Jacobian -exp(y) falls from -1 to -1 / (1 + h): one Jacobian for all the stages is
+    off by that factor at one end."""
+
+    def __init__(self, mp) -> None:
+        self.mp, self.nfev = mp, 0
+        self.jac_eps = self.jac_floor = None
+
+    def rhs(self, Y):
+        self.nfev += 1
+        return [self.mp.mpf(1), -self.mp.exp(Y[1])]
+
+    def jacobian(self, Y, eps, floor):
+        return [[self.mp.mpf(0)] * 2, [self.mp.mpf(0), -self.mp.exp(Y[1])]]
+
+
+def _collocation_residual(loop, Y, Z, H, A, weights) -> float:
+    """max |Z - H (A x I) F(Y + Z)| in units of the tolerance: what Newton was to drive to zero."""
+    n, s = len(Y), len(A)
+    F = [loop.rhs([Y[p] + Z[i][p] for p in range(n)]) for i in range(s)]
+    return float(max(abs(Z[i][p] - H * sum(A[i][j] * F[j][p] for j in range(s))) / weights[p]
+                     for i in range(s) for p in range(n)))
+
+
+def test_staged_newton_solves_steps_where_simplified_newton_fails():
+    """y' = -exp(y) over h = 10 from y = 0: the Jacobian changes 11-fold across the step, and
+    simplified Newton (one Jacobian, refreshed at the last stage) fails; Newton with a Jacobian
+    at each stage solves the same collocation equations (residual below the tolerance: the
+    iteration stops at an estimated error of NEWTON_KAPPA, 3e-2, of it). Radau IIA with 9 stages is then y(10) = -ln 11 to the discretization error of one
+    step over a function with a singularity at t = -1, 1/10 of the step from its start:
+    measured 1.7e-6; the bound 1e-4. At h = 0.1 both iterations converge, to the same stage
+    values within their stopping rule (each stops with an estimated error below NEWTON_KAPPA of
+    the tolerance, so within 2 NEWTON_KAPPA of each other)."""
+    with mpmath.workdps(40):
+        mp = mpmath.mp
+        c, A = precision.radau_tableau(9, mp)
+        tab = (c, A, precision.RadauNewton(A, mp))
+        loop = _ExponentialDecay(mp)
+        Y = [mp.mpf(0), mp.mpf(0)]
+        weights = [mp.mpf("1e-21") * (1 + abs(v)) for v in Y]
+        F0, J0 = loop.rhs(Y), loop.jacobian(Y, None, None)
+        H = mp.mpf(10)
+        assert precision._radau_step(loop, Y, F0, J0, H, tab, weights) is None
+        out = precision._radau_step_staged(loop, Y, F0, H, tab, weights)
+        assert out is not None and abs(out[0][0] - H) < 1e-30  # t: H to rounding (40 digits)
+        assert _collocation_residual(loop, Y, out[3], H, A, weights) < 1  # measured 0.02
+        assert abs(out[0][1] + mp.log(11)) < 1e-4
+        assert precision._collocation_step(loop, Y, F0, J0, H, tab, weights, staged=True)[0] == out[0]
+        assert precision._collocation_step(loop, Y, F0, J0, H, tab, weights) is None
+        h = mp.mpf("0.1")
+        a = precision._radau_step(loop, Y, F0, J0, h, tab, weights)
+        b = precision._radau_step_staged(loop, Y, F0, h, tab, weights)
+        assert abs(a[0][1] - b[0][1]) / weights[1] < 2 * precision.NEWTON_KAPPA
+        assert abs(b[0][1] + mp.log(mp.mpf("1.1"))) < 1e-20
+
+
+@pytest.mark.skipif(not precision.mpfr_available(), reason="gmpy2 (the test extra) runs it 4x faster")
+def test_staged_newton_goes_on_after_admissible_1200_91s_turn():
+    """From a checkpoint after the turn of admissible-1200-91 (z2 margin 2.5e-31; the z3 and z4
+    margins rising linearly in time, phi3 and phi4 falling like their logarithm; 88 digits):
+    simplified Newton does not converge on a step of 4 H (H, the checkpoint's step; measured,
+    it takes H but none of 4 H to 100 H), Newton with a Jacobian per stage does, and its step is
+    four simplified steps of H to the tolerance. The bound: each simplified step stops with an
+    estimated Newton error below NEWTON_KAPPA (3e-2) of the tolerance, 4 of them 0.12 (measured
+    0.12 in phi3 and phi4, 0.24 over 8 H), and the method's own error over steps moving phi3
+    by 1e-3 is some 1e-40; 1 (the tolerance) leaves room for the estimates."""
+    data = json.loads((ROOT / "tests" / "data" / "admissible-1200-91-after-turn.json").read_text())
+    cp = data["checkpoint"]
+    scn = load_scenario(ROOT / data["scenario"])
+    with mpmath.workdps(cp["dps"]):
+        mp = precision.MpfrContext(mpmath.mp.prec)
+        with mp.local():
+            loop = precision._BarrierLoop(scn, mp)
+            loop.jac_eps = mp.mpf(10) ** (-(2 * cp["dps"]) // 5)
+            loop.jac_floor = mp.mpf(10) ** (12 - cp["dps"])
+            c_mp, A_mp = precision.radau_tableau(cp["stages"], mpmath.mp)
+            newton = precision.RadauNewton(A_mp, mpmath.mp, number=lambda v: precision._from_exact(
+                mp, precision._exact(mpmath.mp, v)))
+            A = [[newton.number(v) for v in row] for row in A_mp]
+            tab = ([newton.number(v) for v in c_mp], A, newton)
+            Y = [precision._from_exact(mp, v) for v in cp["Y"]]
+            H = precision._from_exact(mp, cp["H"])
+            weights = [mp.mpf(cp["tol"]) * (1 + abs(v)) for v in Y]
+            F0 = loop.rhs(Y)
+            J0 = loop.jacobian(Y, loop.jac_eps, loop.jac_floor)
+            assert precision._radau_step(loop, Y, F0, J0, 4 * H, tab, weights) is None
+            big = precision._radau_step_staged(loop, Y, F0, 4 * H, tab, weights)
+            assert big is not None
+            assert _collocation_residual(loop, Y, big[3], 4 * H, A, weights) < 1
+            Yk, Fk = Y, F0
+            for _ in range(4):
+                small = precision._radau_step(loop, Yk, Fk, loop.jacobian(Yk, loop.jac_eps, loop.jac_floor), H,
+                                              tab, weights)
+                Yk, Fk = small[0], small[1]
+            worst = max(abs(Yk[i] - big[0][i]) / weights[i] for i in range(len(Y)))
+            assert worst < 1, float(worst)
 
 
 def test_collocation_values_reproduce_polynomials():

@@ -325,7 +325,7 @@ def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, e
         d = precision.decide(scn, c["t"], min(scn.horizon, c["t"] + window), y0=c["state"], recover=recover,
                              progress=progress, checkpoint=keep, checkpoint_every=CHECKPOINT_EVERY,
                              resume=None if partial is None else partial["checkpoint"],
-                             grow_at_floor=barrier, grow_dps=barrier, **kw)
+                             grow_at_floor=barrier, grow_dps=barrier, staged_newton=barrier, **kw)
         partial = None
         continuations.append(c)
         episodes.append(d.row())

@@ -725,11 +725,8 @@ def _radau_step(loop: _Loop, Y, F0, J, H, tableau, weights, max_iter: int = NEWT
             if damp < 1e-6:
                 return None if Z0 is None else _radau_step(loop, Y, F0, J, H, tableau, weights, max_iter)
         Z, F = Zn, Fn
-        # converged when the update, or the error left after it by the contraction theta
-        # measured (theta / (1 - theta) |d|, Hairer & Wanner IV.8), is below kappa
         theta = norm / prev if prev else None
-        if damp == 1 and (norm <= NEWTON_TOL or (theta is not None and theta < 1
-                                                  and theta / (1 - theta) * norm <= NEWTON_KAPPA)):
+        if damp == 1 and _converged(norm, theta):
             return [Y[p] + Z[-1][p] for p in range(n)], F[-1], J, Z
         if prev is not None and norm > NEWTON_SLOW * prev and refreshed < NEWTON_REFRESH:
             J = loop.jacobian([Y[p] + Z[-1][p] for p in range(n)], loop.jac_eps, loop.jac_floor)
@@ -745,6 +742,85 @@ def _radau_step(loop: _Loop, Y, F0, J, H, tableau, weights, max_iter: int = NEWT
             break  # RADAU5's early exits: diverging, or too slow to converge in the iterations left
         prev = norm
     return None if Z0 is None else _radau_step(loop, Y, F0, J, H, tableau, weights, max_iter)  # the guess misled
+
+
+def _converged(norm, theta) -> bool:
+    """Newton has converged when the update, or the error left after it by the contraction theta
+    measured (theta / (1 - theta) |d|, Hairer & Wanner IV.8), is below kappa."""
+    return norm <= NEWTON_TOL or (theta is not None and theta < 1 and theta / (1 - theta) * norm <= NEWTON_KAPPA)
+
+
+def _radau_step_staged(loop: _Loop, Y, F0, H, tableau, weights, max_iter: int = NEWTON_MAX_ITER, Z0=None):
+    """One Radau IIA step of size H as :func:`_radau_step`, by Newton's method with a Jacobian
+    of its own at each stage: the matrix of the s n unknowns is I - H (A x I) diag(J_1 .. J_s),
+    factored whole (no decoupling: the J_j differ), the J_j taken at the starting stage values
+    and again where the contraction is slow (Newton's method proper then).
+
+    Where simplified Newton fails because the Jacobian changes across the step. Measured on
+    ``admissible-1200-91`` after its turn (z2 margin 2.5e-31, the z3 and z4 margins rising
+    linearly in time, so phi3 and phi4 falling like the log of it, with J ~ exp(phi3)): simplified
+    Newton did not converge on steps over ~1e-26 s (phi3 changing by 5e-4 over the step, the
+    updates staying at 1e16 of the tolerance from one iteration to the next), this converged on
+    steps 100 times longer in 9 iterations. Each J costs 2n evaluations or more (central
+    differences), so this is the fallback, not the rule."""
+    mp = loop.mp
+    c, A, _ = tableau
+    n, s = len(Y), len(c)
+    if Z0 is None:
+        Z0 = [[ci * H * F0[p] for p in range(n)] for ci in c]  # along the vector field at the start
+    Z = Z0
+    F = [loop.rhs([Y[p] + Z[i][p] for p in range(n)]) for i in range(s)]
+    if any(f is None for f in F):
+        return None
+    one, zero = mp.mpf(1), mp.mpf(0)
+
+    def factor():
+        Js = [loop.jacobian([Y[p] + Z[j][p] for p in range(n)], loop.jac_eps, loop.jac_floor) for j in range(s)]
+        if any(Jj is None for Jj in Js):
+            return None, None
+        M = [[(one if i * n + p == j * n + q else zero) - H * A[i][j] * Js[j][p][q]
+              for j in range(s) for q in range(n)] for i in range(s) for p in range(n)]
+        try:
+            return _lu(M), Js[-1]
+        except ZeroDivisionError:  # singular to the working precision
+            return None, None
+
+    lu, J_end = factor()
+    if lu is None:
+        return None
+    prev, refreshed = None, 0
+    for it in range(max_iter):
+        g = [-Z[i][p] + H * sum(A[i][j] * F[j][p] for j in range(s)) for i in range(s) for p in range(n)]
+        d = _solve(lu, g)
+        norm = max(abs(d[i * n + p]) / weights[p] for i in range(s) for p in range(n))
+        Z = [[Z[i][p] + d[i * n + p] for p in range(n)] for i in range(s)]
+        F = [loop.rhs([Y[p] + Z[i][p] for p in range(n)]) for i in range(s)]
+        if any(f is None for f in F):
+            return None  # an iterate left the envelopes: the step is too long
+        theta = norm / prev if prev else None
+        if _converged(norm, theta):
+            return [Y[p] + Z[-1][p] for p in range(n)], F[-1], J_end, Z
+        if prev is not None and norm > NEWTON_SLOW * prev and refreshed < NEWTON_REFRESH:
+            lu, J_end = factor()
+            if lu is None:
+                return None
+            refreshed, prev = refreshed + 1, None
+            continue
+        if theta is not None and theta >= NEWTON_DIVERGE:
+            return None  # diverging with its refreshes spent (no linear-rate forecast: Newton's is quadratic)
+        prev = norm
+    return None
+
+
+def _collocation_step(loop: _Loop, Y, F0, J, H, tableau, weights, Z0=None, staged: bool = False):
+    """:func:`_radau_step`, and where it fails with ``staged``, :func:`_radau_step_staged` from the
+    same guess."""
+    out = _radau_step(loop, Y, F0, J, H, tableau, weights, Z0=Z0)
+    if out is None and staged:
+        out = _radau_step_staged(loop, Y, F0, H, tableau, weights, Z0=Z0)
+        if out is None and Z0 is not None:  # the guess misled
+            out = _radau_step_staged(loop, Y, F0, H, tableau, weights)
+    return out
 
 
 def float64_takes_over(L: Any, params: Sequence[float], t, x, margin: float) -> bool:
@@ -806,7 +882,7 @@ def _resumed(cp: dict[str, Any], w: "_Window", track: "_Tracker", loop: _Loop) -
 
 def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0, progress,
                        recover=None, checkpoint=None, checkpoint_every=100, resume=None,
-                       grow_at_floor=False, grow_dps=False, tableau_mp=None) -> Decision:
+                       grow_at_floor=False, grow_dps=False, tableau_mp=None, staged_newton=False) -> Decision:
     tableau_mp = mp if tableau_mp is None else tableau_mp
     loop = _BarrierLoop(scenario, mp)
 
@@ -884,14 +960,15 @@ def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0
             if previous is not None:  # the last step's collocation polynomial, continued past its end
                 ahead = collocation_values(c, previous[0], [1 + ci * step / previous[1] for ci in c] + [1])
                 guess = [[v - ahead[-1][p] for p, v in enumerate(z)] for z in ahead[:-1]]
-            full = _radau_step(loop, Y, F0, J, step, tab, weights, Z0=guess)
+            full = _collocation_step(loop, Y, F0, J, step, tab, weights, Z0=guess, staged=staged_newton)
         if full is not None:
             guess = collocation_values(c, full[3], [ci / 2 for ci in c] + [mp.mpf(1) / 2])
-            mid = _radau_step(loop, Y, F0, J, step / 2, tab, weights, Z0=guess[:-1])
+            mid = _collocation_step(loop, Y, F0, J, step / 2, tab, weights, Z0=guess[:-1], staged=staged_newton)
             if mid is not None:
                 second = collocation_values(c, full[3], [(1 + ci) / 2 for ci in c])
-                half = _radau_step(loop, mid[0], mid[1], mid[2], step / 2, tab, weights,
-                                   Z0=[[v - guess[-1][p] for p, v in enumerate(z)] for z in second])
+                half = _collocation_step(loop, mid[0], mid[1], mid[2], step / 2, tab, weights,
+                                         Z0=[[v - guess[-1][p] for p, v in enumerate(z)] for z in second],
+                                         staged=staged_newton)
         if half is None:
             w.rejected += 1
             newton_failures += 1
@@ -953,7 +1030,7 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
            recover: float | None = None, progress: Callable[[str], None] | None = None,
            checkpoint: Callable[[dict[str, Any]], None] | None = None, checkpoint_every: int = 100,
            resume: dict[str, Any] | None = None, grow_at_floor: bool = False,
-           arithmetic: str = "auto", grow_dps: bool = False) -> Decision:
+           arithmetic: str = "auto", grow_dps: bool = False, staged_newton: bool = False) -> Decision:
     """Integrate ``scenario``'s closed loop in multiple precision over ``[t0, t1]`` and decide
     whether an envelope is crossed (see the module docstring for the method and the rule).
 
@@ -996,6 +1073,10 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
         :func:`digits_needed` of its smallest margin where that is more than ``dps`` (the state so
         far is kept exactly; the coefficients are recomputed). A resumed window starts at the
         checkpoint's digits where those are more. ``Decision.dps`` is the last precision.
+    staged_newton : (barrier method) where simplified Newton fails on a step, try the step again
+        by Newton's method with a Jacobian at each stage (:func:`_radau_step_staged`) before
+        shortening it: for loops whose Jacobian changes across the steps more than the
+        simplified iteration can take (it then solves the same collocation equations).
 
     Returns
     -------
@@ -1018,7 +1099,7 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
         raise ImportError("`arithmetic`: 'mpfr' needs gmpy2 (pip install \"wmr-ftc[test]\" or pip install gmpy2)")
     for name, value in (("checkpoint", checkpoint is not None), ("resume", resume is not None),
                         ("grow_at_floor", grow_at_floor), ("arithmetic", arithmetic == "mpfr"),
-                        ("grow_dps", grow_dps)):
+                        ("grow_dps", grow_dps), ("staged_newton", staged_newton)):
         if value and method != "barrier":
             raise ValueError(f"`{name}`: an option of the barrier method, got method {method!r}")
     if resume is not None:
@@ -1043,10 +1124,11 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
             options = (dps, tol, stages, max_steps, h0, progress, recover, checkpoint, checkpoint_every, resume,
                        grow_at_floor, grow_dps)
             if arithmetic == "mpmath" or not mpfr_available():
-                return _integrate_barrier(scenario, *window, mpmath.mp, *options)
+                return _integrate_barrier(scenario, *window, mpmath.mp, *options, staged_newton=staged_newton)
             mpfr = MpfrContext(mpmath.mp.prec)  # the same bits as mpmath's at this dps
             with mpfr.local():
-                return _integrate_barrier(scenario, *window, mpfr, *options, tableau_mp=mpmath.mp)
+                return _integrate_barrier(scenario, *window, mpfr, *options, tableau_mp=mpmath.mp,
+                                          staged_newton=staged_newton)
         return _integrate(scenario, *window, mpmath.mp, dps, tol, columns, max_steps, h0, progress)
     finally:
         mpmath.mp.dps = old_dps
