@@ -244,3 +244,24 @@ def test_stiff_stretch_stands_with_lsoda_where_the_loop_chatters():
                                                       1e-11, 1000)
     assert code == tool.radau.DONE
     assert s["smallest"][1] == pytest.approx(smallest[1], rel=1e-4) and 3e-5 < s["smallest"][1] < 3.3e-5
+
+
+def test_staged_newton_reaches_every_episode(monkeypatch):
+    """--staged-newton is passed to each extended-precision episode (and is off by default:
+    it pays where a loop recovers through a stiff mode, and costs where it does not)."""
+    tool = _tool()
+    scn = load_scenario(EXAMPLES / "theorem1-near-barrier-2.toml")
+    seen = []
+
+    class Seen(Exception):
+        pass
+
+    def record(*args, **kwargs):
+        seen.append(kwargs.get("staged_newton", False))
+        raise Seen
+
+    monkeypatch.setattr(tool.precision, "decide", record)
+    for staged in (False, True):
+        with pytest.raises(Seen):
+            tool.decide_horizon(scn, 0.5, lambda text: None, window=0.004, staged_newton=staged)
+    assert seen == [False, True]

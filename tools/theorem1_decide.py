@@ -325,7 +325,7 @@ def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, e
         d = precision.decide(scn, c["t"], min(scn.horizon, c["t"] + window), y0=c["state"], recover=recover,
                              progress=progress, checkpoint=keep, checkpoint_every=CHECKPOINT_EVERY,
                              resume=None if partial is None else partial["checkpoint"],
-                             grow_at_floor=barrier, grow_dps=barrier, staged_newton=barrier, **kw)
+                             grow_at_floor=barrier, grow_dps=barrier, **kw)
         partial = None
         continuations.append(c)
         episodes.append(d.row())
@@ -404,7 +404,7 @@ def journal_path(out: Path, name: str) -> Path:
 def decide_case(path: Path, dps: int, tol: float, max_steps: int, method: str = precision.DEFAULT_METHOD,
                 stages: int = precision.DEFAULT_STAGES, start_margin: float | None = None,
                 window: float = WINDOW, horizon: bool = False, out: Path | None = None,
-                stiff_rtols: tuple[float, float] = STIFF_RTOLS) -> dict:
+                stiff_rtols: tuple[float, float] = STIFF_RTOLS, staged_newton: bool = False) -> dict:
     scn = load_scenario(path)
     started = time.perf_counter()
     r = wmr_ftc.simulate(scn, engine="compiled")
@@ -412,7 +412,7 @@ def decide_case(path: Path, dps: int, tol: float, max_steps: int, method: str = 
     progress = lambda text: print(f"{path.stem}: {text}", flush=True)  # noqa: E731
     if horizon:
         row = decide_horizon(scn, start_margin, progress, window=window, dps=dps, tol=tol, method=method,
-                             stages=stages, max_steps=max_steps, stiff_rtols=stiff_rtols,
+                             stages=stages, max_steps=max_steps, stiff_rtols=stiff_rtols, staged_newton=staged_newton,
                              journal=None if out is None else journal_path(out, path.stem))
         trace = []
     else:
@@ -561,6 +561,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--stiff-rtols", type=float, nargs=2, default=STIFF_RTOLS, metavar=("LOOSE", "TIGHT"),
                     help="with --horizon, the two float64 tolerances of each stiff stretch (they must agree; "
                     "tighter ones let --start-margin go lower: the margin's error is about TIGHT x 5 / margin)")
+    ap.add_argument("--staged-newton", action="store_true", help="with --horizon, where simplified Newton fails "
+                    "a step, Newton with a Jacobian per stage (precision.decide's staged_newton): for a loop that "
+                    "turned and recovers through a stiff mode (docs/theorem1.md)")
     ap.add_argument("--figure", action="store_true", help="draw the mechanism figure of --case to --png "
                     "(with the extended-precision trace from --out where it has one)")
     ap.add_argument("--png", type=Path, default=ROOT / "docs" / "img" / "theorem1_mechanism.png")
@@ -595,7 +598,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.horizon and args.start_margin is None:
         ap.error("--horizon needs --start-margin")
     jobs = [(p, args.dps, args.tol, args.max_steps, args.method, args.stages, args.start_margin, args.window,
-             args.horizon, args.out, tuple(args.stiff_rtols)) for p in paths]
+             args.horizon, args.out, tuple(args.stiff_rtols), args.staged_newton) for p in paths]
     if args.jobs > 1:
         from multiprocessing import Pool
 
