@@ -235,8 +235,12 @@ def test_staged_newton_solves_steps_where_simplified_newton_fails():
         assert out is not None and abs(out[0][0] - H) < 1e-30  # t: H to rounding (40 digits)
         assert _collocation_residual(loop, Y, out[3], H, A, weights) < 1  # measured 0.02
         assert abs(out[0][1] + mp.log(11)) < 1e-4
-        assert precision._collocation_step(loop, Y, F0, J0, H, tab, weights, staged=True)[0] == out[0]
-        assert precision._collocation_step(loop, Y, F0, J0, H, tab, weights) is None
+        staged, used = precision._collocation_step(loop, Y, F0, J0, H, tab, weights, staged=True)
+        assert used and staged[0] == out[0]
+        assert precision._collocation_step(loop, Y, F0, J0, H, tab, weights, staged=True, staged_first=True)[1]
+        assert precision._collocation_step(loop, Y, F0, J0, H, tab, weights) == (None, False)
+        easy, used = precision._collocation_step(loop, Y, F0, J0, mp.mpf("0.1"), tab, weights, staged=True)
+        assert easy is not None and not used  # simplified Newton first, where it converges
         h = mp.mpf("0.1")
         a = precision._radau_step(loop, Y, F0, J0, h, tab, weights)
         b = precision._radau_step_staged(loop, Y, F0, h, tab, weights)

@@ -812,15 +812,21 @@ def _radau_step_staged(loop: _Loop, Y, F0, H, tableau, weights, max_iter: int = 
     return None
 
 
-def _collocation_step(loop: _Loop, Y, F0, J, H, tableau, weights, Z0=None, staged: bool = False):
+STAGED_PROBE = 8  # with staged Newton in use, simplified Newton is tried first again every this many steps
+
+
+def _collocation_step(loop: _Loop, Y, F0, J, H, tableau, weights, Z0=None, staged: bool = False,
+                      staged_first: bool = False):
     """:func:`_radau_step`, and where it fails with ``staged``, :func:`_radau_step_staged` from the
-    same guess."""
-    out = _radau_step(loop, Y, F0, J, H, tableau, weights, Z0=Z0)
-    if out is None and staged:
-        out = _radau_step_staged(loop, Y, F0, H, tableau, weights, Z0=Z0)
-        if out is None and Z0 is not None:  # the guess misled
-            out = _radau_step_staged(loop, Y, F0, H, tableau, weights)
-    return out
+    same guess (``staged_first``: straight to it, for a step like the last, which needed it).
+    (the step or None, whether it was staged)."""
+    out = None if staged and staged_first else _radau_step(loop, Y, F0, J, H, tableau, weights, Z0=Z0)
+    if out is not None or not staged:
+        return out, False
+    out = _radau_step_staged(loop, Y, F0, H, tableau, weights, Z0=Z0)
+    if out is None and Z0 is not None:  # the guess misled
+        out = _radau_step_staged(loop, Y, F0, H, tableau, weights)
+    return out, out is not None
 
 
 def float64_takes_over(L: Any, params: Sequence[float], t, x, margin: float) -> bool:
@@ -942,6 +948,7 @@ def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0
     J = None
     previous = None  # (stage values, step) of the last accepted step: the next step's starting guess
     newton_failures = 0
+    staged_run = 0  # consecutive full steps that needed staged Newton
     last_rejected = -1
     accepted = 0
     while not w.ended(Y[0]):
@@ -960,15 +967,20 @@ def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0
             if previous is not None:  # the last step's collocation polynomial, continued past its end
                 ahead = collocation_values(c, previous[0], [1 + ci * step / previous[1] for ci in c] + [1])
                 guess = [[v - ahead[-1][p] for p, v in enumerate(z)] for z in ahead[:-1]]
-            full = _collocation_step(loop, Y, F0, J, step, tab, weights, Z0=guess, staged=staged_newton)
+            # after a step that needed staged Newton, straight to it (but for a probe now and then)
+            first = staged_newton and staged_run > 0 and staged_run % STAGED_PROBE != 0
+            full, used = _collocation_step(loop, Y, F0, J, step, tab, weights, Z0=guess, staged=staged_newton,
+                                           staged_first=first)
+            staged_run = staged_run + 1 if used else 0
         if full is not None:
             guess = collocation_values(c, full[3], [ci / 2 for ci in c] + [mp.mpf(1) / 2])
-            mid = _collocation_step(loop, Y, F0, J, step / 2, tab, weights, Z0=guess[:-1], staged=staged_newton)
+            mid, _ = _collocation_step(loop, Y, F0, J, step / 2, tab, weights, Z0=guess[:-1], staged=staged_newton,
+                                       staged_first=first)
             if mid is not None:
                 second = collocation_values(c, full[3], [(1 + ci) / 2 for ci in c])
-                half = _collocation_step(loop, mid[0], mid[1], mid[2], step / 2, tab, weights,
-                                         Z0=[[v - guess[-1][p] for p, v in enumerate(z)] for z in second],
-                                         staged=staged_newton)
+                half, _ = _collocation_step(loop, mid[0], mid[1], mid[2], step / 2, tab, weights,
+                                            Z0=[[v - guess[-1][p] for p, v in enumerate(z)] for z in second],
+                                            staged=staged_newton, staged_first=first)
         if half is None:
             w.rejected += 1
             newton_failures += 1
