@@ -194,7 +194,7 @@ class _ExponentialDecay:
 
     def __init__(self, mp) -> None:
         self.mp, self.nfev = mp, 0
-        self.jac_eps = self.jac_floor = None
+        self.jac_eps, self.jac_floor = mp.mpf(10) ** -16, None  # staged Newton's forward differences
 
     def rhs(self, Y):
         self.nfev += 1

@@ -750,6 +750,28 @@ def _converged(norm, theta) -> bool:
     return norm <= NEWTON_TOL or (theta is not None and theta < 1 and theta / (1 - theta) * norm <= NEWTON_KAPPA)
 
 
+def _forward_jacobian(loop: _Loop, Y, F, eps) -> list | None:
+    """dF/dY at Y by forward differences from F = F(Y), with steps eps max(1, |Y_j|) (backward
+    where the forward sample is undefined): n evaluations, against 2n or more for
+    :meth:`_Loop.jacobian`'s checked central differences. Accurate to about eps relative (the
+    curvature) plus 10^-dps / eps (rounding): for a Newton matrix, whose errors only slow the
+    iteration, that is plenty (eps = 10^(-2 dps / 5): 1e-16 at 40 digits)."""
+    n = len(Y)
+    cols = []
+    for j in range(n):
+        h = eps * max(1, abs(Y[j]))
+        for sign in (1, -1):
+            shifted = list(Y)
+            shifted[j] += sign * h
+            f = loop.rhs(shifted)
+            if f is not None:
+                cols.append([(f[i] - F[i]) / (sign * h) for i in range(n)])
+                break
+        else:
+            return None
+    return [[cols[j][i] for j in range(n)] for i in range(n)]
+
+
 def _radau_step_staged(loop: _Loop, Y, F0, H, tableau, weights, max_iter: int = NEWTON_MAX_ITER, Z0=None):
     """One Radau IIA step of size H as :func:`_radau_step`, by Newton's method with a Jacobian
     of its own at each stage: the matrix of the s n unknowns is I - H (A x I) diag(J_1 .. J_s),
@@ -761,8 +783,8 @@ def _radau_step_staged(loop: _Loop, Y, F0, H, tableau, weights, max_iter: int = 
     linearly in time, so phi3 and phi4 falling like the log of it, with J ~ exp(phi3)): simplified
     Newton did not converge on steps over ~1e-26 s (phi3 changing by 5e-4 over the step, the
     updates staying at 1e16 of the tolerance from one iteration to the next), this converged on
-    steps 100 times longer in 9 iterations. Each J costs 2n evaluations or more (central
-    differences), so this is the fallback, not the rule."""
+    steps 100 times longer in 9 iterations. Each J costs n evaluations (:func:`_forward_jacobian`)
+    and the system is not decoupled, so this is the fallback, not the rule."""
     mp = loop.mp
     c, A, _ = tableau
     n, s = len(Y), len(c)
@@ -775,7 +797,7 @@ def _radau_step_staged(loop: _Loop, Y, F0, H, tableau, weights, max_iter: int = 
     one, zero = mp.mpf(1), mp.mpf(0)
 
     def factor():
-        Js = [loop.jacobian([Y[p] + Z[j][p] for p in range(n)], loop.jac_eps, loop.jac_floor) for j in range(s)]
+        Js = [_forward_jacobian(loop, [Y[p] + Z[j][p] for p in range(n)], F[j], loop.jac_eps) for j in range(s)]
         if any(Jj is None for Jj in Js):
             return None, None
         M = [[(one if i * n + p == j * n + q else zero) - H * A[i][j] * Js[j][p][q]
