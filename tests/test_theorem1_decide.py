@@ -247,8 +247,8 @@ def test_stiff_stretch_stands_with_lsoda_where_the_loop_chatters():
 
 
 def test_staged_newton_reaches_every_episode(monkeypatch):
-    """--staged-newton is passed to each extended-precision episode (and is off by default:
-    it pays where a loop recovers through a stiff mode, and costs where it does not)."""
+    """decide_horizon passes staged_newton to each extended-precision episode; the command line
+    turns it on unless --no-staged-newton."""
     tool = _tool()
     scn = load_scenario(EXAMPLES / "theorem1-near-barrier-2.toml")
     seen = []
@@ -265,3 +265,10 @@ def test_staged_newton_reaches_every_episode(monkeypatch):
         with pytest.raises(Seen):
             tool.decide_horizon(scn, 0.5, lambda text: None, window=0.004, staged_newton=staged)
     assert seen == [False, True]
+    jobs = []
+    entry = {"file": "x.toml", "precision": {"message": "", "min_margin": {"e": 1.0}, "u_peak": 1.0}, "wall_s": 0.0}
+    monkeypatch.setattr(tool, "_decide_job", lambda job: jobs.append(job[-1]) or entry)
+    monkeypatch.setattr(tool, "merge_entry", lambda out, entry: [])
+    common = ["--horizon", "--start-margin", "1e-8", "--case", "theorem1-near-barrier-2", "--out", "unused.json"]
+    assert tool.main(common) == 0 and tool.main(common + ["--no-staged-newton"]) == 0
+    assert jobs == [True, False]

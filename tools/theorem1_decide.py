@@ -404,7 +404,7 @@ def journal_path(out: Path, name: str) -> Path:
 def decide_case(path: Path, dps: int, tol: float, max_steps: int, method: str = precision.DEFAULT_METHOD,
                 stages: int = precision.DEFAULT_STAGES, start_margin: float | None = None,
                 window: float = WINDOW, horizon: bool = False, out: Path | None = None,
-                stiff_rtols: tuple[float, float] = STIFF_RTOLS, staged_newton: bool = False) -> dict:
+                stiff_rtols: tuple[float, float] = STIFF_RTOLS, staged_newton: bool = True) -> dict:
     scn = load_scenario(path)
     started = time.perf_counter()
     r = wmr_ftc.simulate(scn, engine="compiled")
@@ -561,9 +561,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--stiff-rtols", type=float, nargs=2, default=STIFF_RTOLS, metavar=("LOOSE", "TIGHT"),
                     help="with --horizon, the two float64 tolerances of each stiff stretch (they must agree; "
                     "tighter ones let --start-margin go lower: the margin's error is about TIGHT x 5 / margin)")
-    ap.add_argument("--staged-newton", action="store_true", help="with --horizon, where simplified Newton fails "
-                    "a step, Newton with a Jacobian per stage (precision.decide's staged_newton): for a loop that "
-                    "turned and recovers through a stiff mode (docs/theorem1.md)")
+    ap.add_argument("--staged-newton", action=argparse.BooleanOptionalAction, default=True,
+                    help="with --horizon, where simplified Newton fails a step, Newton with a Jacobian per stage "
+                    "(precision.decide's staged_newton; docs/theorem1.md: far faster after a turn, 0.9x on a fall)")
     ap.add_argument("--figure", action="store_true", help="draw the mechanism figure of --case to --png "
                     "(with the extended-precision trace from --out where it has one)")
     ap.add_argument("--png", type=Path, default=ROOT / "docs" / "img" / "theorem1_mechanism.png")
