@@ -512,3 +512,5 @@ def test_decide_checks_its_arguments():
         precision.decide(scn, 0.0, 0.1, tol=1e-12)
     with pytest.raises(ValueError, match="needed when the window starts"):
         precision.decide(scn, 0.5, 0.6)
+    with pytest.raises(ValueError, match=r"^`staged_newton`: an option of the barrier method, got method 'extrapolation'"):
+        precision.decide(scn, 0.0, 0.1, method="extrapolation", staged_newton=True)

@@ -98,6 +98,7 @@ NEWTON_SLOW = 0.3           # a contraction slower than this refreshes the Jacob
 NEWTON_REFRESH = 3          # at most this many refreshes per step
 NEWTON_FAIL_FACTOR = 0.25   # shrink after a Newton failure (the step was far too long)
 NEWTON_DIVERGE = 0.99       # a contraction this slow, once the refreshes are spent, fails the step
+STAGED_PROBE = 8            # staged_newton: while steps need it, simplified Newton is tried first every 8th step
 FLOOR_ERR, FLOOR_GROWTH = 0.2, 2.0  # grow_at_floor: an accepted step with an error estimate below FLOOR_ERR
                                     # grows by at least FLOOR_GROWTH (see decide)
 
@@ -834,9 +835,6 @@ def _radau_step_staged(loop: _Loop, Y, F0, H, tableau, weights, max_iter: int = 
     return None
 
 
-STAGED_PROBE = 8  # with staged Newton in use, simplified Newton is tried first again every this many steps
-
-
 def _collocation_step(loop: _Loop, Y, F0, J, H, tableau, weights, Z0=None, staged: bool = False,
                       staged_first: bool = False):
     """:func:`_radau_step`, and where it fails with ``staged``, :func:`_radau_step_staged` from the
@@ -1109,8 +1107,11 @@ def decide(scenario: Scenario, t0: float = 0.0, t1: float | None = None, *, y0: 
         checkpoint's digits where those are more. ``Decision.dps`` is the last precision.
     staged_newton : (barrier method) where simplified Newton fails on a step, try the step again
         by Newton's method with a Jacobian at each stage (:func:`_radau_step_staged`) before
-        shortening it: for loops whose Jacobian changes across the steps more than the
-        simplified iteration can take (it then solves the same collocation equations).
+        shortening it, and after a step that needed it go straight to it (but every
+        ``STAGED_PROBE``-th step): for loops whose Jacobian changes across the steps more than the
+        simplified iteration can take (the same collocation equations, solved). Measured after the
+        turn of admissible-1200-91, about 90 times the simulated time per second of wall; 0.9
+        times on a fall into a dip of admissible-1200-147 (docs/theorem1.md).
 
     Returns
     -------
