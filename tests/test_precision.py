@@ -346,6 +346,13 @@ def test_a_window_resumes_from_its_checkpoint():
     assert all(m <= c for m, c in zip(resumed.min_margin, cp["min_margin"]))
     assert resumed.min_margin[2] == whole.min_margin[2] == cp["min_margin"][2]  # z3's, at t = 0
     assert resumed.steps > cp["steps"] and resumed.rhs_evaluations > cp["rhs_evaluations"]
+    assert cp["dips"] == [] and resumed.dips == [] and resumed.row()["dips"] == []  # no margin below 1e-10 here
+    w = precision._Window(scn, 0.0, 0.01, mpmath.mp, 40, 10, 1e-6)
+    track = precision._Tracker(precision._Loop(scn, mpmath.mp), mpmath.mpf(0), [mpmath.mpf(v) for v in
+                                                                              scn.initial.as_array()])
+    precision._resumed({**cp, "dips": [[0.001, 2e-17, 1]], "low": [0.002, 1e-12, 2]}, w, track,
+                       precision._Loop(scn, mpmath.mp))
+    assert track.dips == [(0.001, 2e-17, 1)] and track.low == (0.002, 1e-12, 2)
     with pytest.raises(ValueError, match=r"^`resume`: the checkpoint was made with .*'tol': 1e-24.*asks for .*"
                                          r"'tol': 1e-23"):
         precision.decide(scn, 0.0, 0.01, dps=40, tol=1e-23, resume=cp)
@@ -356,6 +363,39 @@ def test_a_window_resumes_from_its_checkpoint():
         precision.decide(scn, 0.0, 0.01, dps=40, tol=1e-24, resume={**cp, "dps": 50})
     with pytest.raises(ValueError, match=r"^`resume`: an option of the barrier method, got method 'extrapolation'"):
         precision.decide(scn, 0.0, 0.01, dps=40, tol=1e-24, resume=cp, method="extrapolation")
+
+
+class _ScriptedMargins:
+    """A loop whose margins at "time" t are scripted: (e, z2, z3, z4) margins = MARGINS[t]."""
+
+    def __init__(self, margins) -> None:
+        self.script = margins
+
+    def margins(self, t, y):
+        return self.script[t]
+
+    def signals(self, t, y):
+        return [0.0] * 23
+
+    def torques(self, t, s):
+        return 0.0, 0.0
+
+
+def test_dips_are_the_turns_of_the_smallest_margin_below_dip_margin():
+    """A rider's dips, as the tracker keeps them: the lowest accepted value of the smallest
+    margin below DIP_MARGIN (1e-10), kept once the margins are 10 times above it again. Here z2
+    dips to 3e-16 (t = 2), rises to 2.9e-15 (less than 10 x) and 4e-15 (more: the dip is kept), e dips to 2e-17
+    (t = 5) and, with the margins back at 1e-3, that is the second dip; a fall to 5e-10 is not a
+    dip; z3's fall to 1e-12 is still running at the end, the tracker's ``low`` (both go through a
+    checkpoint: test_a_window_resumes_from_its_checkpoint)."""
+    script = {0: (0.5, 1e-9, 0.4, 0.4), 1: (0.5, 1e-14, 0.4, 0.4), 2: (0.5, 3e-16, 0.4, 0.4),
+              3: (0.5, 2.9e-15, 0.4, 0.4), 4: (0.5, 4e-15, 0.4, 0.4), 5: (2e-17, 1e-3, 0.4, 0.4),
+              6: (1e-3, 1e-3, 0.4, 0.4), 7: (5e-10, 0.1, 0.4, 0.4), 8: (0.5, 0.1, 1e-12, 0.4)}
+    track = precision._Tracker(_ScriptedMargins(script), 0, None)
+    for t in range(1, 9):
+        track.add(t, None)
+    assert track.dips == [(2.0, 3e-16, 1), (5.0, 2e-17, 0)]
+    assert track.low == (8.0, 1e-12, 2)
 
 
 def test_mpfr_and_mpmath_agree_to_rounding_and_resume_each_other():

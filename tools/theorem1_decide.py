@@ -349,7 +349,8 @@ def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, e
            "crossed": any(e["crossed"] for e in episodes), "min_margin": worst, "min_margin_time": when,
            "constraint": min(worst, key=worst.get), "u_peak": peak["u_peak"], "u_peak_time": peak["u_peak_time"],
            "tau_peak": max(e["tau_peak"] for e in episodes), "message": message,
-           "min_step": min(e["min_step"] for e in episodes)}
+           "min_step": min(e["min_step"] for e in episodes),
+           "dips": [d for e in episodes for d in e.get("dips", [])]}  # none kept in older journals
     for key in ("steps", "rejected", "rhs_evaluations"):
         row[key] = sum(e[key] for e in episodes)
     # the wall of earlier runs of this horizon (a lower bound where an older journal did not record it)

@@ -99,6 +99,7 @@ NEWTON_REFRESH = 3          # at most this many refreshes per step
 NEWTON_FAIL_FACTOR = 0.25   # shrink after a Newton failure (the step was far too long)
 NEWTON_DIVERGE = 0.99       # a contraction this slow, once the refreshes are spent, fails the step
 STAGED_PROBE = 8            # staged_newton: while steps need it, simplified Newton is tried first every 8th step
+DIP_MARGIN, DIP_RISE = 1e-10, 10.0  # a dip: the smallest margin turning below DIP_MARGIN, then rising DIP_RISE-fold
 FLOOR_ERR, FLOOR_GROWTH = 0.2, 2.0  # grow_at_floor: an accepted step with an error estimate below FLOOR_ERR
                                     # grows by at least FLOOR_GROWTH (see decide)
 
@@ -238,6 +239,7 @@ class Decision:
     end_state : the state (x, y, theta, v1, v2) at ``t_end`` (floats), where float64 can take over
         after a recovery.
     trace : (t, margins, |u|) at every accepted state, for figures (floats).
+    dips : (t, margin, constraint index) of each dip below ``DIP_MARGIN`` (see ``_Tracker``).
     """
 
     name: str
@@ -260,6 +262,7 @@ class Decision:
     end_state: tuple[float, ...] = ()
     arithmetic: str = "mpmath"
     trace: list[tuple[float, tuple[float, ...], float]] = field(default_factory=list, repr=False)
+    dips: list[tuple[float, float, int]] = field(default_factory=list)
 
     @property
     def constraint(self) -> str:
@@ -277,7 +280,8 @@ class Decision:
                 "steps": self.steps, "rejected": self.rejected, "rhs_evaluations": self.rhs_evaluations,
                 "end_state": list(self.end_state),
                 "min_step": self.min_step, "dps": self.dps, "tol": self.tol, "arithmetic": self.arithmetic,
-                "message": self.message}
+                "message": self.message,
+                "dips": [[t, m, laws.CONSTRAINT_NAMES[i]] for t, m, i in self.dips]}
 
 
 class _Loop:
@@ -890,7 +894,8 @@ def _checkpoint(w: "_Window", track: "_Tracker", loop: _Loop, Y, prev_min, dippe
             "Y": [_exact(mp, v) for v in Y], "H": _exact(mp, w.H), "prev_min": _exact(mp, prev_min),
             "dipped": dipped, "steps": w.steps, "rejected": w.rejected, "min_step": w.min_step,
             "rhs_evaluations": loop.nfev, "min_margin": list(track.min_m), "min_margin_time": list(track.min_t),
-            "u_peak": track.u_peak, "u_peak_time": track.u_time, "tau_peak": track.tau_peak}
+            "u_peak": track.u_peak, "u_peak_time": track.u_time, "tau_peak": track.tau_peak,
+            "dips": [list(d) for d in track.dips], "low": None if track.low is None else list(track.low)}
 
 
 def _resumed(cp: dict[str, Any], w: "_Window", track: "_Tracker", loop: _Loop) -> None:
@@ -904,6 +909,9 @@ def _resumed(cp: dict[str, Any], w: "_Window", track: "_Tracker", loop: _Loop) -
     if cp["u_peak"] > track.u_peak:
         track.u_peak, track.u_time = cp["u_peak"], cp["u_peak_time"]
     track.tau_peak = max(track.tau_peak, cp["tau_peak"])
+    track.dips = [tuple(d) for d in cp.get("dips", [])]  # none in a checkpoint from before they were kept
+    if cp.get("low") is not None:
+        track.low = tuple(cp["low"])
 
 
 def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0, progress,
@@ -1032,7 +1040,12 @@ def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0
         w.accept(Y, Y_new, landing)
         Y, F0, margins, J = Y_new, F_new, new_margins, None
         previous = (full[3], step)
+        dips = len(track.dips)
         track.add(Y[0], x_new)
+        if progress is not None and len(track.dips) > dips:
+            t_dip, m_dip, i_dip = track.dips[-1]
+            progress(f"dip {len(track.dips)}: the margin of {laws.CONSTRAINT_NAMES[i_dip]} turned at {m_dip:.7e}, "
+                     f"t = {t_dip:.15g} s")
         x_end = x_new
         if recover is not None and min(margins) < recover:
             dipped = True
@@ -1245,11 +1258,16 @@ class _Window:
                         u_peak_time=track.u_time, tau_peak=track.tau_peak, steps=self.steps,
                         rejected=self.rejected, rhs_evaluations=loop.nfev, min_step=self.min_step, dps=dps, tol=tol,
                         message=self.message, end_state=tuple(float(v) for v in end_state), trace=track.trace,
-                        arithmetic="mpfr" if isinstance(loop.mp, MpfrContext) else "mpmath")
+                        arithmetic="mpfr" if isinstance(loop.mp, MpfrContext) else "mpmath", dips=list(track.dips))
 
 
 class _Tracker:
-    """Smallest margins, peaks and the trace over the accepted states."""
+    """Smallest margins, peaks, dips and the trace over the accepted states.
+
+    A dip is where the smallest margin turns below ``DIP_MARGIN``: its lowest accepted value
+    (t, margin, constraint index), recorded once the margins have risen ``DIP_RISE``-fold above
+    it. A loop that rides an envelope dips again and again; whether the dips deepen is what
+    decides it (docs/theorem1.md)."""
 
     def __init__(self, loop: _Loop, t, y) -> None:
         self.loop = loop
@@ -1258,6 +1276,8 @@ class _Tracker:
         self.u_peak = self.tau_peak = 0.0
         self.u_time = 0.0
         self.trace: list[tuple[float, tuple[float, ...], float]] = []
+        self.dips: list[tuple[float, float, int]] = []
+        self.low: tuple[float, float, int] | None = None  # the running dip's lowest so far
         self.last = self.add(t, y)
 
     def add(self, t, y):
@@ -1273,6 +1293,13 @@ class _Tracker:
             self.u_peak, self.u_time = up, ft
         self.tau_peak = max(self.tau_peak, float(max(abs(tau[0]), abs(tau[1]))))
         self.trace.append((ft, tuple(float(m) for m in margins), up))
+        i = min(range(4), key=lambda j: margins[j])
+        m = float(margins[i])
+        if m < DIP_MARGIN and (self.low is None or m < self.low[1]):
+            self.low = (ft, m, i)
+        elif self.low is not None and m > DIP_RISE * self.low[1]:
+            self.dips.append(self.low)
+            self.low = None
         return margins
 
 
