@@ -383,19 +383,21 @@ class _ScriptedMargins:
 
 def test_dips_are_the_turns_of_the_smallest_margin_below_dip_margin():
     """A rider's dips, as the tracker keeps them: the lowest accepted value of the smallest
-    margin below DIP_MARGIN (1e-10), kept once the margins are 10 times above it again. Here z2
-    dips to 3e-16 (t = 2), rises to 2.9e-15 (less than 10 x) and 4e-15 (more: the dip is kept), e dips to 2e-17
-    (t = 5) and, with the margins back at 1e-3, that is the second dip; a fall to 5e-10 is not a
-    dip; z3's fall to 1e-12 is still running at the end, the tracker's ``low`` (both go through a
-    checkpoint: test_a_window_resumes_from_its_checkpoint)."""
+    margin, falling below DIP_MARGIN (1e-10), kept once the margins are 10 times above it again.
+    Here z2 dips to 3e-16 (t = 2), rises to 2.9e-15 (less than 10 x) and 4e-15 (more: the dip is
+    kept) and goes on rising, to 5e-14 and 6e-13 (no new dip: a margin must fall to start one);
+    e dips to 2e-17 (t = 7) and, with the margins back at 1e-3, that is the second dip; a fall to
+    5e-10 is not a dip; z3's fall to 1e-12 is still running at the end, the tracker's ``low``
+    (both go through a checkpoint: test_a_window_resumes_from_its_checkpoint)."""
     script = {0: (0.5, 1e-9, 0.4, 0.4), 1: (0.5, 1e-14, 0.4, 0.4), 2: (0.5, 3e-16, 0.4, 0.4),
-              3: (0.5, 2.9e-15, 0.4, 0.4), 4: (0.5, 4e-15, 0.4, 0.4), 5: (2e-17, 1e-3, 0.4, 0.4),
-              6: (1e-3, 1e-3, 0.4, 0.4), 7: (5e-10, 0.1, 0.4, 0.4), 8: (0.5, 0.1, 1e-12, 0.4)}
+              3: (0.5, 2.9e-15, 0.4, 0.4), 4: (0.5, 4e-15, 0.4, 0.4), 5: (0.5, 5e-14, 0.4, 0.4),
+              6: (0.5, 6e-13, 0.4, 0.4), 7: (2e-17, 1e-3, 0.4, 0.4), 8: (1e-3, 1e-3, 0.4, 0.4),
+              9: (5e-10, 0.1, 0.4, 0.4), 10: (0.5, 0.1, 1e-12, 0.4)}
     track = precision._Tracker(_ScriptedMargins(script), 0, None)
-    for t in range(1, 9):
+    for t in range(1, 11):
         track.add(t, None)
-    assert track.dips == [(2.0, 3e-16, 1), (5.0, 2e-17, 0)]
-    assert track.low == (8.0, 1e-12, 2)
+    assert track.dips == [(2.0, 3e-16, 1), (7.0, 2e-17, 0)]
+    assert track.low == (10.0, 1e-12, 2)
 
 
 def test_mpfr_and_mpmath_agree_to_rounding_and_resume_each_other():

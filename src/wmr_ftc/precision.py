@@ -1264,9 +1264,9 @@ class _Window:
 class _Tracker:
     """Smallest margins, peaks, dips and the trace over the accepted states.
 
-    A dip is where the smallest margin turns below ``DIP_MARGIN``: its lowest accepted value
-    (t, margin, constraint index), recorded once the margins have risen ``DIP_RISE``-fold above
-    it. A loop that rides an envelope dips again and again; whether the dips deepen is what
+    A dip is where the smallest margin, falling below ``DIP_MARGIN``, turns: its lowest accepted
+    value (t, margin, constraint index), recorded once the margins have risen ``DIP_RISE``-fold
+    above it (a margin that goes on rising starts no new dip: it must fall first). A loop that rides an envelope dips again and again; whether the dips deepen is what
     decides it (docs/theorem1.md)."""
 
     def __init__(self, loop: _Loop, t, y) -> None:
@@ -1278,6 +1278,7 @@ class _Tracker:
         self.trace: list[tuple[float, tuple[float, ...], float]] = []
         self.dips: list[tuple[float, float, int]] = []
         self.low: tuple[float, float, int] | None = None  # the running dip's lowest so far
+        self.last_min = math.inf  # the smallest margin at the last accepted state
         self.last = self.add(t, y)
 
     def add(self, t, y):
@@ -1295,11 +1296,12 @@ class _Tracker:
         self.trace.append((ft, tuple(float(m) for m in margins), up))
         i = min(range(4), key=lambda j: margins[j])
         m = float(margins[i])
-        if m < DIP_MARGIN and (self.low is None or m < self.low[1]):
-            self.low = (ft, m, i)
+        if m < DIP_MARGIN and m < self.last_min and (self.low is None or m < self.low[1]):
+            self.low = (ft, m, i)  # falling: a dip starts, or goes deeper
         elif self.low is not None and m > DIP_RISE * self.low[1]:
             self.dips.append(self.low)
             self.low = None
+        self.last_min = m
         return margins
 
 
