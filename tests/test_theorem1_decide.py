@@ -264,7 +264,9 @@ def test_staged_newton_reaches_every_episode(monkeypatch):
     for staged in (False, True):
         with pytest.raises(Seen):
             tool.decide_horizon(scn, 0.5, lambda text: None, window=0.004, staged_newton=staged)
-    assert seen == [False, True]
+    with pytest.raises(Seen):  # the extrapolation method has no staged Newton: not passed on
+        tool.decide_horizon(scn, 0.5, lambda text: None, window=0.004, staged_newton=True, method="extrapolation")
+    assert seen == [False, True, False]
     jobs = []
     entry = {"file": "x.toml", "precision": {"message": "", "min_margin": {"e": 1.0}, "u_peak": 1.0}, "wall_s": 0.0}
     monkeypatch.setattr(tool, "_decide_job", lambda job: jobs.append(job[-1]) or entry)

@@ -249,7 +249,7 @@ FLOAT_LAWS = precision.generic_laws(math)  # the laws in Python floats: can floa
 
 
 def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, episodes_max: int = 200,
-                   journal: Path | None = None, stiff_rtols=STIFF_RTOLS, **kw) -> dict:
+                   journal: Path | None = None, stiff_rtols=STIFF_RTOLS, staged_newton: bool = False, **kw) -> dict:
     """The whole horizon: float64 while every margin is at least ``start_margin`` (and DOP853 does not
     crawl), extended precision (:func:`wmr_ftc.precision.decide`) from each hand-off, float64 again
     from there. After a margin approach the episode ends where the margins are back above
@@ -260,7 +260,9 @@ def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, e
     :meth:`Decision.row` (smallest margins, peaks and counts over the episodes) with ``episodes``
     and ``continuations``. ``journal``: a JSON file that keeps each finished episode, and the
     running one's checkpoint every ``CHECKPOINT_EVERY`` accepted steps, so that a stopped run
-    resumes where it was (the same ``start_margin``, ``window`` and extended-precision options)."""
+    resumes where it was (the same ``start_margin``, ``window`` and extended-precision options).
+    ``staged_newton``: the barrier method's (:func:`wmr_ftc.precision.decide`); the extrapolation
+    method has none. The row also keeps every episode's ``dips``, and the wall of earlier runs."""
     t, y = 0.0, scn.initial.as_array()
     episodes, continuations, margins_used, walls, earlier = [], [], [], [], []
     partial = None  # the running episode's hand-off and last checkpoint
@@ -325,7 +327,7 @@ def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, e
         d = precision.decide(scn, c["t"], min(scn.horizon, c["t"] + window), y0=c["state"], recover=recover,
                              progress=progress, checkpoint=keep, checkpoint_every=CHECKPOINT_EVERY,
                              resume=None if partial is None else partial["checkpoint"],
-                             grow_at_floor=barrier, grow_dps=barrier, **kw)
+                             grow_at_floor=barrier, grow_dps=barrier, staged_newton=staged_newton and barrier, **kw)
         partial = None
         continuations.append(c)
         episodes.append(d.row())
