@@ -216,9 +216,9 @@ def test_staged_newton_solves_steps_where_simplified_newton_fails():
     """y' = -exp(y) over h = 10 from y = 0: the Jacobian changes 11-fold across the step, and
     simplified Newton (one Jacobian, refreshed at the last stage) fails; Newton with a Jacobian
     at each stage solves the same collocation equations (residual below the tolerance: the
-    iteration stops at an estimated error of NEWTON_KAPPA, 3e-2, of it). Radau IIA with 9 stages is then y(10) = -ln 11 to the discretization error of one
-    step over a function with a singularity at t = -1, 1/10 of the step from its start:
-    measured 1.7e-6; the bound 1e-4. At h = 0.1 both iterations converge, to the same stage
+    iteration stops at an estimated error of NEWTON_KAPPA, 3e-2, of it). Radau IIA with 9 stages
+    is then y(10) = -ln 11 to the discretization error of one step over a function with a
+    singularity at t = -1, 1/10 of the step from its start: measured 1.7e-6; the bound 1e-4. At h = 0.1 both iterations converge, to the same stage
     values within their stopping rule (each stops with an estimated error below NEWTON_KAPPA of
     the tolerance, so within 2 NEWTON_KAPPA of each other)."""
     with mpmath.workdps(40):
@@ -256,8 +256,8 @@ def test_staged_newton_goes_on_after_admissible_1200_91s_turn():
     it takes H but none of 4 H to 100 H), Newton with a Jacobian per stage does, and its step is
     four simplified steps of H to the tolerance. The bound: each simplified step stops with an
     estimated Newton error below NEWTON_KAPPA (3e-2) of the tolerance, 4 of them 0.12 (measured
-    0.12 in phi3 and phi4, 0.24 over 8 H), and the method's own error over steps moving phi3
-    by 1e-3 is some 1e-40; 1 (the tolerance) leaves room for the estimates."""
+    0.077 of the tolerance, in phi3 and phi4; 0.24 over 8 H), and the method's own error over
+    steps moving phi3 by 1e-3 is some 1e-40; 1 (the tolerance) leaves room for the estimates."""
     data = json.loads((ROOT / "tests" / "data" / "admissible-1200-91-after-turn.json").read_text())
     cp = data["checkpoint"]
     scn = load_scenario(ROOT / data["scenario"])
