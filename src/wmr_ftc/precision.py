@@ -986,17 +986,18 @@ def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0
                      f"h = {float(w.H):.2e} s, peak |u| {track.u_peak:.3e}, rejected {w.rejected} "
                      f"({newton_failures} by Newton)")
         step, landing = w.next_step(t)
-        if J is None:
+        # after a step that needed staged Newton, straight to it (but for a probe now and then),
+        # which needs no Jacobian at the step's start
+        first = staged_newton and staged_run > 0 and staged_run % STAGED_PROBE != 0
+        if J is None and not first:
             J = loop.jacobian(Y, loop.jac_eps, loop.jac_floor)
         weights = [tol_mp * (1 + abs(v)) for v in Y]
         full = half = None
-        if J is not None:
+        if J is not None or first:
             guess = None
             if previous is not None:  # the last step's collocation polynomial, continued past its end
                 ahead = collocation_values(c, previous[0], [1 + ci * step / previous[1] for ci in c] + [1])
                 guess = [[v - ahead[-1][p] for p, v in enumerate(z)] for z in ahead[:-1]]
-            # after a step that needed staged Newton, straight to it (but for a probe now and then)
-            first = staged_newton and staged_run > 0 and staged_run % STAGED_PROBE != 0
             full, used = _collocation_step(loop, Y, F0, J, step, tab, weights, Z0=guess, staged=staged_newton,
                                            staged_first=first)
             staged_run = staged_run + 1 if used else 0
