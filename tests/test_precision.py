@@ -341,6 +341,8 @@ def test_a_window_resumes_from_its_checkpoint():
     assert cp["steps"] < whole.steps and cp["window"] == [0.0, 0.01]
     resumed = precision.decide(scn, 0.0, 0.01, dps=40, tol=1e-24, resume=cp)
     assert resumed.completed and resumed.t_end == whole.t_end
+    # a checkpoint made with recover, after a dip, resumed without it: the dip means nothing then
+    assert precision.decide(scn, 0.0, 0.01, dps=40, tol=1e-24, resume={**cp, "dipped": True}).t_end == whole.t_end
     np.testing.assert_allclose(resumed.end_state, whole.end_state, rtol=1e-14, atol=0.0)
     assert resumed.min_margin == pytest.approx(whole.min_margin, rel=1e-5)
     assert all(m <= c for m, c in zip(resumed.min_margin, cp["min_margin"]))

@@ -951,7 +951,7 @@ def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0
     prev_min = min(margins)
     if resume is not None:
         _resumed(resume, w, track, loop)
-        dipped = dipped or resume["dipped"]
+        dipped = recover is not None and (dipped or resume["dipped"])  # a dip counts only with recover
         prev_min = _from_exact(mp, resume["prev_min"])
 
     def more_digits(t, margins):
