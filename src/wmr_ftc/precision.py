@@ -1286,17 +1286,17 @@ class _Tracker:
         margins = self.loop.margins(t, y)
         s = self.loop.signals(t, y)
         tau = self.loop.torques(t, s)
-        ft = float(t)
+        ft, fm = float(t), tuple(float(m) for m in margins)
         for i in range(4):
-            if float(margins[i]) < self.min_m[i]:
-                self.min_m[i], self.min_t[i] = float(margins[i]), ft
+            if fm[i] < self.min_m[i]:
+                self.min_m[i], self.min_t[i] = fm[i], ft
         up = float(max(abs(s[21]), abs(s[22])))
         if up > self.u_peak:
             self.u_peak, self.u_time = up, ft
         self.tau_peak = max(self.tau_peak, float(max(abs(tau[0]), abs(tau[1]))))
-        self.trace.append((ft, tuple(float(m) for m in margins), up))
-        i = min(range(4), key=lambda j: margins[j])
-        m = float(margins[i])
+        self.trace.append((ft, fm, up))
+        i = min(range(4), key=lambda j: margins[j])  # in the working precision: margins below float64's range still compare
+        m = fm[i]
         if m < DIP_MARGIN and m < self.last_min and (self.low is None or m < self.low[1]):
             self.low = (ft, m, i)  # falling: a dip starts, or goes deeper
         elif self.low is not None and m > DIP_RISE * self.low[1]:
