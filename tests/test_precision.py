@@ -218,9 +218,10 @@ def test_staged_newton_solves_steps_where_simplified_newton_fails():
     at each stage solves the same collocation equations (residual below the tolerance: the
     iteration stops at an estimated error of NEWTON_KAPPA, 3e-2, of it). Radau IIA with 9 stages
     is then y(10) = -ln 11 to the discretization error of one step over a function with a
-    singularity at t = -1, 1/10 of the step from its start: measured 1.7e-6; the bound 1e-4. At h = 0.1 both iterations converge, to the same stage
-    values within their stopping rule (each stops with an estimated error below NEWTON_KAPPA of
-    the tolerance, so within 2 NEWTON_KAPPA of each other)."""
+    singularity at t = -1, 1/10 of the step from its start: measured 1.7e-6; the bound 1e-4.
+    At h = 0.1 both iterations converge, to the same stage values within their stopping rule
+    (each stops with an estimated error below NEWTON_KAPPA of the tolerance, so within
+    2 NEWTON_KAPPA of each other)."""
     with mpmath.workdps(40):
         mp = mpmath.mp
         c, A = precision.radau_tableau(9, mp)

@@ -1267,8 +1267,9 @@ class _Tracker:
 
     A dip is where the smallest margin, falling below ``DIP_MARGIN``, turns: its lowest accepted
     value (t, margin, constraint index), recorded once the margins have risen ``DIP_RISE``-fold
-    above it (a margin that goes on rising starts no new dip: it must fall first). A loop that rides an envelope dips again and again; whether the dips deepen is what
-    decides it (docs/theorem1.md)."""
+    above it (a margin that goes on rising starts no new dip: it must fall first). A loop that
+    rides an envelope dips again and again; whether the dips deepen is what decides it
+    (docs/theorem1.md)."""
 
     def __init__(self, loop: _Loop, t, y) -> None:
         self.loop = loop
@@ -1295,7 +1296,7 @@ class _Tracker:
             self.u_peak, self.u_time = up, ft
         self.tau_peak = max(self.tau_peak, float(max(abs(tau[0]), abs(tau[1]))))
         self.trace.append((ft, fm, up))
-        i = min(range(4), key=lambda j: margins[j])  # in the working precision: margins below float64's range still compare
+        i = min(range(4), key=lambda j: margins[j])  # in mp: margins below float64's range compare
         m = fm[i]
         if m < DIP_MARGIN and m < self.last_min and (self.low is None or m < self.low[1]):
             self.low = (ft, m, i)  # falling: a dip starts, or goes deeper
