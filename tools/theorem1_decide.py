@@ -22,6 +22,7 @@ prints the markdown table of ``docs/theorem1.md``. Run from the repository root:
     python tools/theorem1_decide.py --horizon --start-margin 1e-8 --stages 9 --tol 1e-21 --dps 40 \
         --case admissible-2200-78 --out docs/theorem1-decisions.json
     python tools/theorem1_decide.py --figure --case theorem1-near-barrier-2
+    python tools/theorem1_decide.py --refresh-saturated   # step 3 again, for every entry of --out
 
 Needs the ``test`` extra (mpmath and gmpy2: the barrier method computes in MPFR through gmpy2,
 about 4x faster than in mpmath, and falls back to mpmath without it). The default integrator is
@@ -404,6 +405,15 @@ def journal_path(out: Path, name: str) -> Path:
     return out.parent / f"{out.stem}.journal" / f"{name}.json"
 
 
+def saturated_runs(scn) -> dict:
+    """The scenario with its actuators saturated at each of TAU_MAX (float64, compiled engine)."""
+    saturated = {}
+    for tau_max in TAU_MAX:
+        rs = wmr_ftc.simulate(theorem.with_tau_max(scn, tau_max), engine="compiled")
+        saturated[f"{tau_max:g}"] = {"status": rs.status, "held": rs.success, "message": rs.message}
+    return saturated
+
+
 def decide_case(path: Path, dps: int, tol: float, max_steps: int, method: str = precision.DEFAULT_METHOD,
                 stages: int = precision.DEFAULT_STAGES, start_margin: float | None = None,
                 window: float = WINDOW, horizon: bool = False, out: Path | None = None,
@@ -425,10 +435,7 @@ def decide_case(path: Path, dps: int, tol: float, max_steps: int, method: str = 
         d = precision.decide(scn, t0, t1, y0=y0, dps=dps, tol=tol, method=method, stages=stages,
                              max_steps=max_steps, progress=progress)
         row, trace = d.row(), d.trace
-    saturated = {}
-    for tau_max in TAU_MAX:
-        rs = wmr_ftc.simulate(theorem.with_tau_max(scn, tau_max), engine="compiled")
-        saturated[f"{tau_max:g}"] = {"status": rs.status, "held": rs.success, "message": rs.message}
+    saturated = saturated_runs(scn)
     return {"file": str(path.relative_to(ROOT)), "float64": {"status": r.status, "message": r.message,
                                                          "t_end": float(r.t[-1]) if len(r.t) else 0.0, **stall},
             "precision": {**row, "method": method, "stages": stages, "start_margin": start_margin,
@@ -571,12 +578,20 @@ def main(argv: list[str] | None = None) -> int:
                     "(with the extended-precision trace from --out where it has one)")
     ap.add_argument("--png", type=Path, default=ROOT / "docs" / "img" / "theorem1_mechanism.png")
     ap.add_argument("--table", type=Path, help="print the table of this JSON")
+    ap.add_argument("--refresh-saturated", action="store_true", help="run the saturated cases of every entry "
+                    "of --out again (after a change of the stop rule) and write them back")
     ap.add_argument("--race", action="store_true", help="print bearing_race of --case's running checkpoint "
                     "(in the journal beside --out)")
     ap.add_argument("--jobs", type=int, default=1, help="cases decided in parallel processes")
     args = ap.parse_args(argv)
     if args.table:
         print(table(json.loads(args.table.read_text())))
+        return 0
+    if args.refresh_saturated:
+        entries = json.loads(args.out.read_text()) if args.out.exists() else []
+        for entry in entries:
+            entries = merge_entry(args.out, {**entry, "saturated": saturated_runs(load_scenario(ROOT / entry["file"]))})
+        print(table(entries))
         return 0
     if args.race:
         stem = (args.case or ["admissible-1200-155"])[0]

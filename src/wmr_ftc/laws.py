@@ -495,6 +495,30 @@ def law_output(law, ctrl, t: float, x: float, y: float, theta: float, v1: float,
                   law[1])
 
 
+@functools.partial(jit, inline=True)
+def pose_errors(xd: float, yd: float, direction: float, x: float, y: float, cos_theta: float,
+                sin_theta: float) -> tuple[float, float, float, float, float]:
+    """(e_x, e_y, e, z2, s2) of eqs (4), (5), (9), (10) at the pose (x, y, theta) and the
+    reference point (xd, yd); below E_FLOOR, e = E_FLOOR with z2 = 0, s2 = ``direction``."""
+    ex = xd - x                                              # (4)
+    ey = yd - y
+    e = math.sqrt(ex * ex + ey * ey)                         # (5)
+    if e >= E_FLOOR:
+        return ex, ey, e, (ex * sin_theta - ey * cos_theta) / e, (ex * cos_theta + ey * sin_theta) / e  # (9), (10)
+    return ex, ey, E_FLOOR, 0.0, direction
+
+
+@jit
+def pose_margins(params: np.ndarray, t: float, x: float, y: float, theta: float) -> tuple[float, float]:
+    """The margins of (6) and (11) as :func:`constraint_margins` gives them, from the pose
+    alone and with no logarithm: defined on both sides of the envelopes (negative outside)."""
+    xd, yd, _, _ = reference(params, t)
+    _, _, e, z2, _ = pose_errors(xd, yd, params[CTRL0 + C_DIRECTION], x, y, math.cos(theta), math.sin(theta))
+    k, _ = envelope_at(params, ENV_K, t)
+    k2, _ = envelope_at(params, ENV_K2, t)
+    return 1.0 - abs(2.0 * e / k - 1.0), 1.0 - abs(z2) / k2
+
+
 @jit
 def controller_with(law, ref, env, ctrl, robot, t: float, x: float, y: float, theta: float, cos_theta: float,
                     sin_theta: float, v1: float, v2: float):
@@ -509,18 +533,9 @@ def controller_with(law, ref, env, ctrl, robot, t: float, x: float, y: float, th
     logarithms are undefined and NaN results; the engines never accept such a state.
     """
     xd, yd, _, _ = reference_of(ref, t)
-    ex = xd - x                                              # (4)
-    ey = yd - y
-    e = math.sqrt(ex * ex + ey * ey)                         # (5)
     k, k2, k3, k4 = envelopes(env, t)                        # (6), (11), (18)
     direction = ctrl[C_DIRECTION]
-    if e >= E_FLOOR:
-        z2 = (ex * sin_theta - ey * cos_theta) / e           # (9)
-        s2 = (ex * cos_theta + ey * sin_theta) / e           # (10)
-    else:
-        z2 = 0.0
-        s2 = direction
-        e = E_FLOOR
+    ex, ey, e, z2, s2 = pose_errors(xd, yd, direction, x, y, cos_theta, sin_theta)
     phi1 = math.log(e / (k - e))                             # (8)
     phi2 = barrier(z2, k2)                                   # (13)
     # sign(s2) is constant while |z2| < k2 < 1 (eq 27); the encoded direction is its value.

@@ -20,6 +20,13 @@ The statuses (:mod:`wmr_ftc.results`):
     to -1.4e-5 within 10 smallest steps; the near-barrier stalls of
     ``examples/scenarios/theorem1-near-barrier*`` change their margin by less than 10 %
     over 1000 smallest steps, so the rule separates the two by a factor of 100 or more.
+    With bounded actuators (``faults.tau_max`` finite) a collapse is also a crossing where
+    the torque cannot stop it: both actuators saturated at the last accepted state and the
+    plant (1) under those constant torques (which the closed loop then *is*) leaving an
+    envelope (:func:`_saturated_exit`), or the plant leaving one under every corner of the box
+    |tau_i| <= tau_max, hence under any torque in it (:func:`_bounded_torque_exit`, an upper
+    bound on the time: "at the latest"). Either must carry the plant on past the envelope,
+    far enough to stand above rounding (SATURATED_DEPTH, RESOLVED_SPACINGS).
 ``barrier_stall``
     The step size collapsed (below 10 spacings of floating-point numbers at t; scipy's
     "Required step size is less than spacing between numbers") while the last accepted
@@ -28,7 +35,8 @@ The statuses (:mod:`wmr_ftc.results`):
     restoring term grows only like ln(1/margin) while the coupling gain rho of (21) grows
     like 1/margin, so the loop stiffens without bound and a float64 integrator can
     approach an envelope to within its resolution without crossing it: the run is
-    undecided in double precision. ``provenance["barrier_stall"]`` records the smallest
+    undecided in double precision (with unbounded actuators, Theorem 1's setting, always;
+    with bounded ones where neither rule above decides it). ``provenance["barrier_stall"]`` records the smallest
     margin reached (the margin of the last accepted state), its constraint, the time and
     the peak |u| there; :mod:`wmr_ftc.precision` decides such a case in extended
     precision.
@@ -41,10 +49,12 @@ The statuses (:mod:`wmr_ftc.results`):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from scipy.integrate import solve_ivp
 
 from .. import laws
 from ..results import BARRIER_STALL, ENVELOPE_VIOLATION, INTEGRATION_FAILURE, STEP_BUDGET, SUCCESS, violation_message
@@ -58,6 +68,24 @@ STALL_MARGIN = 1e-2
 MIN_STEP_ULPS = 10.0
 # a collapse is a crossing if the margin's linear continuation changes sign within this many smallest steps
 BRACKET_STEPS = 10.0
+
+# A collapse with both actuators saturated (|tau_i| = tau_max, eq (2)) is followed on the plant
+# (1) under those constant torques (see _saturated_exit): over at most this span (s), at this
+# tolerance, testing inside/saturated at this many points per accepted step.
+SATURATED_SPAN = 1e-3
+SATURATED_RTOL, SATURATED_ATOL = 1e-12, 1e-14
+SATURATED_SAMPLES = 64
+# ... and a verdict stands only where the plant goes on to at least this far past the envelope
+# (normalised margin), or as far as the margin was inside at the start if that is more: a
+# start state off by that much would still cross. Margins are computed to ~1e-15 in float64.
+SATURATED_DEPTH = 1e-12
+# ... and is still that far past after at least this many spacings of floats at t: over a
+# shorter span the pose moves by less than its own rounding, and a margin steep in it (through
+# the commands alpha of (14)-(15) near a barrier) changes by rounding noise.
+RESOLVED_SPACINGS = 1000.0
+# The bounded-torque argument (_bounded_torque_exit) holds to leading order in the span: it is
+# used over at most this long (s); the kept cases are decided within 2e-15 ... 2e-11 s.
+BOUNDED_SPAN = 1e-6
 
 # why an engine stopped
 # the message of every run that completed with every envelope held (engines add their setting)
@@ -118,6 +146,223 @@ def _bracket(params: np.ndarray, t: float, y: np.ndarray, i: int, m0: float,
     return t + h * m0 / (m0 - m1), m1
 
 
+def _inside(params: np.ndarray, t: float, y: np.ndarray) -> bool:
+    """Whether the state lies strictly inside every envelope (a NaN margin is outside; plain
+    Python, NUMBA_DISABLE_JIT, raises where numba gives NaN)."""
+    try:
+        return bool(np.all(np.asarray(laws.constraint_margins(params, t, np.ascontiguousarray(y))) > 0.0))
+    except (ValueError, ZeroDivisionError):
+        return False
+
+
+def _saturated_torques(params: np.ndarray, t: float, y: np.ndarray, law: Any = None) -> tuple[float, float] | None:
+    """The delivered torques (tau1, tau2) of eq (2) at (t, y) where both actuators are at a
+    finite limit there (|tau_i| = tau_max, exactly: the clamp assigns it), else None."""
+    s = laws.control_law_with(law, params, t, y[0], y[1], y[2], y[3], y[4])
+    taus = []
+    for wheel in (0, 1):
+        tau, _ = laws.actuator_torque(params, wheel, t, s[21 + wheel])
+        tau_max = params[laws.FAULT0 + laws.FAULT_WIDTH * wheel + laws.F_TAU_MAX]
+        if not (math.isfinite(tau_max) and abs(tau) == tau_max):  # NaN: not saturated
+            return None
+        taus.append(float(tau))
+    return taus[0], taus[1]
+
+
+def _torque_plant(params: np.ndarray, tau: tuple[float, float]):
+    """The right-hand side of the plant (1) under the constant delivered torques ``tau``:
+    smooth, and defined on both sides of every envelope (no law in it)."""
+    def plant(s: float, x: np.ndarray) -> np.ndarray:
+        xdot, ydot, thetadot = laws.kinematics(params, x[2], x[3], x[4])
+        v1dot, v2dot = laws.wheel_dynamics(params, x[2], x[3], x[4], tau[0], tau[1],
+                                           laws.disturbance_torque(params, 0, s), laws.disturbance_torque(params, 1, s))
+        return np.array([xdot, ydot, thetadot, v1dot, v2dot])
+    return plant
+
+
+def _torque_plant_state(params: np.ndarray, t: float, y: np.ndarray, tau: tuple[float, float],
+                        t1: float) -> np.ndarray:
+    """The state at ``t1`` of the plant under the constant torques ``tau`` from (t, y)."""
+    sol = solve_ivp(_torque_plant(params, tau), (t, t1), np.asarray(y, dtype=float), method="DOP853",
+                    rtol=SATURATED_RTOL, atol=SATURATED_ATOL)
+    return sol.y[:, -1]
+
+
+def _first_exit(params: np.ndarray, t: float, y: np.ndarray, tau: tuple[float, float], t_stop: float,
+                test) -> tuple[Any, float, float, float] | None:
+    """Follow the plant under ``tau`` from (t, y) to ``t_stop`` and bisect the first of its
+    samples (SATURATED_SAMPLES per step) where ``test(s, x)`` is False: (the dense solution,
+    the last sample before it that passed, and the bracket (a, b) of the change, b - a a few
+    spacings of floats), or None. ``test`` returns True (go on), False (found) or None
+    (undefined there: the samples before it are searched more finely, three levels deep, and
+    None is returned where that finds nothing)."""
+    sol = solve_ivp(_torque_plant(params, tau), (t, t_stop), np.asarray(y, dtype=float), method="DOP853",
+                    rtol=SATURATED_RTOL, atol=SATURATED_ATOL, dense_output=True)
+    if sol.status != 0:
+        return None
+
+    def scan(a: float, b: float, level: int) -> tuple[float, float] | bool:
+        """The first bracket (passed, failed) among the samples of [a, b]; True: all passed;
+        False: gave up. A sample where ``test`` gives up is looked at more finely before it."""
+        last = a
+        for s in np.linspace(a, b, SATURATED_SAMPLES + 1)[1:]:
+            ok = test(float(s), sol.sol(s))
+            if ok is None:
+                finer = scan(last, float(s), level + 1) if level < 3 else False
+                return finer if finer is not True else False
+            if not ok:
+                return last, float(s)
+            last = float(s)
+        return True
+
+    bracket: tuple[float, float] | bool = True
+    for a, b in zip(sol.t[:-1], sol.t[1:]):
+        bracket = scan(float(a), float(b), 0)
+        if bracket is not True:
+            break
+    if not isinstance(bracket, tuple):
+        return None
+    lo, hi = bracket
+    found = _bisect(sol, test, lo, hi)
+    return None if found is None else (sol, lo, *found)
+
+
+def _bisect(sol: Any, test, a: float, b: float) -> tuple[float, float] | None:
+    """Narrow (a, b), ``test`` True at a and False at b along the dense solution ``sol``, to a
+    few spacings of floats; None where ``test`` gives up on the way."""
+    while b - a > 4.0 * abs(np.spacing(b)):
+        mid = 0.5 * (a + b)
+        ok = test(mid, sol.sol(mid))
+        if ok is None:
+            return None
+        a, b = (mid, b) if ok else (a, mid)
+    return a, b
+
+
+def _saturated_exit(params: np.ndarray, t: float, y: np.ndarray, law: Any = None,
+                    t_limit: float | None = None) -> tuple[float, int, tuple[float, float]] | None:
+    """Where a collapsed run whose actuators are both saturated leaves its envelopes:
+    (time of the crossing, index of the constraint, the torques), or None.
+
+    At the last accepted state (t, y) both delivered torques are at their limits, tau_i =
+    ±tau_max (eq 2). While the commands stay past the limits with the same signs, the closed
+    loop *is* the plant (1) under those constant torques, whatever the law asks, and that
+    plant, unlike the closed loop, is smooth and defined on both sides of every envelope. So
+    the plant is integrated (DOP853 at SATURATED_RTOL) up to SATURATED_SPAN past t (or
+    ``t_limit``, the segment's end: no fault breakpoint on the way), its first sample outside
+    an envelope is bisected to the crossing, and every state tested before it (SATURATED_SAMPLES
+    per step, the bisection's points, and as many again between the last sample and the
+    crossing) must lie inside with the same saturated torques. None where a torque leaves its
+    limit first, or the state stays inside over the span.
+    """
+    tau = _saturated_torques(params, t, y, law)
+    t_stop = t + SATURATED_SPAN if t_limit is None else min(t + SATURATED_SPAN, t_limit)
+    if tau is None or not t_stop > t:
+        return None
+
+    def inside_saturated(s: float, x: np.ndarray) -> bool | None:
+        """True: inside and saturated alike; False: outside; None: inside, a torque released."""
+        if not _inside(params, s, x):
+            return False
+        return True if _saturated_torques(params, s, x, law) == tau else None
+
+    found = _first_exit(params, t, y, tau, t_stop, inside_saturated)
+    if found is None:
+        return None
+    sol, lo, a, b = found
+    for _ in range(8):  # finer samples between the last one and the crossing: an earlier exit?
+        earlier = None
+        for s in np.linspace(lo, a, SATURATED_SAMPLES + 2)[1:-1]:
+            ok = inside_saturated(float(s), sol.sol(s))
+            if ok is None:
+                return None
+            if not ok:
+                earlier = float(s)
+                break
+        if earlier is None:
+            break
+        narrowed = _bisect(sol, inside_saturated, lo, earlier)
+        if narrowed is None:
+            return None
+        a, b = narrowed
+    else:
+        return None
+    margins = np.asarray(laws.constraint_margins(params, a, sol.sol(a)))
+    j = int(np.argmin(margins))
+    if _depth_time(params, t, y, tau, t_stop, j) is None:
+        return None
+    return b, j, tau
+
+
+def _margin(params: np.ndarray, j: int, t: float, x: np.ndarray) -> float:
+    """Margin ``j`` (order of laws.CONSTRAINT_NAMES) at a state on either side of its envelope:
+    those of (6) and (11) from the pose alone; those of (18) need the commands alpha1, alpha2,
+    so the pose inside (6) and (11) (NaN otherwise, and where plain Python raises)."""
+    if j < 2:
+        return laws.pose_margins(params, t, x[0], x[1], x[2])[j]
+    try:
+        return laws.constraint_margins(params, t, np.ascontiguousarray(x))[j]
+    except (ValueError, ZeroDivisionError):
+        return math.nan
+
+
+def _depth_time(params: np.ndarray, t: float, y: np.ndarray, tau: tuple[float, float], t_stop: float,
+                j: int) -> float | None:
+    """The first time the plant under the constant torques ``tau`` from (t, y) is
+    max(SATURATED_DEPTH, margin at the start) past envelope ``j``, or RESOLVED_SPACINGS
+    spacings of t after t if that is later and the plant is still that far past then; None
+    where it is not (by ``t_stop``), or the margin is undefined on the way."""
+    depth = max(SATURATED_DEPTH, _margin(params, j, t, y))
+
+    def short_of(s: float, x: np.ndarray) -> bool | None:
+        m = _margin(params, j, s, x)
+        return None if not math.isfinite(m) else m > -depth
+
+    found = _first_exit(params, t, y, tau, t_stop, short_of)
+    if found is None:
+        return None
+    sol, _, _, reached = found
+    t_depth = max(reached, t + RESOLVED_SPACINGS * abs(np.spacing(t)))
+    if t_depth > t_stop or short_of(t_depth, sol.sol(t_depth)) is not False:
+        return None
+    return t_depth
+
+
+def _bounded_torque_exit(params: np.ndarray, t: float, y: np.ndarray,
+                         t_limit: float | None = None) -> tuple[float, int] | None:
+    """A time by which a collapsed run with bounded actuators (|tau_i| <= tau_max, finite,
+    eq (2)) must have left an envelope, whatever the law commands: (time, index of the
+    constraint), or None.
+
+    The torque enters each margin through the wheel accelerations only: the margins of (6)
+    and (11) depend on the pose, whose velocity depends on the wheel speeds (relative degree
+    two), those of (18) on the wheel speeds themselves (relative degree one). Over a short
+    span h a margin is therefore, to leading order in h, affine in a (weighted) mean of the
+    delivered torque over the span, which lies in the box |tau_i| <= tau_max like the torque
+    itself. So if the plant under each of the box's four corners (constant torques, followed
+    as in :func:`_saturated_exit`) is outside the same envelope at t + h, so is every plant
+    whose torque stays in the box, the closed loop's included (unless it left another one
+    first). t + h is the latest time a corner takes to get SATURATED_DEPTH (or its start
+    margin) past the envelope, at most BOUNDED_SPAN, and every corner must still be past it
+    then.
+    """
+    tau_max = [float(params[laws.FAULT0 + laws.FAULT_WIDTH * w + laws.F_TAU_MAX]) for w in (0, 1)]
+    t_stop = t + BOUNDED_SPAN if t_limit is None else min(t + BOUNDED_SPAN, t_limit)
+    if not (math.isfinite(tau_max[0]) and math.isfinite(tau_max[1]) and t_stop > t):
+        return None
+    corners = [(s1 * tau_max[0], s2 * tau_max[1]) for s1 in (1.0, -1.0) for s2 in (1.0, -1.0)]
+    decided = []
+    for j in range(4):
+        times = [_depth_time(params, t, y, tau, t_stop, j) for tau in corners]
+        if any(time is None for time in times):
+            continue
+        t_deep = max(times)
+        past = [_margin(params, j, t_deep, _torque_plant_state(params, t, y, tau, t_deep)) for tau in corners]
+        if all(m <= 0.0 for m in past):  # NaN: not past
+            decided.append((t_deep, j))
+    return min(decided) if decided else None
+
+
 def sample_outside(params: np.ndarray, t: float, y: np.ndarray) -> Outcome:
     """A dense-output sample at ``t`` whose state ``y`` lies on or past an envelope (its
     signals are not finite) between two accepted states inside: the violation that
@@ -164,7 +409,9 @@ def decide(params: np.ndarray, reason: str, t_end: float, y_last: np.ndarray | N
     detail : the integrator's own account (scipy's message, the budget in RHS evaluations).
     t_event, event : for :data:`STOP_EVENT`, the located time and the index of the margin.
     y_next : for :data:`STOP_NONFINITE_ACCEPTED`, the accepted state after ``y_last``.
-    max_steps, segment : for :data:`STOP_BUDGET`, the budget and the segment [a, b] (s).
+    max_steps, segment : for :data:`STOP_BUDGET`, the budget and the segment [a, b] (s);
+        for :data:`STOP_COLLAPSE` the bounded-actuator rules follow the plant no further
+        than b (the next fault breakpoint).
     law, law_name : a user law's slot (:func:`wmr_ftc.user_laws.law_slot`; None: built-in)
         and its name: a stop caused by its non-finite output (with every envelope held) is
         an ``integration_failure`` whose message names the law.
@@ -219,6 +466,25 @@ def decide(params: np.ndarray, reason: str, t_end: float, y_last: np.ndarray | N
             return Outcome(ENVELOPE_VIOLATION, violation_message(name, t_cross) + f" (the margin goes from "
                            f"{margins[i]:.2e} at the last accepted state to {after:.2e} within "
                            f"{BRACKET_STEPS:g} smallest steps; {solver})", t_cross, name)
+        saturated = _saturated_exit(params, t_end, np.asarray(y_last, dtype=float), law,
+                                    None if segment is None else segment[1])
+        if saturated is not None:
+            t_cross, j, tau = saturated
+            crossed = laws.CONSTRAINT_NAMES[j]
+            return Outcome(ENVELOPE_VIOLATION, violation_message(crossed, t_cross) + f" (both actuators saturated "
+                           f"at the last accepted state, t = {t_end:.6g} s, margin {margins[i]:.2e}: the torques "
+                           f"are ({tau[0]:g}, {tau[1]:g}) N·m whatever the law asks, and the plant (1) under them "
+                           f"leaves the envelope {t_cross - t_end:.2e} s later, both still saturated; {solver})",
+                           t_cross, crossed)
+        bounded = _bounded_torque_exit(params, t_end, np.asarray(y_last, dtype=float),
+                                       None if segment is None else segment[1])
+        if bounded is not None:
+            t_cross, j = bounded
+            crossed = laws.CONSTRAINT_NAMES[j]
+            return Outcome(ENVELOPE_VIOLATION, violation_message(crossed, t_cross) + f" at the latest (the "
+                           f"actuators are bounded, |tau_i| <= tau_max; from the last accepted state, t = "
+                           f"{t_end:.6g} s, margin {margins[i]:.2e}, the plant (1) leaves this envelope within "
+                           f"{t_cross - t_end:.2e} s under any torque in that box; {solver})", t_cross, crossed)
     if margins[i] < STALL_MARGIN:
         u_peak = _u_peak(params, t_end, np.asarray(y_last, dtype=float), law)
         stall = {"constraint": name, "time": float(t_end), "margin": float(margins[i]), "u_peak": u_peak,

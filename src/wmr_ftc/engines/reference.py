@@ -102,7 +102,7 @@ def run(scenario: Scenario, *, rtol: float, atol: float, method: str | None = No
                                       method=method, rtol=rtol, **named, t_event=t_end, event=i)
         elif sol.status != 0:
             outcome = _outcome.decide(params, _outcome.STOP_COLLAPSE, t_end, sol.y[:, -1], engine="scipy",
-                                      method=method, rtol=rtol, **named, detail=sol.message)
+                                      method=method, rtol=rtol, **named, detail=sol.message, segment=(a, b))
         if outcome is not None:
             status, message = outcome.status, outcome.message
             violation_time, violated = outcome.violation_time, outcome.violated_constraint
