@@ -491,6 +491,60 @@ def table(entries: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _journal_standing(items: list[dict]) -> dict:
+    """Smallest margin (value, constraint), peak |u|, time reached and dips of an unfinished
+    horizon run, over its finished episodes and its running checkpoint."""
+    low, u_peak, reached, dips = (math.inf, ""), 0.0, 0.0, 0
+    for item in items:
+        if "episode" in item:
+            ep = item["episode"]
+            margins, u, reached = ep["min_margin"].items(), ep["u_peak"], max(reached, ep["t_end"])
+            dips += len(ep.get("dips", []))
+        elif "checkpoint" in item:
+            cp = item["checkpoint"]
+            margins, u = zip(laws.CONSTRAINT_NAMES, cp["min_margin"]), cp["u_peak"]
+            man, exp = cp["Y"][0]  # the time, exact
+            reached, dips = max(reached, math.ldexp(float(man), exp)), dips + len(cp.get("dips", []))
+        else:
+            continue
+        low = min([low, *((m, c) for c, m in margins)])
+        u_peak = max(u_peak, u)
+    return {"margin": low[0], "constraint": low[1], "u_peak": u_peak, "reached": reached, "dips": dips}
+
+
+def standing(entries: list[dict], out: Path) -> str:
+    """Where every kept case stands: decided (the entries of ``out``), or how far its horizon
+    run got (its journal beside ``out``), and with saturated actuators (float64, run here)."""
+    decided = {Path(e["file"]).stem: e for e in entries}
+    lines = ["| case | Theorem 1 (extended precision) | smallest margin (constraint) | peak abs(u) | "
+             "τ_max = 20 / 50 / 100 N·m |", "|---|---|---|---|---|"]
+    for path in kept_cases():
+        scn = load_scenario(path)
+        e = decided.get(path.stem)
+        if e is not None and e["precision"].get("whole_horizon") and e["precision"]["completed"]:
+            p = e["precision"]
+            verdict = "**crossed**" if p["crossed"] else "**held** (whole horizon)"
+            margin, c, u_peak = p["min_margin"][p["constraint"]], p["constraint"], p["u_peak"]
+            sat = e["saturated"]
+        else:
+            journal = journal_path(out, path.stem)
+            if journal.exists():
+                j = _journal_standing(json.loads(journal.read_text()))
+                margin, c, u_peak = j["margin"], j["constraint"], j["u_peak"]
+                dips = f", {j['dips']} dips" if j["dips"] else ""
+                verdict = f"undecided (to t = {j['reached']:.4f} s of {scn.horizon:.1f} s{dips})"
+            else:
+                r = wmr_ftc.simulate(scn, engine="compiled")
+                stall = r.provenance.get("barrier_stall") or {}
+                margin, c, u_peak = stall.get("margin", math.nan), stall.get("constraint", ""), stall.get("u_peak", 0.0)
+                verdict = f"undecided (float64 only: {r.status} at t = {stall.get('time', math.nan):.4f} s)"
+            sat = saturated_runs(scn)
+        sat_text = " / ".join("held" if sat[f"{x:g}"]["held"] else "crossed" if sat[f"{x:g}"]["status"] ==
+                              "envelope_violation" else sat[f"{x:g}"]["status"] for x in TAU_MAX)
+        lines.append(f"| `{path.stem}` | {verdict} | {margin:.1e} ({SHORT.get(c, c)}) | {u_peak:.1e} N·m | {sat_text} |")
+    return "\n".join(lines) + "\n"
+
+
 def float_trace(scn, rtol: float = 1e-10, states: bool = False) -> tuple:
     """(t, margins (n, 4), max |u_i|, stall time) at every accepted step of a float64 DOP853 run
     (scipy, the same laws) up to where its step size collapses; with ``states``, (t, states (n, 5),
@@ -578,6 +632,8 @@ def main(argv: list[str] | None = None) -> int:
                     "(with the extended-precision trace from --out where it has one)")
     ap.add_argument("--png", type=Path, default=ROOT / "docs" / "img" / "theorem1_mechanism.png")
     ap.add_argument("--table", type=Path, help="print the table of this JSON")
+    ap.add_argument("--standing", action="store_true", help="print where every kept case stands: decided "
+                    "(from --out) or how far its run got (its journal), and with saturated actuators")
     ap.add_argument("--refresh-saturated", action="store_true", help="run the saturated cases of every entry "
                     "of --out again (after a change of the stop rule) and write them back")
     ap.add_argument("--race", action="store_true", help="print bearing_race of --case's running checkpoint "
@@ -586,6 +642,9 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.table:
         print(table(json.loads(args.table.read_text())))
+        return 0
+    if args.standing:
+        print(standing(json.loads(args.out.read_text()) if args.out.exists() else [], args.out))
         return 0
     if args.refresh_saturated:
         entries = json.loads(args.out.read_text()) if args.out.exists() else []
