@@ -285,5 +285,6 @@ def test_standing_of_an_unfinished_run_takes_the_extremes_of_its_episodes_and_ch
     episode = {"min_margin": {names[0]: 0.5, names[1]: 1e-12, names[2]: 0.3, names[3]: 0.2}, "u_peak": 7e5,
                "t_end": 0.5}
     checkpoint = {"min_margin": [0.4, 3e-17, 0.2, 0.1], "u_peak": 2e3, "Y": [[3, -2]], "dips": [[0.7, 3e-17, 1]] * 4}
-    s = tool._journal_standing([{"continuation": {}, "episode": episode}, {"continuation": {}, "checkpoint": checkpoint}])
+    s = tool._journal_standing([{"continuation": {}, "episode": episode},
+                                {"continuation": {}, "checkpoint": checkpoint}])
     assert s == {"margin": 3e-17, "constraint": names[1], "u_peak": 7e5, "reached": 0.75, "dips": 4}

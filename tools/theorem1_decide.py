@@ -541,7 +541,8 @@ def standing(entries: list[dict], out: Path) -> str:
             sat = saturated_runs(scn)
         sat_text = " / ".join("held" if sat[f"{x:g}"]["held"] else "crossed" if sat[f"{x:g}"]["status"] ==
                               "envelope_violation" else sat[f"{x:g}"]["status"] for x in TAU_MAX)
-        lines.append(f"| `{path.stem}` | {verdict} | {margin:.1e} ({SHORT.get(c, c)}) | {u_peak:.1e} N·m | {sat_text} |")
+        lines.append(f"| `{path.stem}` | {verdict} | {margin:.1e} ({SHORT.get(c, c)}) | {u_peak:.1e} N·m "
+                     f"| {sat_text} |")
     return "\n".join(lines) + "\n"
 
 

@@ -36,10 +36,10 @@ The statuses (:mod:`wmr_ftc.results`):
     like 1/margin, so the loop stiffens without bound and a float64 integrator can
     approach an envelope to within its resolution without crossing it: the run is
     undecided in double precision (with unbounded actuators, Theorem 1's setting, always;
-    with bounded ones where neither rule above decides it). ``provenance["barrier_stall"]`` records the smallest
-    margin reached (the margin of the last accepted state), its constraint, the time and
-    the peak |u| there; :mod:`wmr_ftc.precision` decides such a case in extended
-    precision.
+    with bounded ones where neither rule above decides it). ``provenance["barrier_stall"]``
+    records the smallest margin reached (the margin of the last accepted state), its
+    constraint, the time and the peak |u| there; :mod:`wmr_ftc.precision` decides such a case
+    in extended precision.
 ``step_budget``
     The budget of steps ran out (the smallest margin is stated in the message).
 ``integration_failure``
@@ -84,7 +84,7 @@ SATURATED_DEPTH = 1e-12
 # the commands alpha of (14)-(15) near a barrier) changes by rounding noise.
 RESOLVED_SPACINGS = 1000.0
 # The bounded-torque argument (_bounded_torque_exit) holds to leading order in the span: it is
-# used over at most this long (s); the kept cases are decided within 2e-15 ... 2e-11 s.
+# used over at most this long (s); the kept cases are decided within 7e-15 ... 1.1e-13 s.
 BOUNDED_SPAN = 1e-6
 
 # why an engine stopped
