@@ -559,3 +559,22 @@ def test_decide_checks_its_arguments():
         precision.decide(scn, 0.5, 0.6)
     with pytest.raises(ValueError, match=r"^`staged_newton`: an option of the barrier method, got method 'extrapolation'"):
         precision.decide(scn, 0.0, 0.1, method="extrapolation", staged_newton=True)
+
+
+def test_floor_growth_gate_follows_how_the_error_estimate_answers_the_step():
+    """precision._floor_gate: a step twice as long whose estimate grew 2**18-fold (Radau IIA's
+    h**(2s), s = 9) closes the gate; one whose estimate barely moved (stuck, as measured at
+    1200-147's dips) opens it; steps within FLOOR_PROBE of each other, a zero estimate or no
+    previous step leave it as it was."""
+    gate = precision._floor_gate
+    assert gate(True, (1e-7, 1e-4), 2e-7, 1e-4 * 2.0 ** 18) == (False, (2e-7, 1e-4 * 2.0 ** 18))
+    assert gate(False, (1e-7, 0.05), 2e-7, 0.08)[0] is True
+    assert gate(False, (1e-7, 0.05), 0.5e-7, 0.03)[0] is True      # shrinking alike
+    assert gate(True, (1e-7, 1e-4), 0.5e-7, 1e-4 * 2.0 ** -18)[0] is False
+    bound = 2.0 ** precision.FLOOR_ORDER                            # the border: ratio 2, estimate x 2**4
+    assert gate(True, (1e-7, 1e-3), 2e-7, 1e-3 * bound * 1.01)[0] is False
+    assert gate(False, (1e-7, 1e-3), 2e-7, 1e-3 * bound * 0.99)[0] is True
+    for is_open in (True, False):
+        assert gate(is_open, (1e-7, 1e-3), 1.05e-7, 1.0)[0] is is_open
+        assert gate(is_open, (1e-7, 0.0), 2e-7, 1.0)[0] is is_open
+        assert gate(is_open, None, 2e-7, 1.0)[0] is is_open

@@ -101,7 +101,13 @@ NEWTON_DIVERGE = 0.99       # a contraction this slow, once the refreshes are sp
 STAGED_PROBE = 8            # staged_newton: while steps need it, simplified Newton is tried first every 8th step
 DIP_MARGIN, DIP_RISE = 1e-10, 10.0  # a dip: the smallest margin turning below DIP_MARGIN, then rising DIP_RISE-fold
 FLOOR_ERR, FLOOR_GROWTH = 0.2, 2.0  # grow_at_floor: an accepted step with an error estimate below FLOOR_ERR
-                                    # grows by at least FLOOR_GROWTH (see decide)
+                                    # grows by at least FLOOR_GROWTH (see decide) ...
+FLOOR_ORDER, FLOOR_PROBE = 4.0, 1.1  # ... while the estimate does not follow the step: between two accepted
+# steps that differ by more than FLOOR_PROBE, it changed by less than the ratio ** FLOOR_ORDER (it
+# should by ** (2s) = 18); a step grown at the floor and rejected closes it too. Measured on
+# admissible-1400-128 at margin 6e-10: with the floor growth always on, every third step was
+# rejected (estimates of 1e-3 times 2 ** 18); where the estimate sticks at 0.02-0.09 whatever the
+# step (1200-147 at 8e-17), it stays open.
 
 
 def _import_mpmath():
@@ -914,6 +920,17 @@ def _resumed(cp: dict[str, Any], w: "_Window", track: "_Tracker", loop: _Loop) -
         track.low = tuple(cp["low"])
 
 
+def _floor_gate(is_open: bool, last: tuple[float, float] | None, step: float,
+                err: float) -> tuple[bool, tuple[float, float]]:
+    """grow_at_floor's gate after an accepted ``step`` with error estimate ``err``, given the last
+    accepted (step, err): open where the estimate changed by less than the step ratio to the
+    power FLOOR_ORDER (it does not follow the step), closed where it changed by more; unchanged
+    where the steps differ by less than FLOOR_PROBE or an estimate is 0."""
+    if last is not None and err > 0 and last[1] > 0 and abs(math.log(step / last[0])) > math.log(FLOOR_PROBE):
+        is_open = abs(math.log(err / last[1])) < FLOOR_ORDER * abs(math.log(step / last[0]))
+    return is_open, (step, err)
+
+
 def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0, progress,
                        recover=None, checkpoint=None, checkpoint_every=100, resume=None,
                        grow_at_floor=False, grow_dps=False, tableau_mp=None, staged_newton=False) -> Decision:
@@ -979,6 +996,7 @@ def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0
     staged_run = 0  # consecutive full steps that needed staged Newton
     last_rejected = -1
     accepted = 0
+    floor_open, floored, last_accepted = True, False, None  # grow_at_floor's gate (FLOOR_ORDER)
     while not w.ended(Y[0]):
         t = Y[0]
         if progress is not None and w.steps % 20 == 0:
@@ -1024,6 +1042,8 @@ def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0
                   for i in range(len(Y)))  # step doubling: the local error of the full step
         if not mp.isfinite(err) or err > 1:
             last_rejected = w.steps
+            floor_open = floor_open and not floored  # grown at the floor, and too far: the estimate follows
+            floored = False
             if w.reject(step, err, cut_exponent, t, margins):
                 break
             continue
@@ -1059,8 +1079,10 @@ def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0
             dps, tab = more_digits(Y[0], margins)
             c = tab[0]
         factor = w.growth(err, exponent)
-        if grow_at_floor and err < FLOOR_ERR:
-            factor = max(factor, FLOOR_GROWTH)
+        floor_open, last_accepted = _floor_gate(floor_open, last_accepted, float(step), float(err))
+        floored = grow_at_floor and floor_open and err < FLOOR_ERR and factor < FLOOR_GROWTH
+        if floored:
+            factor = FLOOR_GROWTH
         if last_rejected == w.steps - 1:
             factor = min(factor, 1)  # no growth right after a rejection
         w.grow(step, factor, landing)
