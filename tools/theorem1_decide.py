@@ -311,7 +311,7 @@ def decide_horizon(scn, start_margin: float, progress, window: float = WINDOW, e
             message = (f"decided over the whole horizon ({scn.horizon:g} s): {len(episodes)} hand-off(s) to extended "
                        f"precision, float64 elsewhere at margins >= {start_margin:g}")
             break
-        if len(episodes) == episodes_max:
+        if len(episodes) >= episodes_max:
             held, message = False, f"more than {episodes_max} hand-offs; undecided from t = {c['t']:.9g} s"
             break
         progress(f"hand-off {len(episodes) + 1} ({c['why']}) at t = {c['t']:.12g} s, margin {c['min_margin']:.3e}")
@@ -417,16 +417,17 @@ def saturated_runs(scn) -> dict:
 def decide_case(path: Path, dps: int, tol: float, max_steps: int, method: str = precision.DEFAULT_METHOD,
                 stages: int = precision.DEFAULT_STAGES, start_margin: float | None = None,
                 window: float = WINDOW, horizon: bool = False, out: Path | None = None,
-                stiff_rtols: tuple[float, float] = STIFF_RTOLS, staged_newton: bool = True) -> dict:
+                stiff_rtols: tuple[float, float] = STIFF_RTOLS, staged_newton: bool = True,
+                max_hand_offs: int = 200) -> dict:
     scn = load_scenario(path)
     started = time.perf_counter()
     r = wmr_ftc.simulate(scn, engine="compiled")
     stall = r.provenance.get("barrier_stall") or {}
     progress = lambda text: print(f"{path.stem}: {text}", flush=True)  # noqa: E731
     if horizon:
-        row = decide_horizon(scn, start_margin, progress, window=window, dps=dps, tol=tol, method=method,
-                             stages=stages, max_steps=max_steps, stiff_rtols=stiff_rtols, staged_newton=staged_newton,
-                             journal=None if out is None else journal_path(out, path.stem))
+        row = decide_horizon(scn, start_margin, progress, window=window, episodes_max=max_hand_offs, dps=dps,
+                             tol=tol, method=method, stages=stages, max_steps=max_steps, stiff_rtols=stiff_rtols,
+                             staged_newton=staged_newton, journal=None if out is None else journal_path(out, path.stem))
         trace = []
     else:
         t_crit = stall.get("time") or r.violation_time or (float(r.t[-1]) if len(r.t) else 0.0)
@@ -626,6 +627,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--stiff-rtols", type=float, nargs=2, default=STIFF_RTOLS, metavar=("LOOSE", "TIGHT"),
                     help="with --horizon, the two float64 tolerances of each stiff stretch (they must agree; "
                     "tighter ones let --start-margin go lower: the margin's error is about TIGHT x 5 / margin)")
+    ap.add_argument("--max-hand-offs", type=int, default=200, help="with --horizon, the most extended-precision "
+                    "episodes before the case is left undecided (a resumed run counts those in its journal)")
     ap.add_argument("--staged-newton", action=argparse.BooleanOptionalAction, default=True,
                     help="with --horizon, where simplified Newton fails a step, Newton with a Jacobian per stage "
                     "(precision.decide's staged_newton; docs/theorem1.md: far faster after a turn, 0.9x on a fall)")
@@ -676,7 +679,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.horizon and args.start_margin is None:
         ap.error("--horizon needs --start-margin")
     jobs = [(p, args.dps, args.tol, args.max_steps, args.method, args.stages, args.start_margin, args.window,
-             args.horizon, args.out, tuple(args.stiff_rtols), args.staged_newton) for p in paths]
+             args.horizon, args.out, tuple(args.stiff_rtols), args.staged_newton, args.max_hand_offs) for p in paths]
     if args.jobs > 1:
         from multiprocessing import Pool
 
