@@ -248,7 +248,7 @@ def test_stiff_stretch_stands_with_lsoda_where_the_loop_chatters():
 
 def test_staged_newton_reaches_every_episode(monkeypatch):
     """decide_horizon passes staged_newton to each extended-precision episode; the command line
-    turns it on unless --no-staged-newton."""
+    turns it on unless --no-staged-newton, and passes --max-hand-offs on."""
     tool = _tool()
     scn = load_scenario(EXAMPLES / "theorem1-near-barrier-2.toml")
     seen = []
@@ -269,11 +269,11 @@ def test_staged_newton_reaches_every_episode(monkeypatch):
     assert seen == [False, True, False]
     jobs = []
     entry = {"file": "x.toml", "precision": {"message": "", "min_margin": {"e": 1.0}, "u_peak": 1.0}, "wall_s": 0.0}
-    monkeypatch.setattr(tool, "_decide_job", lambda job: jobs.append(job[-1]) or entry)
+    monkeypatch.setattr(tool, "_decide_job", lambda job: jobs.append(job[-2:]) or entry)
     monkeypatch.setattr(tool, "merge_entry", lambda out, entry: [])
     common = ["--horizon", "--start-margin", "1e-8", "--case", "theorem1-near-barrier-2", "--out", "unused.json"]
-    assert tool.main(common) == 0 and tool.main(common + ["--no-staged-newton"]) == 0
-    assert jobs == [True, False]
+    assert tool.main(common) == 0 and tool.main(common + ["--no-staged-newton", "--max-hand-offs", "7"]) == 0
+    assert jobs == [(True, 200), (False, 7)]  # (staged Newton, the most hand-offs)
 
 
 def test_standing_of_an_unfinished_run_takes_the_extremes_of_its_episodes_and_checkpoint():
