@@ -143,3 +143,15 @@ def test_saturated_near_barrier_case_crosses_as_the_plant_under_constant_torques
     assert r.status == ENVELOPE_VIOLATION and r.violated_constraint in laws.CONSTRAINT_NAMES
     assert "saturated" in r.message or "|tau_i| <= tau_max" in r.message
     assert 0.0 <= r.violation_time - t <= 1e-8 and r.violation_time == pytest.approx(0.249425, abs=1e-6)
+
+
+def test_actuators_stronger_than_the_case_ever_needs_leave_it_undecided():
+    """theorem1-near-barrier-2 holds over its whole horizon in extended precision, with a peak
+    torque of 1.8e15 N·m (docs/theorem1-decisions.json). With |tau_i| <= 1e18 N·m the saturation
+    never engages, so the run is the unsaturated one: a barrier stall, not a crossing. The corners
+    of that box (1e18 N·m) fling the robot about within the span and all four leave the envelope
+    of (6); the margin is then far from affine in the torque, the premise of the box rule, which
+    must therefore decide nothing."""
+    scn = presets.load_scenario(EXAMPLES / "theorem1-near-barrier-2.toml")
+    r = wmr_ftc.simulate(with_tau_max(scn, 1e18), engine="compiled")
+    assert r.status == BARRIER_STALL and r.provenance["barrier_stall"]["constraint"] == laws.CONSTRAINT_NAMES[1]

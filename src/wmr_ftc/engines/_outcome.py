@@ -344,7 +344,11 @@ def _bounded_torque_exit(params: np.ndarray, t: float, y: np.ndarray,
     whose torque stays in the box, the closed loop's included (unless it left another one
     first). t + h is the latest time a corner takes to get SATURATED_DEPTH (or its start
     margin) past the envelope, at most BOUNDED_SPAN, and every corner must still be past it
-    then.
+    then. The premise is checked there: the margin must be affine in the torque to within half
+    that depth (the plant under zero torque at the corners' mean, opposite corners summing
+    alike). Measured: at tau_max = 1e18 N·m, where the unsaturated theorem1-near-barrier-2
+    holds (its peak torque 1.8e15 N·m), the corners fling the robot about and all four leave
+    the envelope of (6): without this check that was called a crossing.
     """
     tau_max = [float(params[laws.FAULT0 + laws.FAULT_WIDTH * w + laws.F_TAU_MAX]) for w in (0, 1)]
     t_stop = t + BOUNDED_SPAN if t_limit is None else min(t + BOUNDED_SPAN, t_limit)
@@ -357,8 +361,12 @@ def _bounded_torque_exit(params: np.ndarray, t: float, y: np.ndarray,
         if any(time is None for time in times):
             continue
         t_deep = max(times)
-        past = [_margin(params, j, t_deep, _torque_plant_state(params, t, y, tau, t_deep)) for tau in corners]
-        if all(m <= 0.0 for m in past):  # NaN: not past
+        m_pp, m_pm, m_mp, m_mm, m_0 = (_margin(params, j, t_deep, _torque_plant_state(params, t, y, tau, t_deep))
+                                       for tau in (*corners, (0.0, 0.0)))
+        # affine in the torque? (the centre is the corners' mean; opposite corners sum alike)
+        nonlinear = max(abs(m_0 - (m_pp + m_pm + m_mp + m_mm) / 4.0), abs(m_pp + m_mm - m_pm - m_mp) / 2.0)
+        depth = max(SATURATED_DEPTH, _margin(params, j, t, y))
+        if max(m_pp, m_pm, m_mp, m_mm) <= 0.0 and nonlinear <= depth / 2.0:  # NaN: not decided
             decided.append((t_deep, j))
     return min(decided) if decided else None
 
