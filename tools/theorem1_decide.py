@@ -492,6 +492,34 @@ def table(entries: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def crossing_bound(scn, low: float = 1.0, high: float = 1e20, iterations: int = 20) -> tuple[float, float, str]:
+    """The strongest actuators with which ``scn`` still crosses an envelope, decided in float64:
+    bisection in log tau_max between ``low`` (must cross) and ``high`` for the largest tau_max whose
+    run is an ``envelope_violation`` (engines/_outcome.py decides the saturated stalls). Returns
+    (largest crossing, smallest tau_max not decided to cross, that run's status); a crossing at
+    ``high`` gives (high, inf, ...) and none at ``low`` gives (nan, low, ...). Assumes one switch
+    in between (stronger actuators do not make a crossing come back), which the bisection does
+    not check."""
+    def status(tau_max: float) -> str:
+        return wmr_ftc.simulate(theorem.with_tau_max(scn, tau_max), engine="compiled").status
+
+    crosses, other = "envelope_violation", status(high)
+    if other == crosses:
+        return high, math.inf, other
+    first = status(low)
+    if first != crosses:
+        return math.nan, low, first
+    a, b = math.log10(low), math.log10(high)
+    for _ in range(iterations):
+        mid = 0.5 * (a + b)
+        st = status(10.0 ** mid)
+        if st == crosses:
+            a = mid
+        else:
+            b, other = mid, st
+    return 10.0 ** a, 10.0 ** b, other
+
+
 def _journal_standing(items: list[dict]) -> dict:
     """Smallest margin (value, constraint), peak |u|, time reached and dips of an unfinished
     horizon run, over its finished episodes and its running checkpoint."""
@@ -518,7 +546,7 @@ def standing(entries: list[dict], out: Path) -> str:
     run got (its journal beside ``out``), and with saturated actuators (float64, run here)."""
     decided = {Path(e["file"]).stem: e for e in entries}
     lines = ["| case | Theorem 1 (extended precision) | smallest margin (constraint) | peak abs(u) | "
-             "τ_max = 20 / 50 / 100 N·m |", "|---|---|---|---|---|"]
+             "τ_max = 20 / 50 / 100 N·m | crosses up to τ_max (float64; next: status) |", "|---|---|---|---|---|---|"]
     for path in kept_cases():
         scn = load_scenario(path)
         e = decided.get(path.stem)
@@ -542,8 +570,9 @@ def standing(entries: list[dict], out: Path) -> str:
             sat = saturated_runs(scn)
         sat_text = " / ".join("held" if sat[f"{x:g}"]["held"] else "crossed" if sat[f"{x:g}"]["status"] ==
                               "envelope_violation" else sat[f"{x:g}"]["status"] for x in TAU_MAX)
+        up_to, above, status = crossing_bound(scn)
         lines.append(f"| `{path.stem}` | {verdict} | {margin:.1e} ({SHORT.get(c, c)}) | {u_peak:.1e} N·m "
-                     f"| {sat_text} |")
+                     f"| {sat_text} | {up_to:.2g} N·m ({above:.2g}: {status}) |")
     return "\n".join(lines) + "\n"
 
 

@@ -270,7 +270,7 @@ def test_theorem1_with_saturated_actuators(tau_max, record_property):
     laws.actuator_torque clamps), that every outcome is data, and that the guarantee does not
     survive in general: measured on 200 CI-space cases (seed 0, `wmr-ftc stress theorem
     --space ci --tau-max X`), 46 / 71 / 94 held at 20 / 50 / 100 N·m against 185 unsaturated
-    (the rest: step budget), 154 / 128 / 105 crossings confirmed at rtol 1e-10, 0 / 0 / 1 barrier
+    (the rest: step budget), 154 / 127 / 105 crossings confirmed at rtol 1e-10, 0 / 1 / 1 barrier
     stall (the bounded-actuator rules of engines/_outcome.py decide the others)."""
     scns = [theorem.with_tau_max(s, tau_max) for s in admissible.sample_admissible(0, SATURATED_CASES, space="ci")]
     for r in theorem.simulate_many(scns):

@@ -190,41 +190,46 @@ def _torque_plant_state(params: np.ndarray, t: float, y: np.ndarray, tau: tuple[
 
 def _first_exit(params: np.ndarray, t: float, y: np.ndarray, tau: tuple[float, float], t_stop: float,
                 test) -> tuple[Any, float, float, float] | None:
-    """Follow the plant under ``tau`` from (t, y) to ``t_stop`` and bisect the first of its
-    samples (SATURATED_SAMPLES per step) where ``test(s, x)`` is False: (the dense solution,
-    the last sample before it that passed, and the bracket (a, b) of the change, b - a a few
-    spacings of floats), or None. ``test`` returns True (go on), False (found) or None
-    (undefined there: the samples before it are searched more finely, three levels deep, and
-    None is returned where that finds nothing)."""
-    sol = solve_ivp(_torque_plant(params, tau), (t, t_stop), np.asarray(y, dtype=float), method="DOP853",
-                    rtol=SATURATED_RTOL, atol=SATURATED_ATOL, dense_output=True)
-    if sol.status != 0:
-        return None
-
-    def scan(a: float, b: float, level: int) -> tuple[float, float] | bool:
+    """Follow the plant under ``tau`` from (t, y) towards ``t_stop`` and bisect the first of its
+    samples (SATURATED_SAMPLES per step) where ``test(s, x)`` is False: (the dense solution of
+    the stretch where it lies, the last sample before it that passed, and the bracket (a, b) of
+    the change, b - a a few spacings of floats), or None. ``test`` returns True (go on), False
+    (found) or None (undefined there: the samples before it are searched more finely, three
+    levels deep, and None is returned where that finds nothing). The plant is followed in
+    stretches growing 8-fold from RESOLVED_SPACINGS spacings of t, so that an exit costs the
+    steps up to it (under large torques the plant turns fast, and the whole span would take
+    millions of steps)."""
+    def scan(sol, a: float, b: float, level: int) -> tuple[float, float] | bool:
         """The first bracket (passed, failed) among the samples of [a, b]; True: all passed;
         False: gave up. A sample where ``test`` gives up is looked at more finely before it."""
         last = a
         for s in np.linspace(a, b, SATURATED_SAMPLES + 1)[1:]:
             ok = test(float(s), sol.sol(s))
             if ok is None:
-                finer = scan(last, float(s), level + 1) if level < 3 else False
+                finer = scan(sol, last, float(s), level + 1) if level < 3 else False
                 return finer if finer is not True else False
             if not ok:
                 return last, float(s)
             last = float(s)
         return True
 
-    bracket: tuple[float, float] | bool = True
-    for a, b in zip(sol.t[:-1], sol.t[1:]):
-        bracket = scan(float(a), float(b), 0)
-        if bracket is not True:
-            break
-    if not isinstance(bracket, tuple):
-        return None
-    lo, hi = bracket
-    found = _bisect(sol, test, lo, hi)
-    return None if found is None else (sol, lo, *found)
+    start, state = t, np.asarray(y, dtype=float)
+    stretch = 4.0 * RESOLVED_SPACINGS * abs(np.spacing(t))
+    while start < t_stop:
+        end = min(t_stop, start + stretch)
+        sol = solve_ivp(_torque_plant(params, tau), (start, end), state, method="DOP853", rtol=SATURATED_RTOL,
+                        atol=SATURATED_ATOL, dense_output=True)
+        if sol.status != 0:
+            return None
+        for a, b in zip(sol.t[:-1], sol.t[1:]):
+            bracket = scan(sol, float(a), float(b), 0)
+            if bracket is False:
+                return None
+            if bracket is not True:
+                found = _bisect(sol, test, *bracket)
+                return None if found is None else (sol, bracket[0], *found)
+        start, state, stretch = end, sol.y[:, -1], 8.0 * stretch
+    return None
 
 
 def _bisect(sol: Any, test, a: float, b: float) -> tuple[float, float] | None:
@@ -287,8 +292,9 @@ def _saturated_exit(params: np.ndarray, t: float, y: np.ndarray, law: Any = None
         a, b = narrowed
     else:
         return None
-    margins = np.asarray(laws.constraint_margins(params, a, sol.sol(a)))
-    j = int(np.argmin(margins))
+    inside, after = (np.asarray(laws.constraint_margins(params, s, sol.sol(s))) for s in (a, b))
+    left = [i for i in range(4) if after[i] <= 0.0] or [i for i in range(4) if not np.isfinite(after[i])]
+    j = min(left or range(4), key=lambda i: inside[i])  # the envelope left at b (NaN: past another's barrier)
     if _depth_time(params, t, y, tau, t_stop, j) is None:
         return None
     return b, j, tau
@@ -321,11 +327,12 @@ def _depth_time(params: np.ndarray, t: float, y: np.ndarray, tau: tuple[float, f
     found = _first_exit(params, t, y, tau, t_stop, short_of)
     if found is None:
         return None
-    sol, _, _, reached = found
-    t_depth = max(reached, t + RESOLVED_SPACINGS * abs(np.spacing(t)))
-    if t_depth > t_stop or short_of(t_depth, sol.sol(t_depth)) is not False:
+    reached, floor = found[3], t + RESOLVED_SPACINGS * abs(np.spacing(t))
+    if reached >= floor:
+        return reached  # past the depth there, on the solution that found it
+    if floor > t_stop or short_of(floor, _torque_plant_state(params, t, y, tau, floor)) is not False:
         return None
-    return t_depth
+    return floor
 
 
 def _bounded_torque_exit(params: np.ndarray, t: float, y: np.ndarray,
