@@ -75,6 +75,10 @@ BRACKET_STEPS = 10.0
 SATURATED_SPAN = 1e-3
 SATURATED_RTOL, SATURATED_ATOL = 1e-12, 1e-14
 SATURATED_SAMPLES = 64
+# ... giving up past this many evaluations of the plant per search (measured: the kept cases at
+# 20-100 N·m need 51 at the median, 170 at most; under 1e20 N·m the plant turns so fast that
+# 1e-6 s takes millions, and there the box rule's premise fails anyway)
+SATURATED_EVALUATIONS = 20_000
 # ... and a verdict stands only where the plant goes on to at least this far past the envelope
 # (normalised margin), or as far as the margin was inside at the start if that is more: a
 # start state off by that much would still cross. Margins are computed to ~1e-15 in float64.
@@ -169,6 +173,32 @@ def _saturated_torques(params: np.ndarray, t: float, y: np.ndarray, law: Any = N
     return taus[0], taus[1]
 
 
+class _TooLong(Exception):
+    """The plant under constant torques took more than SATURATED_EVALUATIONS evaluations."""
+
+
+def _follow(params: np.ndarray, tau: tuple[float, float], t0: float, t1: float, y0: np.ndarray,
+            dense: bool = False, budget: list[int] | None = None) -> Any:
+    """solve_ivp of the plant under ``tau`` from (t0, y0) to t1 (DOP853, SATURATED_RTOL), or None
+    where it fails, spends ``budget`` (evaluations left, shared by the calls given the same list;
+    default SATURATED_EVALUATIONS) or leaves the finite numbers."""
+    rhs, left = _torque_plant(params, tau), [SATURATED_EVALUATIONS] if budget is None else budget
+
+    def counted(s: float, x: np.ndarray) -> np.ndarray:
+        left[0] -= 1
+        if left[0] < 0:
+            raise _TooLong
+        return rhs(s, x)
+
+    try:
+        with np.errstate(all="ignore"):  # an overflow is a failure here, not a warning
+            sol = solve_ivp(counted, (t0, t1), np.asarray(y0, dtype=float), method="DOP853", rtol=SATURATED_RTOL,
+                            atol=SATURATED_ATOL, dense_output=dense)
+    except _TooLong:
+        return None
+    return sol if sol.status == 0 and np.all(np.isfinite(sol.y)) else None
+
+
 def _torque_plant(params: np.ndarray, tau: tuple[float, float]):
     """The right-hand side of the plant (1) under the constant delivered torques ``tau``:
     smooth, and defined on both sides of every envelope (no law in it)."""
@@ -182,10 +212,10 @@ def _torque_plant(params: np.ndarray, tau: tuple[float, float]):
 
 def _torque_plant_state(params: np.ndarray, t: float, y: np.ndarray, tau: tuple[float, float],
                         t1: float) -> np.ndarray:
-    """The state at ``t1`` of the plant under the constant torques ``tau`` from (t, y)."""
-    sol = solve_ivp(_torque_plant(params, tau), (t, t1), np.asarray(y, dtype=float), method="DOP853",
-                    rtol=SATURATED_RTOL, atol=SATURATED_ATOL)
-    return sol.y[:, -1]
+    """The state at ``t1`` of the plant under the constant torques ``tau`` from (t, y) (NaN where
+    :func:`_follow` gives none)."""
+    sol = _follow(params, tau, t, t1, y)
+    return np.full(5, np.nan) if sol is None else sol.y[:, -1]
 
 
 def _first_exit(params: np.ndarray, t: float, y: np.ndarray, tau: tuple[float, float], t_stop: float,
@@ -213,13 +243,12 @@ def _first_exit(params: np.ndarray, t: float, y: np.ndarray, tau: tuple[float, f
             last = float(s)
         return True
 
-    start, state = t, np.asarray(y, dtype=float)
+    start, state, budget = t, np.asarray(y, dtype=float), [SATURATED_EVALUATIONS]
     stretch = 4.0 * RESOLVED_SPACINGS * abs(np.spacing(t))
     while start < t_stop:
         end = min(t_stop, start + stretch)
-        sol = solve_ivp(_torque_plant(params, tau), (start, end), state, method="DOP853", rtol=SATURATED_RTOL,
-                        atol=SATURATED_ATOL, dense_output=True)
-        if sol.status != 0:
+        sol = _follow(params, tau, start, end, state, dense=True, budget=budget)
+        if sol is None:
             return None
         for a, b in zip(sol.t[:-1], sol.t[1:]):
             bracket = scan(sol, float(a), float(b), 0)
