@@ -546,7 +546,7 @@ def standing(entries: list[dict], out: Path) -> str:
     run got (its journal beside ``out``), and with saturated actuators (float64, run here)."""
     decided = {Path(e["file"]).stem: e for e in entries}
     lines = ["| case | Theorem 1 (extended precision) | smallest margin (constraint) | peak abs(u) | "
-             "τ_max = 20 / 50 / 100 N·m | crosses up to τ_max (float64; next: status) |", "|---|---|---|---|---|---|"]
+             "τ_max = 20 / 50 / 100 N·m | crosses with τ_max up to (float64) |", "|---|---|---|---|---|---|"]
     for path in kept_cases():
         scn = load_scenario(path)
         e = decided.get(path.stem)
@@ -570,9 +570,9 @@ def standing(entries: list[dict], out: Path) -> str:
             sat = saturated_runs(scn)
         sat_text = " / ".join("held" if sat[f"{x:g}"]["held"] else "crossed" if sat[f"{x:g}"]["status"] ==
                               "envelope_violation" else sat[f"{x:g}"]["status"] for x in TAU_MAX)
-        up_to, above, status = crossing_bound(scn)
+        up_to, _, above = crossing_bound(scn)
         lines.append(f"| `{path.stem}` | {verdict} | {margin:.1e} ({SHORT.get(c, c)}) | {u_peak:.1e} N·m "
-                     f"| {sat_text} | {up_to:.2g} N·m ({above:.2g}: {status}) |")
+                     f"| {sat_text} | {up_to:.2g} N·m (above: {above}) |")
     return "\n".join(lines) + "\n"
 
 
