@@ -155,3 +155,14 @@ def test_actuators_stronger_than_the_case_ever_needs_leave_it_undecided():
     scn = presets.load_scenario(EXAMPLES / "theorem1-near-barrier-2.toml")
     r = wmr_ftc.simulate(with_tau_max(scn, 1e18), engine="compiled")
     assert r.status == BARRIER_STALL and r.provenance["barrier_stall"]["constraint"] == laws.CONSTRAINT_NAMES[1]
+
+
+def test_the_plant_search_gives_up_past_its_evaluation_budget(monkeypatch):
+    """_first_exit follows the constant-torque plant on a budget of SATURATED_EVALUATIONS: with 10,
+    the search of the first test (which needs more) must give up rather than answer."""
+    _, params, y = _spinning_at_the_z2_barrier(1e-9, 0.01, 20.0)
+    def inside(s, x):
+        return laws.pose_margins(params, s, x[0], x[1], x[2])[1] > 0.0
+    assert _outcome._first_exit(params, T, y, (20.0, 20.0), T + 1e-6, inside) is not None
+    monkeypatch.setattr(_outcome, "SATURATED_EVALUATIONS", 10)
+    assert _outcome._first_exit(params, T, y, (20.0, 20.0), T + 1e-6, inside) is None

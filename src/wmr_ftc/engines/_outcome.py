@@ -154,7 +154,7 @@ def _inside(params: np.ndarray, t: float, y: np.ndarray) -> bool:
     """Whether the state lies strictly inside every envelope (a NaN margin is outside; plain
     Python, NUMBA_DISABLE_JIT, raises where numba gives NaN)."""
     try:
-        return bool(np.all(np.asarray(laws.constraint_margins(params, t, np.ascontiguousarray(y))) > 0.0))
+        return bool(np.all(_margins(params, t, y) > 0.0))
     except (ValueError, ZeroDivisionError):
         return False
 
@@ -341,13 +341,19 @@ def _margin(params: np.ndarray, j: int, t: float, x: np.ndarray) -> float:
         return math.nan
 
 
+def _depth(params: np.ndarray, j: int, t: float, y: np.ndarray) -> float:
+    """How far past envelope ``j`` a verdict asks the plant to go: SATURATED_DEPTH, or the margin
+    at the start if that is more."""
+    return max(SATURATED_DEPTH, _margin(params, j, t, y))
+
+
 def _depth_time(params: np.ndarray, t: float, y: np.ndarray, tau: tuple[float, float], t_stop: float,
                 j: int) -> float | None:
     """The first time the plant under the constant torques ``tau`` from (t, y) is
     max(SATURATED_DEPTH, margin at the start) past envelope ``j``, or RESOLVED_SPACINGS
     spacings of t after t if that is later and the plant is still that far past then; None
     where it is not (by ``t_stop``), or the margin is undefined on the way."""
-    depth = max(SATURATED_DEPTH, _margin(params, j, t, y))
+    depth = _depth(params, j, t, y)
 
     def short_of(s: float, x: np.ndarray) -> bool | None:
         m = _margin(params, j, s, x)
@@ -401,8 +407,7 @@ def _bounded_torque_exit(params: np.ndarray, t: float, y: np.ndarray,
                                        for tau in (*corners, (0.0, 0.0)))
         # affine in the torque? (the centre is the corners' mean; opposite corners sum alike)
         nonlinear = max(abs(m_0 - (m_pp + m_pm + m_mp + m_mm) / 4.0), abs(m_pp + m_mm - m_pm - m_mp) / 2.0)
-        depth = max(SATURATED_DEPTH, _margin(params, j, t, y))
-        if max(m_pp, m_pm, m_mp, m_mm) <= 0.0 and nonlinear <= depth / 2.0:  # NaN: not decided
+        if max(m_pp, m_pm, m_mp, m_mm) <= 0.0 and nonlinear <= _depth(params, j, t, y) / 2.0:  # NaN fails
             decided.append((t_deep, j))
     return min(decided) if decided else None
 
@@ -516,7 +521,8 @@ def decide(params: np.ndarray, reason: str, t_end: float, y_last: np.ndarray | N
             t_cross, j, tau = saturated
             crossed = laws.CONSTRAINT_NAMES[j]
             return Outcome(ENVELOPE_VIOLATION, violation_message(crossed, t_cross) + f" (both actuators saturated "
-                           f"at the last accepted state, t = {t_end:.6g} s, margin {margins[i]:.2e}: the torques "
+                           f"at the last accepted state, t = {t_end:.6g} s, smallest margin {margins[i]:.2e} "
+                           f"({name}): the torques "
                            f"are ({tau[0]:g}, {tau[1]:g}) N·m whatever the law asks, and the plant (1) under them "
                            f"leaves the envelope {t_cross - t_end:.2e} s later, both still saturated; {solver})",
                            t_cross, crossed)
@@ -527,8 +533,9 @@ def decide(params: np.ndarray, reason: str, t_end: float, y_last: np.ndarray | N
             crossed = laws.CONSTRAINT_NAMES[j]
             return Outcome(ENVELOPE_VIOLATION, violation_message(crossed, t_cross) + f" at the latest (the "
                            f"actuators are bounded, |tau_i| <= tau_max; from the last accepted state, t = "
-                           f"{t_end:.6g} s, margin {margins[i]:.2e}, the plant (1) leaves this envelope within "
-                           f"{t_cross - t_end:.2e} s under any torque in that box; {solver})", t_cross, crossed)
+                           f"{t_end:.6g} s, smallest margin {margins[i]:.2e} ({name}), the plant (1) leaves this "
+                           f"envelope within {t_cross - t_end:.2e} s under any torque in that box; {solver})",
+                           t_cross, crossed)
     if margins[i] < STALL_MARGIN:
         u_peak = _u_peak(params, t_end, np.asarray(y_last, dtype=float), law)
         stall = {"constraint": name, "time": float(t_end), "margin": float(margins[i]), "u_peak": u_peak,
