@@ -107,7 +107,7 @@ FLOOR_ORDER, FLOOR_PROBE = 4.0, 1.1  # ... while the estimate does not follow th
 # should by ** (2s) = 18); a step grown at the floor and rejected closes it too. Measured on
 # admissible-1400-128 at margin 6e-10: with the floor growth always on, every third step was
 # rejected (estimates of 1e-3 times 2 ** 18); where the estimate sticks at 0.02-0.09 whatever the
-# step (1200-147 at 8e-17), it stays open.
+# step (the deep approaches, docs/theorem1.md), it stays open.
 
 
 def _import_mpmath():
@@ -1031,7 +1031,7 @@ def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0
         if half is None:
             w.rejected += 1
             newton_failures += 1
-            last_rejected = w.steps
+            last_rejected, floored = w.steps, False
             w.H = step * NEWTON_FAIL_FACTOR
             if w.collapsed(t):
                 w.collapse(t, margins, prev_min)
@@ -1080,10 +1080,11 @@ def _integrate_barrier(scenario, t0, t1, y0, mp, dps, tol, stages, max_steps, h0
             c = tab[0]
         factor = w.growth(err, exponent)
         floor_open, last_accepted = _floor_gate(floor_open, last_accepted, float(step), float(err))
-        floored = grow_at_floor and floor_open and err < FLOOR_ERR and factor < FLOOR_GROWTH
+        just_rejected = last_rejected == w.steps - 1
+        floored = grow_at_floor and floor_open and err < FLOOR_ERR and factor < FLOOR_GROWTH and not just_rejected
         if floored:
             factor = FLOOR_GROWTH
-        if last_rejected == w.steps - 1:
+        if just_rejected:
             factor = min(factor, 1)  # no growth right after a rejection
         w.grow(step, factor, landing)
         accepted += 1
