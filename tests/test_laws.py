@@ -132,7 +132,7 @@ def test_control_law_is_control_law_with_the_builtin_law():
     p = wmr_ftc.paper_scenario("variable_gain").encode()
     for t, state in ((0.0, (X0, Y0, TH0, 0.0, 0.0)), (0.2, (X0 + 0.05, Y0 - 0.05, TH0 + 0.1, 1.0, -2.0)),
                      (1.5, (X0, Y0, TH0, 0.0, 0.0))):  # the last one outside (6): NaN signals
-        plain, with_none = np.array(laws.control_law(p, t, *state)), np.array(laws.control_law_with(None, p, t, *state))
+        plain, with_none = np.array(laws.control_law(p, t, *state)), np.array(laws.control_law_with(None, p, t, *state, laws.NO_LAW_STATE))
         assert np.array_equal(plain, with_none, equal_nan=True)
     assert np.isfinite(laws.control_law(p, 0.0, X0, Y0, TH0, 0.0, 0.0)).all()
 

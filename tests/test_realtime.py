@@ -18,7 +18,7 @@ from wmr_ftc import laws, paper_scenario
 from wmr_ftc.errors import ConfigError
 from wmr_ftc.realtime import (DIAG_NAMES, FLAG_BAD_OUTPUT, FLAG_CLAMP_E, FLAG_CLAMP_Z2, FLAG_CLAMP_Z3, FLAG_HELD,
                               FLAG_LIMITED, FLAG_MALFORMED, FLAG_NONFINITE, FLAG_OUT_OF_RANGE, RealTimeController,
-                              SafetyPolicy)
+                              SafetyPolicy, clamped_control_law)
 
 X0, Y0, TH0 = 4.1355, 3.9355, 0.7584
 ROOT = Path(__file__).resolve().parents[1]
@@ -157,7 +157,7 @@ def test_clamped_law_projects_onto_the_shrunk_envelopes():
         x, y = rng.uniform(-8, 8, 2)
         theta = rng.uniform(-10, 10)
         v1, v2 = rng.uniform(-30, 30, 2)
-        s, mask, *raw = laws.clamped_control_law(params, t, x, y, theta, v1, v2, eps)
+        s, mask, *raw = clamped_control_law(params, t, x, y, theta, v1, v2, eps)
         assert np.isfinite(s).all()
         ratios = (s[4] / s[5], abs(s[7]) / s[9], abs(s[13]) / s[15], abs(s[14]) / s[16])
         assert max(ratios) <= 1 - eps + 1e-9

@@ -65,7 +65,7 @@ def test_kanayama_on_the_reference_commands_the_reference_wheel_speeds():
     # the compiled law inside the PPC structure (reference and its derivatives from the scenario)
     scn = with_law(paper_scenario(), KANAYAMA)
     slot = user_laws.law_slot(scn.controller)
-    s = laws.control_law_with(slot, scn.encode(), t, state[0] + 0.1, state[1], state[2], 1.0, 2.0)
+    s = laws.control_law_with(slot, scn.encode(), t, state[0] + 0.1, state[1], state[2], 1.0, 2.0, laws.NO_LAW_STATE)
     expect = kanayama(t, (state[0] + 0.1, *state[1:]), ref, (1.0,) * 4, (0.0,) * 16, (0.15, 0.75), gains)
     assert (s[21], s[22]) == pytest.approx(expect, rel=1e-12)
     builtin = laws.control_law(scn.encode(), t, state[0] + 0.1, state[1], state[2], 1.0, 2.0)
@@ -150,9 +150,12 @@ def test_both_engines_find_the_same_internal_barrier_exit_of_the_baseline_on_the
                                   r"'user_law_examples', got 'user_law_examples:missing'"),
     ("user_law_examples:NOT_A_FUNCTION", r"`controller.law`: expected a function .*got "
                                          r"'user_law_examples:NOT_A_FUNCTION' \(.* is a float\)"),
-    ("user_law_examples:not_compilable", r"`controller.law`: the law user_law_examples:not_compilable does not "
-                                         r"compile as law\(t, state, ref, env, ppc, robot, gains\)"),
-    ("user_law_examples:returns_one_value", r"the law user_law_examples:returns_one_value does not compile"),
+    ("user_law_examples:not_compilable", r"`controller.law`: the law user_law_examples:not_compilable returns "
+                                         r"Tuple\(DictType.* but declares no state: expected 2 floats"),
+    ("user_law_examples:untypable", r"`controller.law`: the law user_law_examples:untypable does not "
+                                    r"compile as law\(t, state, ref, env, ppc, robot, gains\)"),
+    ("user_law_examples:returns_one_value", r"the law user_law_examples:returns_one_value returns float64 but "
+                                            r"declares no state: expected 2 floats"),
     ("pid", r"`controller.law`: expected one of .*mixed_gain.* or a user law \"package.module:function\", "
             r"got 'pid'"),
 ])
@@ -168,9 +171,9 @@ def test_a_bad_law_in_toml_names_the_field():
 
 
 def test_a_law_that_is_nan_at_the_start_is_refused_naming_it():
-    with pytest.raises(ConfigError, match=r"`controller.law`: expected a law whose u is finite at the initial "
-                                          r"state \(t = 0\), got 'user_law_examples:nan_law' \(it returned u = "
-                                          r"\(nan, 0.0\)\)"):
+    with pytest.raises(ConfigError, match=r"`controller.law`: expected a law whose u and state derivative are "
+                                          r"finite at the initial state \(t = 0\), got 'user_law_examples:nan_law' "
+                                          r"\(it returned u = \(nan, 0.0\)\)"):
         with_law(paper_scenario(), "user_law_examples:nan_law")
 
 
@@ -215,9 +218,9 @@ def test_toml_names_the_law_and_its_gains_and_round_trips():
     assert scenario_from_toml(scenario_to_toml(scn, comments=True)) == scn
     # the gains change the law's output: u = k_v (command - v), doubled k_v doubles u at rest... up to k_x
     y = scn.initial.as_array()
-    u8 = laws.control_law_with(user_laws.law_slot(scn.controller), scn.encode(), 0.0, *y)[21:23]
+    u8 = laws.control_law_with(user_laws.law_slot(scn.controller), scn.encode(), 0.0, *y, laws.NO_LAW_STATE)[21:23]
     u16 = laws.control_law_with(user_laws.law_slot(with_law(scn, KANAYAMA, {"k_v": 16.0, "k_x": 2.0}).controller),
-                                scn.encode(), 0.0, *y)[21:23]
+                                scn.encode(), 0.0, *y, laws.NO_LAW_STATE)[21:23]
     assert u16 == pytest.approx((2 * u8[0], 2 * u8[1]), rel=1e-13)
 
 
@@ -265,12 +268,12 @@ def test_the_real_time_controller_runs_a_user_law():
     y = scn.initial.as_array()
     for t, dx in ((0.0, 0.0), (0.01, 0.02), (0.02, -0.01)):
         u = ctrl.step(t, (y[0] + dx, y[1], y[2]), (y[3], y[4]))
-        s = laws.control_law_with(slot, scn.encode(), t, y[0] + dx, y[1], y[2], y[3], y[4])
+        s = laws.control_law_with(slot, scn.encode(), t, y[0] + dx, y[1], y[2], y[3], y[4], laws.NO_LAW_STATE)
         assert u == (s[21], s[22])  # inside the envelopes the clamp does nothing: the law itself
         assert ctrl.diagnostics["flags"] == []
     # a non-finite x is replaced by the last good one (0.02 m ahead was the last step's)
     u = ctrl.step(0.03, (math.nan, y[1], y[2]), (y[3], y[4]))
-    s = laws.control_law_with(slot, scn.encode(), 0.03, y[0] - 0.01, y[1], y[2], y[3], y[4])
+    s = laws.control_law_with(slot, scn.encode(), 0.03, y[0] - 0.01, y[1], y[2], y[3], y[4], laws.NO_LAW_STATE)
     assert u == (s[21], s[22]) and ctrl.diagnostics["flags"] == ["nonfinite"]
     held = ctrl.last_output
     assert ctrl.step(0.04, "not a pose", (0.0, 0.0)) != held or ctrl.diagnostics["flags"] == ["nonfinite",
@@ -284,7 +287,7 @@ def test_the_sampled_loop_runs_a_user_law():
     assert result.status == "success", result.message
     slot = user_laws.law_slot(scn.controller)
     y = scn.initial.as_array()
-    s = laws.control_law_with(slot, scn.encode(), 0.0, *y)
+    s = laws.control_law_with(slot, scn.encode(), 0.0, *y, laws.NO_LAW_STATE)
     assert (result["u1"][0], result["u2"][0]) == (s[21], s[22])  # the first held command: the law at x(0)
     # at 200 Hz the held commands track the continuous law's run: same path to within a few mm
     cont = wmr_ftc.simulate(scn, engine="compiled")

@@ -38,6 +38,11 @@ def not_compilable(t, state, ref, env, ppc, robot, gains):
     return {"u1": 1.0}, 0.0
 
 
+def untypable(t, state, ref, env, ppc, robot, gains):
+    """Calls a Python object numba cannot type."""
+    return float(len(set([object()]))), 0.0
+
+
 def returns_one_value(t, state, ref, env, ppc, robot, gains):
     """The wrong output: one number, not (u1, u2)."""
     return 1.0

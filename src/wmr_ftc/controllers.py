@@ -36,6 +36,8 @@ class Controller:
     or a registered name, :mod:`wmr_ftc.user_laws`); ``gains`` are a user law's own
     parameters (a table name -> value, or a list in its declared order; None for a built-in
     law). lambda1 and lambda2 shape the PPC signals (14), (15) a user law also receives.
+    ``initial_state`` overrides, by name, the initial values of a user law's own state (None:
+    the values it declares; see "A law with a state" in :mod:`wmr_ftc.user_laws`).
     """
 
     law: str = "mixed_gain"
@@ -43,6 +45,7 @@ class Controller:
     lambda2: float = 5.0
     lambda3: float = 10.0
     gains: dict[str, float] | list[float] | None = None
+    initial_state: dict[str, float] | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.law, str):
@@ -53,6 +56,9 @@ class Controller:
         for name in ("lambda1", "lambda2", "lambda3"):
             positive(f"controller.{name}", getattr(self, name))
         if self.law in LAWS:
+            if self.initial_state is not None:
+                raise field_error("controller.initial_state", f"no initial state for the built-in law {self.law} "
+                                  "(it has no state of its own)", self.initial_state)
             if self.gains is not None:
                 raise field_error("controller.gains", f"no gains for the built-in law {self.law} (its gains are "
                                   "lambda1, lambda2, lambda3)", self.gains)
@@ -62,7 +68,8 @@ class Controller:
     def __hash__(self) -> int:
         gains: Any = self.gains
         frozen = tuple(sorted(gains.items())) if isinstance(gains, dict) else (tuple(gains) if gains else gains)
-        return hash((self.law, self.lambda1, self.lambda2, self.lambda3, frozen))
+        xi0 = tuple(sorted(self.initial_state.items())) if self.initial_state else None
+        return hash((self.law, self.lambda1, self.lambda2, self.lambda3, frozen, xi0))
 
     @property
     def structure(self) -> str:

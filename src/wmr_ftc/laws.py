@@ -107,6 +107,16 @@ CONSTRAINT_NAMES = ("0 < e < k (6)", "|z2| < k2 (11)", "|z3| < k3 (18)", "|z4| <
 # in the array functions, the nested tuple of :func:`disturbance_terms` in compiled loops.
 M_PLANT, M_FAULT_R, M_FAULT_L, M_DIST, M_REF, M_ENV, M_CTRL, M_LAW = range(8)
 
+# ------------------------------------------------------------------ the controller's own state
+# A user law may carry a state xi (user_laws.control_law(states=...)): the engines integrate
+# dxi/dt = f(t, measurement, ref, gains, xi), returned by the law beside u, next to the plant's
+# state, so the engines' state vector is [x, y, theta, v1, v2, xi_1 .. xi_n]. Every law sees
+# LAW_STATES entries (its own, then zeros; one compiled kernel for every user law), as it sees
+# user_laws.SHARED_GAINS gains. A law slot is (function, gains, n_states); the built-in laws
+# (slot None) have no state, and their kernels never read one (the branches on None are pruned).
+LAW_STATES = 8
+NO_LAW_STATE = (0.0,) * LAW_STATES
+
 
 @jit
 def _b5(p: np.ndarray, j: int) -> tuple[float, float, float, float, float]:
@@ -135,6 +145,42 @@ def _b12(p: np.ndarray, j: int):
             p[j + 9], p[j + 10], p[j + 11])
 
 
+@functools.partial(jit, inline=True)
+def law_state_of(law, y: np.ndarray):
+    """The controller state xi of the state vector ``y`` (entries 5 .. 5 + n of the engines'
+    [x, y, theta, v1, v2, xi]) as a LAW_STATES-tuple padded with zeros; NO_LAW_STATE for the
+    built-in law (``law`` None). Constant indices, so nothing here can raise."""
+    if law is None:
+        return NO_LAW_STATE
+    n = y.shape[0]
+    return (y[5] if n > 5 else 0.0, y[6] if n > 6 else 0.0, y[7] if n > 7 else 0.0, y[8] if n > 8 else 0.0,
+            y[9] if n > 9 else 0.0, y[10] if n > 10 else 0.0, y[11] if n > 11 else 0.0,
+            y[12] if n > 12 else 0.0)
+
+
+@functools.partial(jit, inline=True)
+def store_law_rate(out: np.ndarray, row: int, dxi) -> None:
+    """The controller state's derivative ``dxi`` (a LAW_STATES-tuple) into ``out[row, 5:]``, as
+    far as ``out`` has columns (none for a law without state)."""
+    n = out.shape[1]
+    if n > 5:
+        out[row, 5] = dxi[0]
+    if n > 6:
+        out[row, 6] = dxi[1]
+    if n > 7:
+        out[row, 7] = dxi[2]
+    if n > 8:
+        out[row, 8] = dxi[3]
+    if n > 9:
+        out[row, 9] = dxi[4]
+    if n > 10:
+        out[row, 10] = dxi[5]
+    if n > 11:
+        out[row, 11] = dxi[6]
+    if n > 12:
+        out[row, 12] = dxi[7]
+
+
 @jit
 def model_with(law, params: np.ndarray):
     """The model tuple (see the notes above) of an encoded scenario with the final law ``law``."""
@@ -151,7 +197,7 @@ def terms_view(params: np.ndarray) -> np.ndarray:
 
 def model(params: np.ndarray, law: Any = None) -> tuple:
     """(model, terms) of an encoded scenario for compiled loops, tuples of floats (and the
-    law slot: None for the built-in law, else ``(function, gains)``)."""
+    law slot: None for the built-in law, else ``(function, gains, n_states)``)."""
     params = np.ascontiguousarray(params, dtype=np.float64)
     return model_with(law, params), disturbance_terms(params)
 
@@ -398,7 +444,9 @@ def coupling_gain(z: float, k: float) -> float:
 
 
 # ---- the law's inputs (the fixed signature of every control law, built-in or user-defined)
-# law(t, state, ref, env, ppc, robot, gains) -> (u1, u2), N·m, right wheel first:
+# law(t, state, ref, env, ppc, robot, gains) -> (u1, u2), N·m, right wheel first; a law with a
+# state (see LAW_STATES) takes xi last and returns its derivative after u:
+# law(t, state, ref, env, ppc, robot, gains, xi) -> (u1, u2, dxi_1/dt, ..., dxi_n/dt):
 #   t      float, s
 #   state  (x, y, theta, v1, v2), the measured state (m, m, rad, rad/s, rad/s)
 #   ref    (x_d, y_d, x_d_dot, y_d_dot, x_d_ddot, y_d_ddot), reference_of / reference_acceleration_of
@@ -406,6 +454,7 @@ def coupling_gain(z: float, k: float) -> float:
 #   ppc    the PPC signals of (4)-(21), in the order of PPC_NAMES
 #   robot  (r, b), wheel radius and half axle length, m
 #   gains  the law's parameter tuple (floats)
+#   xi     the law's own state (floats, in its declared units)
 PPC_NAMES = ("e_x", "e_y", "e", "phi1", "z2", "s2", "phi2", "alpha1", "alpha2", "z3", "z4",
              "phi3", "phi4", "rho3", "rho4", "direction")
 (Q_EX, Q_EY, Q_E, Q_PHI1, Q_Z2, Q_S2, Q_PHI2, Q_ALPHA1, Q_ALPHA2, Q_Z3, Q_Z4, Q_PHI3, Q_PHI4, Q_RHO3,
@@ -476,16 +525,19 @@ def _builtin_law(ctrl, rho3: float, phi3: float, rho4: float, phi4: float) -> tu
 
 @jit
 def law_output(law, ctrl, t: float, x: float, y: float, theta: float, v1: float, v2: float,
-               xd: float, yd: float, ref, env4, ppc, robot) -> tuple[float, float]:
-    """(u1, u2) of the final law: the built-in one of the controller block (``law`` None), or
-    ``law = (function, gains)``, a compiled law of the signature above (its reference tuple
-    adds the velocity and acceleration of the reference block ``ref`` at t)."""
+               xd: float, yd: float, ref, env4, ppc, robot, xi):
+    """(u1, u2, dxi) of the final law: the built-in one of the controller block (``law`` None;
+    no state: dxi is NO_LAW_STATE), or ``law = (function, gains, n_states)``, a compiled law of
+    the engines' signature (:mod:`wmr_ftc.user_laws`: the LAW_STATES-tuple ``xi`` in, u and the
+    LAW_STATES-tuple dxi/dt out; its reference tuple adds the velocity and acceleration of the
+    reference block ``ref`` at t)."""
     if law is None:
-        return _builtin_law(ctrl, ppc[Q_RHO3], ppc[Q_PHI3], ppc[Q_RHO4], ppc[Q_PHI4])
+        u1, u2 = _builtin_law(ctrl, ppc[Q_RHO3], ppc[Q_PHI3], ppc[Q_RHO4], ppc[Q_PHI4])
+        return u1, u2, NO_LAW_STATE
     _, _, xd_dot, yd_dot = reference_of(ref, t)
     xd_ddot, yd_ddot = reference_acceleration_of(ref, t)
-    return law[0](t, (x, y, theta, v1, v2), (xd, yd, xd_dot, yd_dot, xd_ddot, yd_ddot), env4, ppc, robot,
-                  law[1])
+    r = law[0](t, (x, y, theta, v1, v2), (xd, yd, xd_dot, yd_dot, xd_ddot, yd_ddot), env4, ppc, robot, law[1], xi)
+    return r[0], r[1], (r[2], r[3], r[4], r[5], r[6], r[7], r[8], r[9])
 
 
 @functools.partial(jit, inline=True)
@@ -514,13 +566,14 @@ def pose_margins(params: np.ndarray, t: float, x: float, y: float, theta: float)
 
 @jit
 def controller_with(law, ref, env, ctrl, robot, t: float, x: float, y: float, theta: float, cos_theta: float,
-                    sin_theta: float, v1: float, v2: float):
+                    sin_theta: float, v1: float, v2: float, xi):
     """Every signal of the controller (8)–(22) at one instant with the final law ``law``
     (None: the built-in law (23)/(24)/fixed gain of the controller block; else
-    ``(function, gains)``, see :func:`law_output`), from the reference, envelope and
-    controller blocks, ``robot = (r, b)``, the heading and its cos / sin (computed once by
-    the caller): the tuple of SIGNAL_NAMES x_d .. u2 (indices S_*). Outside an envelope the
-    logarithms are undefined and NaN results; the engines never accept such a state."""
+    ``(function, gains, n_states)``, see :func:`law_output`) and its state ``xi`` (a
+    LAW_STATES-tuple), from the reference, envelope and controller blocks, ``robot = (r, b)``,
+    the heading and its cos / sin (computed once by the caller): ``(s, dxi)``, the tuple of
+    SIGNAL_NAMES x_d .. u2 (indices S_*) and the law state's derivative. Outside an envelope
+    the logarithms are undefined and NaN results; the engines never accept such a state."""
     xd, yd, _, _ = reference_of(ref, t)
     k, k2, k3, k4 = envelopes(env, t)                        # (6), (11), (18)
     direction = ctrl[C_DIRECTION]
@@ -538,28 +591,37 @@ def controller_with(law, ref, env, ctrl, robot, t: float, x: float, y: float, th
     rho3 = coupling_gain(z3, k3)                             # (21)
     rho4 = coupling_gain(z4, k4)
     ppc = (ex, ey, e, phi1, z2, s2, phi2, alpha1, alpha2, z3, z4, phi3, phi4, rho3, rho4, direction)
-    u1, u2 = law_output(law, ctrl, t, x, y, theta, v1, v2, xd, yd, ref, (k, k2, k3, k4), ppc, robot)
+    u1, u2, dxi = law_output(law, ctrl, t, x, y, theta, v1, v2, xd, yd, ref, (k, k2, k3, k4), ppc, robot, xi)
     if ctrl[C_LAW] == LAW_WHOLE_CONTROLLER:
         # not its barriers: zero (inside, finite, never a stop); the law was given them as computed
-        return (xd, yd, ex, ey, e, k, phi1, 0.0, s2, k2, 0.0, 0.0, 0.0, 0.0, 0.0, k3, k4, 0.0, 0.0, 0.0, 0.0, u1, u2)
+        return (xd, yd, ex, ey, e, k, phi1, 0.0, s2, k2, 0.0, 0.0, 0.0, 0.0, 0.0, k3, k4, 0.0, 0.0, 0.0, 0.0, u1,
+                u2), dxi
     return (xd, yd, ex, ey, e, k, phi1, z2, s2, k2, phi2, alpha1, alpha2,
-            z3, z4, k3, k4, phi3, phi4, rho3, rho4, u1, u2)
+            z3, z4, k3, k4, phi3, phi4, rho3, rho4, u1, u2), dxi
+
+
+@jit
+def control_and_rate_with(law, params: np.ndarray, t: float, x: float, y: float, theta: float,
+                          v1: float, v2: float, xi):
+    """:func:`controller_with` (eqs 8–22 and the final law ``law`` with its state ``xi``) of an
+    encoded scenario at the state (x, y, theta, v1, v2): ``(s, dxi)``."""
+    return controller_with(law, _b7(params, REF0), _b12(params, ENV0), _b5(params, CTRL0),
+                           (params[P_R], params[P_B]), t, x, y, theta, math.cos(theta), math.sin(theta), v1, v2, xi)
 
 
 @jit
 def control_law_with(law, params: np.ndarray, t: float, x: float, y: float, theta: float,
-                     v1: float, v2: float):
-    """:func:`controller_with` (eqs 8–22 and the final law ``law``) of an encoded scenario at
-    the state (x, y, theta, v1, v2)."""
-    return controller_with(law, _b7(params, REF0), _b12(params, ENV0), _b5(params, CTRL0),
-                           (params[P_R], params[P_B]), t, x, y, theta, math.cos(theta), math.sin(theta), v1, v2)
+                     v1: float, v2: float, xi):
+    """The signals ``s`` of :func:`control_and_rate_with` (x_d .. u2, indices S_*)."""
+    s, _ = control_and_rate_with(law, params, t, x, y, theta, v1, v2, xi)
+    return s
 
 
 @jit
 def control_law(params: np.ndarray, t: float, x: float, y: float, theta: float,
                 v1: float, v2: float):
     """:func:`control_law_with` the built-in law of the controller block: eqs (8)–(24)."""
-    return control_law_with(None, params, t, x, y, theta, v1, v2)
+    return control_law_with(None, params, t, x, y, theta, v1, v2, NO_LAW_STATE)
 
 
 @jit
@@ -571,42 +633,46 @@ def inside_envelopes(s) -> bool:
 
 
 @functools.partial(jit, inline=True)
-def closed_loop(m, terms, t: float, x: float, y: float, theta: float, v1: float, v2: float):
+def closed_loop(m, terms, t: float, x: float, y: float, theta: float, v1: float, v2: float, xi):
     """The closed loop at one state, from a model (see the notes on the model): plant (1)
-    with faults (2), disturbance D(t) and the control law (8)–(24); sin and cos of the
-    heading are computed once, for the law and the kinematics. Returns ``(xdot, ydot,
-    thetadot, v1dot, v2dot, inside, s, tau1, p1, tau2, p2)``: the derivative of the state
-    (NaN may result outside an envelope), whether the state lies inside every envelope
-    (:func:`inside_envelopes`), the N_CONTROLLER_SIGNALS controller signals ``s`` of
-    :func:`controller_with`, and the delivered torques and effectiveness of eq (2)."""
+    with faults (2), disturbance D(t) and the control law (8)–(24) with its state ``xi``; sin
+    and cos of the heading are computed once, for the law and the kinematics. Returns
+    ``(xdot, ydot, thetadot, v1dot, v2dot, inside, s, tau1, p1, tau2, p2, dxi)``: the
+    derivative of the state (NaN may result outside an envelope), whether the state lies
+    inside every envelope (:func:`inside_envelopes`), the N_CONTROLLER_SIGNALS controller
+    signals ``s`` of :func:`controller_with`, the delivered torques and effectiveness of eq
+    (2), and the law state's derivative."""
     ct, st = math.cos(theta), math.sin(theta)
     plant = m[M_PLANT]
-    s = controller_with(m[M_LAW], m[M_REF], m[M_ENV], m[M_CTRL], (plant[P_R], plant[P_B]), t, x, y, theta,
-                        ct, st, v1, v2)
+    s, dxi = controller_with(m[M_LAW], m[M_REF], m[M_ENV], m[M_CTRL], (plant[P_R], plant[P_B]), t, x, y, theta,
+                             ct, st, v1, v2, xi)
     tau1, p1 = fault_torque(m[M_FAULT_R], t, s[S_U1])
     tau2, p2 = fault_torque(m[M_FAULT_L], t, s[S_U2])
     dist = m[M_DIST]
     xdot, ydot, thetadot = kinematics_of(plant, ct, st, v1, v2)
     v1dot, v2dot = wheel_dynamics_of(plant, v1, v2, tau1, tau2, disturbance_sum(dist, terms, 0, t),
                                      disturbance_sum(dist, terms, 1, t))
-    return xdot, ydot, thetadot, v1dot, v2dot, inside_envelopes(s), s, tau1, p1, tau2, p2
+    return xdot, ydot, thetadot, v1dot, v2dot, inside_envelopes(s), s, tau1, p1, tau2, p2, dxi
 
 
 @functools.partial(jit, inline=True)
 def closed_loop_derivative(m, terms, t: float, x: float, y: float, theta: float, v1: float,
-                           v2: float) -> tuple[float, float, float, float, float]:
-    """The closed-loop derivative of :func:`closed_loop`, NaN in its first entry for a state
-    outside any envelope (which every engine treats as a rejected step)."""
-    xdot, ydot, thetadot, v1dot, v2dot, inside, _, _, _, _, _ = closed_loop(m, terms, t, x, y, theta, v1, v2)
+                           v2: float, xi):
+    """The closed-loop derivative of :func:`closed_loop`, ``(xdot, ydot, thetadot, v1dot,
+    v2dot, dxi)``, NaN in its first entry for a state outside any envelope (which every
+    engine treats as a rejected step)."""
+    xdot, ydot, thetadot, v1dot, v2dot, inside, _, _, _, _, _, dxi = closed_loop(m, terms, t, x, y, theta, v1, v2,
+                                                                                 xi)
     if not inside:
         xdot = math.nan
-    return xdot, ydot, thetadot, v1dot, v2dot
+    return xdot, ydot, thetadot, v1dot, v2dot, dxi
 
 
 @functools.partial(jit, inline=True)
-def signals_of(m, terms, t: float, x: float, y: float, theta: float, v1: float, v2: float):
-    """Every signal of :data:`SIGNAL_NAMES` at one state, as a tuple, from a model."""
-    _, _, _, _, _, _, s, tau1, p1, tau2, p2 = closed_loop(m, terms, t, x, y, theta, v1, v2)
+def signals_of(m, terms, t: float, x: float, y: float, theta: float, v1: float, v2: float, xi):
+    """Every signal of :data:`SIGNAL_NAMES` at one state (and law state ``xi``), as a tuple,
+    from a model."""
+    _, _, _, _, _, _, s, tau1, p1, tau2, p2, _ = closed_loop(m, terms, t, x, y, theta, v1, v2, xi)
     plant = m[M_PLANT]
     margin = strong_controllability_margin(plant[P_MI00], plant[P_MI01], plant[P_MI10], plant[P_MI11], p1, p2)
     return s, p1, p2, tau1, tau2, margin
@@ -615,14 +681,15 @@ def signals_of(m, terms, t: float, x: float, y: float, theta: float, v1: float, 
 @jit
 def signals_into(m, terms, times: np.ndarray, states: np.ndarray, out: np.ndarray, stop: bool) -> int:
     """Every signal of :data:`SIGNAL_NAMES` (:func:`signals_of`, from a model) at each time and
-    state into the rows of ``out`` (with ``stop``, only up to the first row whose state or
+    state (a row [x, y, theta, v1, v2, xi]) into the rows of ``out`` (with ``stop``, only up to the first row whose state or
     signals are not all finite: a state on or past an envelope); returns that row's index (n if none)."""
     n = times.shape[0]
     finite = n
     row = 0
     while row < n and (finite == n or not stop):
         s, p1, p2, tau1, tau2, margin = signals_of(m, terms, times[row], states[row, 0], states[row, 1],
-                                                  states[row, 2], states[row, 3], states[row, 4])
+                                                  states[row, 2], states[row, 3], states[row, 4],
+                                                  law_state_of(m[M_LAW], states[row]))
         ok = math.isfinite(p1) and math.isfinite(p2) and math.isfinite(tau1) and math.isfinite(tau2) \
             and math.isfinite(margin)
         for i in range(states.shape[1]):
@@ -655,11 +722,12 @@ def constraint_margins(params: np.ndarray, t: float, state: np.ndarray) -> tuple
 
 @jit
 def closed_loop_rhs_into_with(law, params: np.ndarray, t: float, state: np.ndarray, out: np.ndarray) -> None:
-    """:func:`closed_loop_rhs_into` with the final law ``law`` (see :func:`controller_with`)."""
+    """:func:`closed_loop_rhs_into` with the final law ``law`` (see :func:`controller_with`);
+    ``state`` and ``out`` are [x, y, theta, v1, v2, xi] (xi: the law's state, if it has one)."""
     d = closed_loop_derivative(model_with(law, params), terms_view(params), t, state[0], state[1], state[2],
-                               state[3], state[4])
-    for i in range(5):
-        out[i] = d[i]
+                               state[3], state[4], law_state_of(law, state))
+    out[0], out[1], out[2], out[3], out[4] = d[0], d[1], d[2], d[3], d[4]
+    store_law_rate(out.reshape((1, out.shape[0])), 0, d[5])
 
 
 @jit
@@ -673,7 +741,7 @@ def closed_loop_rhs_into(params: np.ndarray, t: float, state: np.ndarray, out: n
 @jit
 def closed_loop_rhs_with(law, params: np.ndarray, t: float, state: np.ndarray) -> np.ndarray:
     """:func:`closed_loop_rhs` with the final law ``law`` (see :func:`controller_with`)."""
-    out = np.empty(5)
+    out = np.empty(state.shape[0])
     closed_loop_rhs_into_with(law, params, t, state, out)
     return out
 
@@ -696,89 +764,6 @@ def closed_loop_signals_with(law, params: np.ndarray, times: np.ndarray, states:
     out = np.empty((times.shape[0], N_SIGNALS))
     signals_into(model_with(law, params), terms_view(params), times, states, out, False)
     return out
-
-
-# ---------------------------------------------------------------------- real-time additions
-# Bits of the mask returned by clamped_control_law: which normalised error was clamped.
-CLAMP_E, CLAMP_Z2, CLAMP_Z3, CLAMP_Z4 = 1, 2, 4, 8
-
-
-@jit
-def clamped_control_law(params: np.ndarray, t: float, x: float, y: float, theta: float,
-                        v1: float, v2: float, eps: float):
-    """:func:`clamped_control_law_with` the built-in law."""
-    return clamped_control_law_with(None, params, t, x, y, theta, v1, v2, eps)
-
-
-@jit
-def clamped_control_law_with(law, params: np.ndarray, t: float, x: float, y: float, theta: float,
-                             v1: float, v2: float, eps: float):
-    """:func:`control_law_with` (final law ``law``, None: the built-in one) at the measurement
-    projected into the envelopes shrunk by ``eps``.
-
-    A real robot measures its state with noise, so a measured error can lie on or past an
-    envelope where the barrier logarithms (8), (13), (20) are undefined. This function
-    moves such a measurement, one error at a time and along that error only, until every
-    normalised error is at most ``1 - eps``, then evaluates :func:`control_law` (the
-    equations themselves are not repeated here):
-    1. e / k > 1 - eps: the position is moved along the error direction to
-       e = (1 - eps) k, which keeps z2 and s2 (they depend on the direction only);
-    2. |z2| / k2 > 1 - eps: the heading is turned to |z2| = (1 - eps) k2 keeping the
-       sign of z2 and of s2 (z2 = sin(theta - beta), s2 = cos(theta - beta),
-       beta = atan2(e_y, e_x));
-    3. |z3| / k3 > 1 - eps (|z4| / k4): v1 (v2) is replaced by the wheel speed that puts
-       z3 (z4) at (1 - eps) k3 with its sign, given the commands alpha1, alpha2 of the
-       projected pose (eqs 16-17).
-
-    Inside the shrunk envelopes nothing moves and the result is exactly
-    ``control_law(params, t, x, y, theta, v1, v2)``.
-
-    ``params`` is the encoded scenario; t (s), x, y (m), theta (rad), v1, v2 (rad/s) finite
-    numbers (a non-finite measurement must be replaced before this call); ``eps`` in (0, 1),
-    the clamp margin. Returns ``(signals, mask, margin_e, margin_z2, margin_z3, margin_z4)``:
-    the N_CONTROLLER_SIGNALS-tuple of :func:`control_law` at the projected state, the OR of
-    CLAMP_E, CLAMP_Z2, CLAMP_Z3, CLAMP_Z4 for what was clamped, and the normalised margins
-    ``1 - |z_i| / k_i`` of the measurement as given (margin_z3, margin_z4: of the measured
-    wheel speeds against the commands of the projected pose; <= 0: out of an envelope).
-    """
-    scale = 1.0 - eps
-    mask = 0
-    xd, yd, _, _ = reference(params, t)
-    ex, ey = xd - x, yd - y
-    e = math.hypot(ex, ey)
-    k, _ = envelope_at(params, ENV_K, t)
-    margin_e = 1.0 - e / k
-    if e > scale * k:                                        # (6) projected
-        shrink = scale * k / e
-        x = xd - ex * shrink
-        y = yd - ey * shrink
-        mask |= CLAMP_E
-    margin_z2 = 1.0
-    if e >= E_FLOOR:
-        z2 = (ex * math.sin(theta) - ey * math.cos(theta)) / e   # (9)
-        s2 = (ex * math.cos(theta) + ey * math.sin(theta)) / e   # (10)
-        k2, _ = envelope_at(params, ENV_K2, t)
-        margin_z2 = 1.0 - abs(z2) / k2
-        if abs(z2) > scale * k2:                             # (11) projected
-            z2c = math.copysign(scale * k2, z2)
-            beta = math.atan2(ey, ex)
-            psi = math.asin(z2c)
-            if s2 < 0.0 or (s2 == 0.0 and params[CTRL0 + C_DIRECTION] < 0.0):
-                psi = math.pi - psi
-            theta = beta + psi
-            mask |= CLAMP_Z2
-    s = control_law_with(law, params, t, x, y, theta, v1, v2)
-    z3, z4, k3, k4 = s[S_Z3], s[S_Z4], s[S_K3], s[S_K4]
-    margin_z3, margin_z4 = 1.0 - abs(z3) / k3, 1.0 - abs(z4) / k4
-    if abs(z3) > scale * k3:                                 # (18) projected, eq (16)
-        v1 = 0.5 * s[S_ALPHA1] + 0.5 * s[S_ALPHA2] - math.copysign(scale * k3, z3)
-        mask |= CLAMP_Z3
-    if abs(z4) > scale * k4:                                 # eq (17)
-        v2 = 0.5 * s[S_ALPHA1] - 0.5 * s[S_ALPHA2] - math.copysign(scale * k4, z4)
-        mask |= CLAMP_Z4
-    if mask & (CLAMP_Z3 | CLAMP_Z4):
-        s = control_law_with(law, params, t, x, y, theta, v1, v2)
-    return s, mask, margin_e, margin_z2, margin_z3, margin_z4
 
 
 @jit

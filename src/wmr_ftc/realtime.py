@@ -2,7 +2,7 @@
 
 ``RealTimeController(scenario).step(t, pose, wheel_speeds) -> (u_right, u_left)`` evaluates
 the same :func:`wmr_ftc.laws.control_law` as the engines (through
-:func:`wmr_ftc.laws.clamped_control_law`), inside ONE numba-compiled kernel that reads and
+:func:`clamped_control_law`), inside ONE numba-compiled kernel that reads and
 writes preallocated arrays only: ``step`` allocates no array; the only objects created
 per call are the returned tuple of two Python floats.
 
@@ -28,7 +28,7 @@ NaN/inf for any measurement value:
   unchanged. Flag :data:`FLAG_NONFINITE` (:data:`FLAG_MALFORMED` for a malformed argument).
 * **out-of-envelope measurement** (a normalised error |z_i| / k_i > 1 - epsilon):
   ``on_envelope="clamp"`` (default) projects the measurement onto the shrunk envelope
-  (:func:`wmr_ftc.laws.clamped_control_law`: e, z2, z3, z4 clamped at (1 - epsilon) k_i)
+  (:func:`clamped_control_law`: e, z2, z3, z4 clamped at (1 - epsilon) k_i)
   and evaluates the law there; ``"hold"`` returns the previous output. Flags
   :data:`FLAG_CLAMP_E`, :data:`FLAG_CLAMP_Z2`, :data:`FLAG_CLAMP_Z3`, :data:`FLAG_CLAMP_Z4`.
   Near an envelope the law's gains grow like 1/epsilon: pair a small epsilon with
@@ -65,18 +65,20 @@ from .controllers import Controller
 from .errors import ConfigError, field_error
 from .presets import paper_scenario
 from .scenario import Scenario
-from .user_laws import law_slot
+from .user_laws import initial_law_state, law_slot, law_state_names
 
 DEFAULT_EPSILON = 0.01
 
 ON_ENVELOPE = {"clamp": 0, "hold": 1}
 ON_NONFINITE = {"last_good": 0, "hold": 1}
 
-# flags of one step (bit mask); the first four are laws.CLAMP_*
-FLAG_CLAMP_E = laws.CLAMP_E
-FLAG_CLAMP_Z2 = laws.CLAMP_Z2
-FLAG_CLAMP_Z3 = laws.CLAMP_Z3
-FLAG_CLAMP_Z4 = laws.CLAMP_Z4
+# which normalised error clamped_control_law clamped (bits of its mask)
+CLAMP_E, CLAMP_Z2, CLAMP_Z3, CLAMP_Z4 = 1, 2, 4, 8
+# flags of one step (bit mask); the first four are CLAMP_*
+FLAG_CLAMP_E = CLAMP_E
+FLAG_CLAMP_Z2 = CLAMP_Z2
+FLAG_CLAMP_Z3 = CLAMP_Z3
+FLAG_CLAMP_Z4 = CLAMP_Z4
 FLAG_NONFINITE = 16
 FLAG_LIMITED = 32
 FLAG_HELD = 64
@@ -110,7 +112,13 @@ DIAG_NAMES = (
     "n_out_of_range",
 )
 _D = {name: DIAG0 + i for i, name in enumerate(DIAG_NAMES)}
-MEM_SIZE = DIAG0 + len(DIAG_NAMES)
+# then a stateful law's state xi and its derivative at the last sample (laws.LAW_STATES each):
+# each sample first advances xi by (t_k - t_k-1) dxi_k-1 (forward Euler: the derivative the
+# law returned at the last sample, held over the interval, as the command is), then evaluates
+# the law at xi_k
+XI0 = DIAG0 + len(DIAG_NAMES)
+DXI0 = XI0 + laws.LAW_STATES
+MEM_SIZE = DXI0 + laws.LAW_STATES
 # diagnostics offsets as plain ints for the compiled kernel
 _DT, _DX = _D["t"], _D["x"]
 _DS0 = _D["e"]
@@ -162,12 +170,98 @@ class SafetyPolicy:
                          self.u_max, t0, self.max_time, self.max_abs_state], dtype=float)
 
 
+# ------------------------------------------------------------------ the law at a projected measurement
+@jit
+def clamped_control_law(params: np.ndarray, t: float, x: float, y: float, theta: float,
+                        v1: float, v2: float, eps: float):
+    """:func:`clamped_control_law_with` the built-in law (no state): ``(signals, mask,
+    margin_e, margin_z2, margin_z3, margin_z4)``."""
+    s, _, mask, m_e, m_z2, m_z3, m_z4 = clamped_control_law_with(None, params, t, x, y, theta, v1, v2, eps,
+                                                                 laws.NO_LAW_STATE)
+    return s, mask, m_e, m_z2, m_z3, m_z4
+
+
+@jit
+def clamped_control_law_with(law, params: np.ndarray, t: float, x: float, y: float, theta: float,
+                             v1: float, v2: float, eps: float, xi):
+    """:func:`wmr_ftc.laws.control_and_rate_with` (final law ``law``, None: the built-in one; its
+    state ``xi``) at the measurement projected into the envelopes shrunk by ``eps``.
+
+    A real robot measures its state with noise, so a measured error can lie on or past an
+    envelope where the barrier logarithms (8), (13), (20) are undefined. This function
+    moves such a measurement, one error at a time and along that error only, until every
+    normalised error is at most ``1 - eps``, then evaluates the law (the equations
+    themselves are not repeated here):
+    1. e / k > 1 - eps: the position is moved along the error direction to
+       e = (1 - eps) k, which keeps z2 and s2 (they depend on the direction only);
+    2. |z2| / k2 > 1 - eps: the heading is turned to |z2| = (1 - eps) k2 keeping the
+       sign of z2 and of s2 (z2 = sin(theta - beta), s2 = cos(theta - beta),
+       beta = atan2(e_y, e_x));
+    3. |z3| / k3 > 1 - eps (|z4| / k4): v1 (v2) is replaced by the wheel speed that puts
+       z3 (z4) at (1 - eps) k3 with its sign, given the commands alpha1, alpha2 of the
+       projected pose (eqs 16-17).
+
+    Inside the shrunk envelopes nothing moves and the result is exactly the law's at
+    ``(x, y, theta, v1, v2)``.
+
+    ``params`` is the encoded scenario; t (s), x, y (m), theta (rad), v1, v2 (rad/s) finite
+    numbers (a non-finite measurement must be replaced before this call); ``eps`` in (0, 1),
+    the clamp margin. Returns ``(signals, dxi, mask, margin_e, margin_z2, margin_z3,
+    margin_z4)``: the N_CONTROLLER_SIGNALS-tuple and the law state's derivative at the
+    projected state, the OR of CLAMP_E, CLAMP_Z2, CLAMP_Z3, CLAMP_Z4 for what was clamped,
+    and the normalised margins ``1 - |z_i| / k_i`` of the measurement as given (margin_z3,
+    margin_z4: of the measured wheel speeds against the commands of the projected pose;
+    <= 0: out of an envelope).
+    """
+    scale = 1.0 - eps
+    mask = 0
+    xd, yd, _, _ = laws.reference(params, t)
+    ex, ey = xd - x, yd - y
+    e = math.hypot(ex, ey)
+    k, _ = laws.envelope_at(params, laws.ENV_K, t)
+    margin_e = 1.0 - e / k
+    if e > scale * k:                                        # (6) projected
+        shrink = scale * k / e
+        x = xd - ex * shrink
+        y = yd - ey * shrink
+        mask |= CLAMP_E
+    margin_z2 = 1.0
+    if e >= laws.E_FLOOR:
+        z2 = (ex * math.sin(theta) - ey * math.cos(theta)) / e   # (9)
+        s2 = (ex * math.cos(theta) + ey * math.sin(theta)) / e   # (10)
+        k2, _ = laws.envelope_at(params, laws.ENV_K2, t)
+        margin_z2 = 1.0 - abs(z2) / k2
+        if abs(z2) > scale * k2:                             # (11) projected
+            z2c = math.copysign(scale * k2, z2)
+            beta = math.atan2(ey, ex)
+            psi = math.asin(z2c)
+            if s2 < 0.0 or (s2 == 0.0 and params[laws.CTRL0 + laws.C_DIRECTION] < 0.0):
+                psi = math.pi - psi
+            theta = beta + psi
+            mask |= CLAMP_Z2
+    s, dxi = laws.control_and_rate_with(law, params, t, x, y, theta, v1, v2, xi)
+    z3, z4, k3, k4 = s[laws.S_Z3], s[laws.S_Z4], s[laws.S_K3], s[laws.S_K4]
+    margin_z3, margin_z4 = 1.0 - abs(z3) / k3, 1.0 - abs(z4) / k4
+    if abs(z3) > scale * k3:                                 # (18) projected, eq (16)
+        v1 = 0.5 * s[laws.S_ALPHA1] + 0.5 * s[laws.S_ALPHA2] - math.copysign(scale * k3, z3)
+        mask |= CLAMP_Z3
+    if abs(z4) > scale * k4:                                 # eq (17)
+        v2 = 0.5 * s[laws.S_ALPHA1] - 0.5 * s[laws.S_ALPHA2] - math.copysign(scale * k4, z4)
+        mask |= CLAMP_Z4
+    if mask & (CLAMP_Z3 | CLAMP_Z4):
+        s, dxi = laws.control_and_rate_with(law, params, t, x, y, theta, v1, v2, xi)
+    return s, dxi, mask, margin_e, margin_z2, margin_z3, margin_z4
+
+
 # ------------------------------------------------------------------ the compiled kernel
 @jit
-def rt_reset(mem: np.ndarray, x: float, y: float, theta: float, v1: float, v2: float) -> None:
-    """Clear the memory vector and set the last good measurement (no output yet: u = 0)."""
+def rt_reset(mem: np.ndarray, x: float, y: float, theta: float, v1: float, v2: float, xi0: np.ndarray) -> None:
+    """Clear the memory vector, set the last good measurement (no output yet: u = 0) and the
+    law's state to ``xi0`` (its initial values; empty for a law without state)."""
     for i in range(mem.shape[0]):
         mem[i] = 0.0
+    for i in range(xi0.shape[0]):
+        mem[XI0 + i] = xi0[i]
     mem[M_X] = x
     mem[M_Y] = y
     mem[M_THETA] = theta
@@ -193,6 +287,7 @@ def rt_step_with(law, params: np.ndarray, cfg: np.ndarray, mem: np.ndarray, t: f
     """
     flags = extra_flags
     held_nf = False
+    t_prev = mem[M_T]
     # 1. non-finite, then out-of-range (finite but absurd) measurement components
     bad = not (math.isfinite(t) and math.isfinite(x) and math.isfinite(y) and math.isfinite(theta)
                and math.isfinite(v1) and math.isfinite(v2))
@@ -237,9 +332,12 @@ def rt_step_with(law, params: np.ndarray, cfg: np.ndarray, mem: np.ndarray, t: f
     mem[_DX + 2] = theta
     mem[_DX + 3] = v1
     mem[_DX + 4] = v2
-    # 2. the law at the measurement projected into the shrunk envelopes
-    s, mask, m_e, m_z2, m_z3, m_z4 = laws.clamped_control_law_with(law, params, tl, x, y, theta, v1, v2,
-                                                                   cfg[CFG_EPS])
+    # 2. the law (its state advanced to tl) at the measurement projected into the shrunk envelopes
+    xi = _advanced_state(law, mem, tl - t_prev)
+    s, dxi, mask, m_e, m_z2, m_z3, m_z4 = clamped_control_law_with(law, params, tl, x, y, theta, v1, v2,
+                                                                   cfg[CFG_EPS], xi)
+    if not _keep_rate(law, mem, dxi):
+        flags |= FLAG_BAD_OUTPUT
     flags |= mask
     for j in range(laws.S_E, laws.S_U1):  # e ... rho4: DIAG_NAMES follows control_law's order
         mem[_DS0 + j - laws.S_E] = s[j]
@@ -296,6 +394,34 @@ def rt_step_with(law, params: np.ndarray, cfg: np.ndarray, mem: np.ndarray, t: f
     if flags & FLAG_OUT_OF_RANGE:
         mem[_DNOOR] += 1.0
     return u1, u2
+
+
+@jit
+def _advanced_state(law, mem: np.ndarray, dt: float):
+    """The law's state at this sample: xi + dt dxi of the last sample (dt > 0 only: the first
+    sample, a repeated or an earlier time leave it), written back to ``mem``; as a
+    LAW_STATES-tuple (laws.NO_LAW_STATE for the built-in law)."""
+    if law is None:
+        return laws.NO_LAW_STATE
+    if mem[_DSTEPS] > 0.0 and dt > 0.0:
+        for i in range(laws.LAW_STATES):
+            mem[XI0 + i] += dt * mem[DXI0 + i]
+    return laws.law_state_of(law, mem[XI0 - 5:XI0 + law[2]])
+
+
+@jit
+def _keep_rate(law, mem: np.ndarray, dxi) -> bool:
+    """Store the law state's derivative for the next sample; False (the last finite one kept)
+    where it is not finite."""
+    if law is None:
+        return True
+    ok = True
+    for i in range(laws.LAW_STATES):
+        if math.isfinite(dxi[i]):
+            mem[DXI0 + i] = dxi[i]
+        else:
+            ok = False
+    return ok
 
 
 @jit
@@ -450,7 +576,7 @@ class RealTimeController:
         x, y, theta = (init.x, init.y, init.theta) if pose is None else _numbers("pose", pose, ("x", "y", "theta"))
         v1, v2 = (init.v1, init.v2) if wheel_speeds is None else _numbers("wheel_speeds", wheel_speeds, ("v1", "v2"))
         self._cfg[CFG_T0] = t0
-        rt_reset(self._mem, x, y, theta, v1, v2)
+        rt_reset(self._mem, x, y, theta, v1, v2, initial_law_state(self.scenario.controller))
 
     def step(self, t: float, pose: Sequence[float], wheel_speeds: Sequence[float]) -> tuple[float, float]:
         """One control sample. Never raises and never returns NaN or inf: an unusable
@@ -525,9 +651,16 @@ class RealTimeController:
     @property
     def diagnostics_array(self) -> np.ndarray:
         """The preallocated diagnostics vector (read-only view), entries as :data:`DIAG_NAMES`."""
-        view = self._mem[DIAG0:]
+        view = self._mem[DIAG0:XI0]
         view.flags.writeable = False
         return view
+
+    @property
+    def law_state(self) -> dict[str, float]:
+        """The law's own state xi at the last sample, by its declared names (empty for a law
+        without state; see :func:`wmr_ftc.user_laws.control_law`)."""
+        names = law_state_names(self.scenario.controller)
+        return {name: float(self._mem[XI0 + i]) for i, name in enumerate(names)}
 
     @property
     def last_output(self) -> tuple[float, float]:

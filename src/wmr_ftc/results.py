@@ -25,7 +25,7 @@ from .export import to_xarray
 from .scenario import Scenario
 from .scenario_format import scenario_from_toml, scenario_to_toml
 from .user_laws import closed_loop_signals as law_signals
-from .user_laws import nonfinite_message
+from .user_laws import law_state_names, law_state_units, nonfinite_message, nonfinite_state_message
 
 STATE_NAMES = ("x", "y", "theta", "v1", "v2")
 
@@ -97,8 +97,10 @@ class SimulationResult:
     violation_time : s, or None; violated_constraint : one of ``laws.CONSTRAINT_NAMES`` or None.
     scenario : the scenario simulated; provenance : engine, tolerances, RHS evaluations,
         steps, wall time, package version.
+    law_states : ndarray, shape (n, len(law_state_names)) — a law's own state xi (empty for a
+        law without state), in the units ``law_state_units``.
 
-    ``result["e"]``, ``result["u1"]``, ``result["x"]`` … return one column by name.
+    ``result["e"]``, ``result["u1"]``, ``result["x"]``, a law state's name … return one column by name.
     """
 
     t: np.ndarray
@@ -110,9 +112,17 @@ class SimulationResult:
     provenance: dict[str, Any] = field(default_factory=dict)
     violation_time: float | None = None
     violated_constraint: str | None = None
+    law_states: np.ndarray | None = None
+    law_state_names: tuple[str, ...] = ()
+    law_state_units: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "status", Status(self.status))  # a plain str from a file or an engine
+        if self.law_states is None:
+            object.__setattr__(self, "law_states", np.empty((len(self.t), len(self.law_state_names))))
+        if self.law_states.shape != (len(self.t), len(self.law_state_names)):
+            raise ValueError(f"law_states: shape {self.law_states.shape} for {len(self.t)} samples of "
+                             f"{list(self.law_state_names)}")
 
     @property
     def success(self) -> bool:
@@ -130,11 +140,13 @@ class SimulationResult:
 
     @property
     def names(self) -> tuple[str, ...]:
-        return STATE_NAMES + self.signal_names
+        return STATE_NAMES + self.signal_names + self.law_state_names
 
     def __getitem__(self, name: str) -> np.ndarray:
         if name in STATE_NAMES:
             return self.states[:, STATE_NAMES.index(name)]
+        if name in self.law_state_names:
+            return self.law_states[:, self.law_state_names.index(name)]
         if name in self.signal_names:
             return self.signals[:, laws.SIGNAL_NAMES.index(name)]
         if name in laws.SIGNAL_NAMES:
@@ -158,8 +170,10 @@ class SimulationResult:
         meta = {"format": FILE_FORMAT, "compact": bool(compact), "status": self.status, "message": self.message,
                 "violation_time": self.violation_time, "violated_constraint": self.violated_constraint,
                 "provenance": self.provenance, "signal_names": list(self.signal_names),
-                "state_names": list(STATE_NAMES)}
+                "state_names": list(STATE_NAMES), "law_state_names": list(self.law_state_names),
+                "law_state_units": list(self.law_state_units)}
         series = {name: np.ascontiguousarray(self.states[:, i]) for i, name in enumerate(STATE_NAMES)}
+        series |= {name: np.ascontiguousarray(self.law_states[:, i]) for i, name in enumerate(self.law_state_names)}
         if not compact:
             series |= {name: np.ascontiguousarray(self[name]) for name in self.signal_names}  # what the run shows
         path = Path(path)
@@ -193,24 +207,30 @@ class SimulationResult:
                 compact = bool(meta.get("compact", False))
                 scenario = scenario_from_toml(str(data["scenario"]))
                 shown = shown_signals(scenario)  # a whole controller's file holds no PPC internals: zero here
-                missing = [n for n in (*STATE_NAMES, *(() if compact else shown)) if n not in files]
+                xi_names = tuple(meta.get("law_state_names", ()))
+                missing = [n for n in (*STATE_NAMES, *xi_names, *(() if compact else shown)) if n not in files]
                 if missing:
                     raise ConfigError(f"`{path}`: written by a version with other signals (missing "
                                       f"{', '.join(missing)}; has {list(names)})")
                 states = np.column_stack([data[n] for n in STATE_NAMES]) if len(data["t"]) else \
                     np.empty((0, len(STATE_NAMES)))
+                law_states = np.column_stack([data[n] for n in xi_names]) if len(data["t"]) and xi_names else \
+                    np.empty((len(data["t"]), len(xi_names)))
                 if compact:
                     signals = law_signals(scenario, np.ascontiguousarray(data["t"]),
-                                          np.ascontiguousarray(states)) \
+                                          np.ascontiguousarray(np.column_stack([states, law_states]))) \
                         if len(data["t"]) else np.empty((0, laws.N_SIGNALS))
                 else:
                     signals = np.zeros((len(data["t"]), laws.N_SIGNALS))
                     for name in shown:
                         signals[:, laws.SIGNAL_NAMES.index(name)] = data[name]
+            if meta.get("format", 1) == 1:
+                xi_names, law_states = (), None
             return cls(t=data["t"], states=states, signals=signals, status=Status(meta["status"]),
                        message=meta["message"], scenario=scenario_from_toml(str(data["scenario"])),
                        provenance=meta["provenance"], violation_time=meta["violation_time"],
-                       violated_constraint=meta["violated_constraint"])
+                       violated_constraint=meta["violated_constraint"], law_states=law_states,
+                       law_state_names=xi_names, law_state_units=tuple(meta.get("law_state_units", ())))
 
 
 def build_result(scenario: Scenario, t: np.ndarray, states: np.ndarray, *, status: Status, message: str,
@@ -220,7 +240,9 @@ def build_result(scenario: Scenario, t: np.ndarray, states: np.ndarray, *, statu
     """Assemble a result from an engine's output grid: computes every signal with
     :func:`laws.closed_loop_signals` and keeps only the prefix where all are finite,
     so no NaN or inf is ever returned as data (a non-finite sample can only be a state
-    on or past an envelope, which then is reported as the violation).
+    on or past an envelope, which then is reported as the violation, or a user law's
+    non-finite output or state, an ``integration_failure``). ``states`` are the engines'
+    [x, y, theta, v1, v2, xi] (xi: a law's own state, if it has one).
 
     An engine that computed the signals itself passes them as ``signals`` with
     ``finite_rows``, the number of leading samples whose states and signals are all finite."""
@@ -235,10 +257,14 @@ def build_result(scenario: Scenario, t: np.ndarray, states: np.ndarray, *, statu
     if first_bad < len(t):
         margins = laws.constraint_margins(scenario.encode(), t[first_bad], states[first_bad])
         u = signals[first_bad, [laws.S_U1, laws.S_U2]]
-        if status == Status.SUCCESS and np.all(np.asarray(margins) > 0.0) and np.isfinite(states[first_bad]).all() \
-                and not np.isfinite(u).all():  # a user law's non-finite u inside the envelopes
+        inside = bool(np.all(np.asarray(margins) > 0.0)) and bool(np.isfinite(states[first_bad, :5]).all())
+        if status == Status.SUCCESS and inside and not np.isfinite(u).all():  # a user law's non-finite u
             status = Status.INTEGRATION_FAILURE
             message = nonfinite_message(scenario.controller.law, float(t[first_bad]), (float(u[0]), float(u[1])))
+        elif status == Status.SUCCESS and inside and not np.isfinite(states[first_bad]).all():  # its state
+            status = Status.INTEGRATION_FAILURE
+            message = nonfinite_state_message(scenario.controller.law, float(t[first_bad]),
+                                              law_state_names(scenario.controller), states[first_bad, 5:])
         elif status == Status.SUCCESS:
             violation_time = float(t[first_bad])
             violated_constraint = laws.CONSTRAINT_NAMES[int(np.nanargmin(margins))]
@@ -246,9 +272,12 @@ def build_result(scenario: Scenario, t: np.ndarray, states: np.ndarray, *, statu
             message = violation_message(violated_constraint, violation_time)
         t, states, signals = t[:first_bad], states[:first_bad], signals[:first_bad]
     provenance = {"package_version": package_version(), "judgement": JUDGEMENT, **provenance}
-    return SimulationResult(t=t, states=states, signals=signals, status=status, message=message,
+    names = law_state_names(scenario.controller)
+    return SimulationResult(t=t, states=states[:, :5], signals=signals, status=status, message=message,
                             scenario=scenario, provenance=provenance, violation_time=violation_time,
-                            violated_constraint=violated_constraint)
+                            violated_constraint=violated_constraint,
+                            law_states=np.ascontiguousarray(states[:, 5:5 + len(names)]), law_state_names=names,
+                            law_state_units=law_state_units(scenario.controller))
 
 
 def violation_message(constraint: str, time: float) -> str:

@@ -23,7 +23,7 @@ from .errors import InfeasibleInitialState, field_error
 from .faults import FaultProfile, Healthy, check_level, profile_breakpoints
 from .plant import RobotParams
 from .references import Circle, Reference
-from .user_laws import check_output
+from .user_laws import check_output, initial_vector
 
 FaultField = Annotated[FaultProfile, Field(discriminator="kind")]
 DisturbanceField = Annotated[Disturbance, Field(discriminator="kind")]
@@ -245,10 +245,10 @@ class Scenario:
                     f"(condition (19)); raise `envelopes.{name}.k0` or lower `controller.lambda1`/`lambda2`")
         params.flags.writeable = False
         object.__setattr__(self, "_params", params)  # derived, not a field: replace() recomputes it
-        bad = check_output(self, 0.0, self.initial.as_array())
+        bad = check_output(self, 0.0, initial_vector(self))
         if bad is not None:
-            raise field_error("controller.law", "a law whose u is finite at the initial state (t = 0)",
-                              self.controller.law, hint=f"it returned u = ({bad[0]!r}, {bad[1]!r})")
+            raise field_error("controller.law", "a law whose u and state derivative are finite at the initial "
+                              "state (t = 0)", self.controller.law, hint=bad)
 
     def _encode(self, direction: float) -> np.ndarray:
         params = np.zeros(laws.N_PARAMS)

@@ -33,9 +33,26 @@ is judged on (6) alone, and its results neither monitor nor show the structure's
 :func:`wmr_ftc.laws.mixed_gain_law`, :func:`~wmr_ftc.laws.variable_gain_law` and
 :func:`~wmr_ftc.laws.fixed_gain_law`.
 
-A law is **memoryless**: u depends on its arguments only, so every engine (adaptive,
-fixed-step, sampled) evaluates the same function of the state. A law that needs an
-internal state (a PI integrator) must add it to the plant's state, which is not offered.
+A law with a state
+------------------
+A law may carry a state of its own, xi (integrators, parameter estimates, observers, a
+funnel gain): declare its names with their initial values and units, take ``xi`` as the
+last argument and return dxi/dt after u::
+
+    @control_law(gains={"k_i": 0.5}, states={"integral": 0.0}, units={"integral": "m s"})
+    def pi_law(t, state, ref, env, ppc, robot, gains, xi):
+        ...
+        return u1, u2, e                      # u1, u2, then d(integral)/dt, in declared order
+
+The continuous engines integrate xi beside the plant's state (the same steps, the same error
+control: the state vector is [x, y, theta, v1, v2, xi]); the sampled loop and the
+:class:`~wmr_ftc.realtime.RealTimeController` advance it once per sample by forward Euler,
+xi_k = xi_k-1 + (t_k - t_k-1) dxi_k-1, the exact integral of the derivative the law
+returned at the last sample, held over the interval as the command is. Results record xi as
+series named by the state names (``result["integral"]``). ``[controller.initial_state]``
+in a scenario overrides initial values by name. At most :data:`wmr_ftc.laws.LAW_STATES`
+states; a state whose derivative is not finite at t = 0 is refused, and one that turns
+non-finite during a run ends it with ``integration_failure`` naming the law and the state.
 
 Naming a law
 ------------
@@ -113,13 +130,17 @@ _PATH = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*:[A-Za-z_
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_.+-]*$")
 _GAINS_ATTR = "__wmr_ftc_gains__"
 _STRUCTURE_ATTR = "__wmr_ftc_structure__"
+_STATES_ATTR = "__wmr_ftc_states__"        # name -> (initial value, unit)
 # what a law is judged on: "ppc", a final law on the paper's structure (its run ends where the
 # structure's barriers z2, z3, z4 are left: internal_barrier); "whole", a whole controller of its own,
 # judged on the performance spec e < k (6) alone
 STRUCTURES = ("ppc", "whole")
 
 _F = types.float64
-_STATE, _REF, _ENV, _PPC, _ROBOT = (types.UniTuple(_F, n) for n in (5, 6, 4, len(laws.PPC_NAMES), 2))
+_STATE, _REF, _ENV, _PPC, _ROBOT, _XI = (types.UniTuple(_F, n) for n in (5, 6, 4, len(laws.PPC_NAMES), 2,
+                                                                          laws.LAW_STATES))
+# names a law state cannot take: a result's series are named by them
+_TAKEN = frozenset(("t", "x", "y", "theta", "v1", "v2", *laws.SIGNAL_NAMES))
 
 
 SHARED_GAINS = 16  # the engines see every law with this many gains: one kernel specialization for all
@@ -127,8 +148,11 @@ SHARED_GAINS = 16  # the engines see every law with this many gains: one kernel 
 
 
 def law_signature(n_gains: int) -> Any:
-    """The numba signature of a law with ``n_gains`` gains (see the module notes)."""
-    return types.UniTuple(_F, 2)(_F, _STATE, _REF, _ENV, _PPC, _ROBOT, types.UniTuple(_F, n_gains))
+    """The numba signature the engines call a law through, with ``n_gains`` gains: the law's
+    arguments and the LAW_STATES-tuple xi in, (u1, u2, dxi_1 .. dxi_LAW_STATES) out (see the
+    module notes; a law without state is passed no xi and returns no rates)."""
+    return types.UniTuple(_F, 2 + laws.LAW_STATES)(_F, _STATE, _REF, _ENV, _PPC, _ROBOT,
+                                                   types.UniTuple(_F, n_gains), _XI)
 
 
 def slot_width(n_gains: int) -> int:
@@ -136,7 +160,9 @@ def slot_width(n_gains: int) -> int:
     return max(n_gains, SHARED_GAINS)
 
 
-def control_law(gains: Mapping[str, float] | None = None, *, structure: str = "ppc") -> Callable[[Callable], Callable]:
+def control_law(gains: Mapping[str, float] | None = None, *, structure: str = "ppc",
+                states: Mapping[str, float] | None = None,
+                units: Mapping[str, str] | None = None) -> Callable[[Callable], Callable]:
     """Decorator declaring a function a control law with the named ``gains`` (name -> default).
 
     The function is returned unchanged (plain Python, callable for tests); it is compiled
@@ -146,9 +172,13 @@ def control_law(gains: Mapping[str, float] | None = None, *, structure: str = "p
     controller (its own virtual controls, the ``ppc`` signals at most as inputs), judged on the
     performance spec e < k (6) alone: its run computes, monitors and shows none of the
     structure's internal barriers.
+    ``states``: the law's own state (name -> initial value), with ``units`` (name -> unit, for
+    every state and no other): the law then takes ``xi`` last and returns u1, u2 and dxi/dt in
+    this order (see "A law with a state" in the module notes).
     """
     if structure not in STRUCTURES:
         raise field_error("control_law.structure", f"one of {', '.join(map(repr, STRUCTURES))}", structure)
+    declared_states = _declared_states(states, units)
     declared = {} if gains is None else dict(gains)
     for key, value in declared.items():
         if not isinstance(key, str) or not key.isidentifier():
@@ -158,9 +188,41 @@ def control_law(gains: Mapping[str, float] | None = None, *, structure: str = "p
     def mark(fn: Callable) -> Callable:
         setattr(fn, _GAINS_ATTR, {k: float(v) for k, v in declared.items()})
         setattr(fn, _STRUCTURE_ATTR, structure)
+        setattr(fn, _STATES_ATTR, declared_states)
         return fn
 
     return mark
+
+
+def _declared_states(states: Mapping[str, float] | None,
+                     units: Mapping[str, str] | None) -> dict[str, tuple[float, str]]:
+    """``states`` and ``units`` of :func:`control_law`, checked: name -> (initial value, unit)."""
+    if states is None:
+        if units:
+            raise field_error("control_law.units", "no units without states", dict(units))
+        return {}
+    if not isinstance(states, Mapping):
+        raise field_error("control_law.states", "a table of state names and initial values", states)
+    if len(states) > laws.LAW_STATES:
+        raise field_error("control_law.states", f"at most {laws.LAW_STATES} states", list(states))
+    units = {} if units is None else units
+    if not isinstance(units, Mapping):
+        raise field_error("control_law.units", "a table of state names and units", units)
+    out = {}
+    for key, value in states.items():
+        if not isinstance(key, str) or not key.isidentifier():
+            raise field_error("control_law.states", "names that are identifiers", key)
+        if key in _TAKEN:
+            raise field_error("control_law.states", "names other than the run's states and signals", key)
+        _finite(f"control_law.states.{key}", value)
+        unit = units.get(key)
+        if not isinstance(unit, str):
+            raise field_error(f"control_law.units.{key}", "the state's unit, a string (\"1\" if none)", unit)
+        out[key] = (float(value), unit)
+    extra = [k for k in units if k not in states]
+    if extra:
+        raise field_error("control_law.units", f"units of the declared states {list(states)} only", extra)
+    return out
 
 
 @dataclass(frozen=True)
@@ -172,6 +234,28 @@ class UserLaw:
     gain_names: tuple[str, ...] | None    # None: undeclared (gains are given as a list)
     defaults: tuple[float, ...]
     structure: str = "ppc"                # one of STRUCTURES (control_law's ``structure``)
+    states: tuple[tuple[str, float, str], ...] = ()   # the declared state: (name, initial value, unit)
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        return tuple(name for name, _, _ in self.states)
+
+    def initial_state(self, values: Any) -> tuple[float, ...]:
+        """The initial state from ``[controller.initial_state]`` (a table by name, or None:
+        the declared values), validated."""
+        where = "controller.initial_state"
+        initial = {name: value for name, value, _ in self.states}
+        if values is None:
+            return tuple(initial.values())
+        if not isinstance(values, Mapping):
+            raise field_error(where, "a table of the law's state names and initial values", values)
+        for key, value in values.items():
+            if key not in initial:
+                accepted = ", ".join(initial) if initial else "none: it declares no state"
+                raise ConfigError(f"`{where}.{key}`: unknown state of {self.name} (it has {accepted})"
+                                  f"{closest(key, list(initial))}")
+            initial[key] = _finite(f"{where}.{key}", value)
+        return tuple(initial.values())
 
     def gains_tuple(self, gains: Any) -> tuple[float, ...]:
         """The parameter tuple from ``[controller.gains]`` (a table, a list or None), validated."""
@@ -273,8 +357,10 @@ def resolve(name: str, field: str = FIELD) -> UserLaw:
         if declared is None:
             declared = getattr(py, _GAINS_ATTR, None)
         structure = getattr(function, _STRUCTURE_ATTR, None) or getattr(py, _STRUCTURE_ATTR, "ppc")
+        states = getattr(function, _STATES_ATTR, None) or getattr(py, _STATES_ATTR, {})
         law = UserLaw(name, py, None if declared is None else tuple(declared),
-                      () if declared is None else tuple(declared.values()), structure)
+                      () if declared is None else tuple(declared.values()), structure,
+                      tuple((k, v, unit) for k, (v, unit) in states.items()))
         _RESOLVED[key] = law
         return law
 
@@ -328,32 +414,72 @@ def _import(name: str, field: str) -> Callable:
     return function
 
 
-def _adapter(function: Callable, n_gains: int) -> Callable:
-    """``function`` behind the engines' signature: it gets the first ``n_gains`` of the gains passed."""
-    def law_of_the_slot(t, state, ref, env, ppc, robot, gains):
-        return function(t, state, ref, env, ppc, robot, gains[:n_gains])  # a constant slice: a tuple again
-    return law_of_the_slot
+_NO_RATES = (0.0,) * laws.LAW_STATES
+
+
+def _adapter(function: Callable, n_gains: int, n_states: int) -> Callable:
+    """``function`` behind the engines' signature: it gets the first ``n_gains`` of the gains
+    passed and, with a state, the first ``n_states`` of xi; its rates are padded with zeros."""
+    if n_states == 0:
+        def law_of_the_slot(t, state, ref, env, ppc, robot, gains, xi):
+            u1, u2 = function(t, state, ref, env, ppc, robot, gains[:n_gains])  # a constant slice: a tuple again
+            return (u1, u2) + _NO_RATES
+        return law_of_the_slot
+    pad = (0.0,) * (laws.LAW_STATES - n_states)
+
+    def stateful_law_of_the_slot(t, state, ref, env, ppc, robot, gains, xi):
+        return function(t, state, ref, env, ppc, robot, gains[:n_gains], xi[:n_states]) + pad
+    return stateful_law_of_the_slot
+
+
+def _signature_hint(law: UserLaw) -> str:
+    if not law.states:
+        return f"{SIGNATURE}, returning two floats"
+    names = ", ".join(law.state_names)
+    return (f"law(t, state, ref, env, ppc, robot, gains, xi) -> (u1, u2, {', '.join('d' + n for n in law.state_names)}),"
+            f" returning {2 + len(law.states)} floats: u and the derivative of its declared states ({names})")
+
+
+def _check_outputs(inner: Any, law: UserLaw, n_gains: int, field: str) -> None:
+    """Compile ``inner`` for the law's own argument types and refuse a return that is not
+    2 + n_states floats (the declaration and the function disagree)."""
+    n_states = len(law.states)
+    args = [_F, _STATE, _REF, _ENV, _PPC, _ROBOT, types.UniTuple(_F, n_gains)]
+    if n_states:
+        args.append(types.UniTuple(_F, n_states))
+    inner.compile(tuple(args))
+    result = inner.overloads[tuple(args)].signature.return_type
+    expected = 2 + n_states
+    parts = tuple(result.types) if isinstance(result, types.BaseTuple) else (result,)
+    if len(parts) != expected or not all(isinstance(t, (types.Float, types.Integer)) for t in parts):
+        declared = f"declares {n_states} state(s) ({', '.join(law.state_names)})" if n_states else "declares no state"
+        raise ConfigError(f"`{field}`: the law {law.name} returns {result} but {declared}: expected "
+                          f"{expected} floats ({_signature_hint(law)})")
 
 
 def compiled(law: UserLaw, n_gains: int, field: str = FIELD) -> Any:
     """``law`` compiled for ``n_gains`` gains, behind a numba ``cfunc`` of
-    ``law_signature(slot_width(n_gains))`` that passes it its own gains (plain Python under
-    ``NUMBA_DISABLE_JIT=1``). Compilation errors become a ConfigError naming the law and the
-    signature."""
+    ``law_signature(slot_width(n_gains))`` that passes it its own gains and state (plain Python
+    under ``NUMBA_DISABLE_JIT=1``). Compilation errors, and a return that does not match the
+    declared state, become a ConfigError naming the law and the signature."""
+    n_states = len(law.states)
     if os.environ.get("NUMBA_DISABLE_JIT", "0") not in ("", "0"):
-        return _adapter(law.function, n_gains)
+        return _adapter(law.function, n_gains, n_states)
     key = (id(law.function), n_gains)
     with _LOCK:
         if key in _COMPILED:
             return _COMPILED[key]
         try:
             inner = numba.njit(error_model="numpy", cache=_cacheable(law.function))(law.function)
-            fn = numba.cfunc(law_signature(slot_width(n_gains)), error_model="numpy")(_adapter(inner, n_gains))
+            _check_outputs(inner, law, n_gains, field)
+            fn = numba.cfunc(law_signature(slot_width(n_gains)), error_model="numpy")(
+                _adapter(inner, n_gains, n_states))
+        except ConfigError:
+            raise
         except Exception as exc:  # noqa: BLE001 - numba's typing and lowering errors
             first = _first_line(str(exc))
-            raise ConfigError(f"`{field}`: the law {law.name} does not compile as {SIGNATURE} with "
-                              f"{n_gains} gain(s) (numba: {first}); it must be numba-compilable (nopython) "
-                              "and return two floats") from None
+            raise ConfigError(f"`{field}`: the law {law.name} does not compile as {_signature_hint(law)} with "
+                              f"{n_gains} gain(s) (numba: {first}); it must be numba-compilable (nopython)") from None
         _COMPILED[key] = fn
         return fn
 
@@ -381,29 +507,94 @@ def structure_of(name: str) -> str:
 
 def law_slot(controller: Any) -> Any:
     """The engines' law slot of a :class:`~wmr_ftc.controllers.Controller`: None for a
-    built-in law, else ``(compiled function, gains tuple)`` (see :func:`wmr_ftc.laws.controller_with`);
-    the tuple is padded with zeros to :func:`slot_width` (the function passes the law its own)."""
+    built-in law, else ``(compiled function, gains tuple, number of states)`` (see
+    :func:`wmr_ftc.laws.controller_with`); the tuple is padded with zeros to :func:`slot_width`
+    (the function passes the law its own). Validates ``controller.initial_state`` too."""
     if not is_user_law(controller.law):
+        if getattr(controller, "initial_state", None) is not None:
+            raise field_error("controller.initial_state", f"no initial state for the built-in law {controller.law} "
+                              "(it has no state of its own)", controller.initial_state)
         return None
     if _NO_IMPORT.get() and controller.law not in _REGISTRY:
         check_path(controller.law)
         return None
     law = resolve(controller.law)
     gains = law.gains_tuple(controller.gains)
-    return compiled(law, len(gains)), gains + (0.0,) * (slot_width(len(gains)) - len(gains))
+    law.initial_state(getattr(controller, "initial_state", None))
+    return compiled(law, len(gains)), gains + (0.0,) * (slot_width(len(gains)) - len(gains)), len(law.states)
 
 
-def check_output(scenario: Any, t: float, state: Sequence[float]) -> tuple[float, float] | None:
-    """The user law's (u1, u2) at ``state`` if it is not finite there, else None (a built-in
-    law: None)."""
+def _stateful(controller: Any) -> UserLaw | None:
+    if not is_user_law(controller.law) or (_NO_IMPORT.get() and controller.law not in _REGISTRY):
+        return None
+    return resolve(controller.law)
+
+
+def law_state_names(controller: Any) -> tuple[str, ...]:
+    """The names of the law's own state (empty for a built-in law or a law without state)."""
+    law = _stateful(controller)
+    return () if law is None else law.state_names
+
+
+def law_state_names_of(name: str) -> tuple[str, ...]:
+    """The state names of the law named ``name`` (empty for a built-in law)."""
+    return resolve(name).state_names if is_user_law(name) else ()
+
+
+def law_state_units(controller: Any) -> tuple[str, ...]:
+    """The declared units of the law's own state, in the order of :func:`law_state_names`."""
+    law = _stateful(controller)
+    return () if law is None else tuple(unit for _, _, unit in law.states)
+
+
+def initial_law_state(controller: Any) -> np.ndarray:
+    """The law's initial state xi(0) (declared values, overridden by ``controller.initial_state``),
+    shape (n_states,); empty for a law without state."""
+    law = _stateful(controller)
+    if law is None:
+        return np.empty(0)
+    return np.array(law.initial_state(getattr(controller, "initial_state", None)), dtype=float)
+
+
+def initial_vector(scenario: Any) -> np.ndarray:
+    """The engines' initial state [x, y, theta, v1, v2, xi(0)] of ``scenario``."""
+    return np.concatenate([scenario.initial.as_array(), initial_law_state(scenario.controller)])
+
+
+def state_tuple(law: Any, y: Sequence[float]) -> tuple[float, ...]:
+    """The LAW_STATES-tuple xi of the engines' state vector ``y`` for the slot ``law`` (zeros
+    for a built-in law or a law without state), for calls from Python."""
+    y = np.asarray(y, dtype=float)
+    n = 0 if law is None else int(law[2])
+    xi = [float(v) for v in y[5:5 + n]]
+    return tuple(xi + [0.0] * (laws.LAW_STATES - len(xi)))
+
+
+def check_output(scenario: Any, t: float, state: Sequence[float]) -> str | None:
+    """What is wrong with the user law's output at ``state`` (the engines' vector with xi):
+    a non-finite u, or a non-finite derivative of a declared state; None if nothing (a
+    built-in law: None)."""
     slot = law_slot(scenario.controller)
     if slot is None:
         return None
     y = np.asarray(state, dtype=float)
-    s = laws.control_law_with(slot, scenario.encode(), float(t), y[0], y[1], y[2], y[3], y[4])
+    s, dxi = laws.control_and_rate_with(slot, scenario.encode(), float(t), y[0], y[1], y[2], y[3], y[4],
+                                        state_tuple(slot, y))
+    if not all(math.isfinite(v) for v in s[:laws.S_U1]):
+        return None  # outside an envelope: the initial conditions' business
     u = (float(s[laws.S_U1]), float(s[laws.S_U2]))
-    inside = all(math.isfinite(v) for v in s[:laws.S_U1])
-    return u if inside and not (math.isfinite(u[0]) and math.isfinite(u[1])) else None
+    if not (math.isfinite(u[0]) and math.isfinite(u[1])):
+        return f"it returned u = ({u[0]!r}, {u[1]!r})"
+    names = law_state_names(scenario.controller)
+    bad = [f"d{name}/dt = {dxi[i]!r}" for i, name in enumerate(names) if not math.isfinite(dxi[i])]
+    return f"the derivative of its state is not finite: {', '.join(bad)}" if bad else None
+
+
+def nonfinite_state_message(name: str, t: float, state_names: Sequence[str], values: Sequence[float]) -> str:
+    """The message of a run ended by a law state (or its derivative) turning non-finite."""
+    bad = ", ".join(f"{n} = {v!r}" for n, v in zip(state_names, values) if not math.isfinite(v))
+    return (f"the state of the control law {name} turned non-finite at t = {t:.6g} s ({bad}) inside every "
+            "envelope; a law's state derivative must stay finite")
 
 
 def nonfinite_message(name: str, t: float, u: tuple[float, float]) -> str:

@@ -244,8 +244,8 @@ _NRT_PROBE = textwrap.dedent("""
         return len(re.findall(r"call [^\\n]*@NRT_(?:incref|decref)", dispatcher.inspect_llvm(sig)))
 
     m, terms = laws.model(figure_eight_scenario().encode())
-    laws.closed_loop_derivative(m, terms, 1.0, 0.1, 0.2, 0.3, 0.4, 0.5)
-    laws.signals_of(m, terms, 1.0, 0.1, 0.2, 0.3, 0.4, 0.5)
+    laws.closed_loop_derivative(m, terms, 1.0, 0.1, 0.2, 0.3, 0.4, 0.5, laws.NO_LAW_STATE)
+    laws.signals_of(m, terms, 1.0, 0.1, 0.2, 0.3, 0.4, 0.5, laws.NO_LAW_STATE)
 
     @numba.njit(no_cpython_wrapper=True)
     def leaf(p, i):

@@ -24,6 +24,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from .. import laws
+from ..user_laws import state_tuple
 
 # A collapse with both actuators saturated (|tau_i| = tau_max, eq (2)) is followed on the plant
 # (1) under those constant torques (see _saturated_exit): over at most this span (s), at this
@@ -62,7 +63,7 @@ def _inside(params: np.ndarray, t: float, y: np.ndarray) -> bool:
 def _saturated_torques(params: np.ndarray, t: float, y: np.ndarray, law: Any = None) -> tuple[float, float] | None:
     """The delivered torques (tau1, tau2) of eq (2) at (t, y) where both actuators are at a
     finite limit there (|tau_i| = tau_max, exactly: the clamp assigns it), else None."""
-    s = laws.control_law_with(law, params, t, y[0], y[1], y[2], y[3], y[4])
+    s = laws.control_law_with(law, params, t, y[0], y[1], y[2], y[3], y[4], state_tuple(law, y))
     taus = []
     for wheel in (0, 1):
         tau, _ = laws.actuator_torque(params, wheel, t, s[laws.S_U1 + wheel])

@@ -59,7 +59,7 @@ import numpy as np
 
 from .. import laws
 from ..results import Status, crossing_status, violation_message
-from ..user_laws import nonfinite_message
+from ..user_laws import law_state_names_of, nonfinite_message, nonfinite_state_message, state_tuple
 from . import _bounded
 
 # A step-size collapse with the last accepted state closer than this (normalised margin)
@@ -116,9 +116,9 @@ class Outcome:
 
 
 def _margins(params: np.ndarray, t: float, y: np.ndarray | None) -> np.ndarray:
-    if y is None or not np.all(np.isfinite(y)):
+    if y is None or not np.all(np.isfinite(y[:5])):  # the plant's state: a law's own state bounds nothing
         return np.full(4, np.nan)
-    return np.array(laws.constraint_margins(params, t, np.ascontiguousarray(y, dtype=np.float64)))
+    return np.array(laws.constraint_margins(params, t, np.ascontiguousarray(y[:5], dtype=np.float64)))
 
 
 def _nearest(margins: np.ndarray) -> int:
@@ -126,7 +126,7 @@ def _nearest(margins: np.ndarray) -> int:
 
 
 def _u_peak(params: np.ndarray, t: float, y: np.ndarray, law: Any = None) -> float:
-    s = laws.control_law_with(law, params, t, y[0], y[1], y[2], y[3], y[4])
+    s = laws.control_law_with(law, params, t, y[0], y[1], y[2], y[3], y[4], state_tuple(law, y))
     return float(max(abs(s[laws.S_U1]), abs(s[laws.S_U2])))
 
 
@@ -153,22 +153,27 @@ def sample_outside(params: np.ndarray, t: float, y: np.ndarray) -> Outcome:
     return Outcome(crossing_status(name), violation_message(name, t), float(t), name)
 
 
-def _law_failure(params: np.ndarray, law: Any, t: float, y: np.ndarray | None) -> tuple[float, tuple] | None:
-    """(time, u) where the user law ``law`` gives a non-finite u with every PPC signal finite,
-    at the last accepted state or along its continuation y + h f over up to 1e6 smallest
-    steps (where the failed steps went), else None."""
-    if law is None or y is None or not np.all(np.isfinite(y)):
+def _law_failure(params: np.ndarray, law: Any, t: float, y: np.ndarray | None) -> tuple[float, tuple, tuple] | None:
+    """(time, u, xi or its derivative) where the user law ``law`` gives a non-finite u or
+    state derivative (or its state is not finite) with every PPC signal finite, at the last
+    accepted state or along its continuation y + h f over up to 1e6 smallest steps (where
+    the failed steps went), else None."""
+    if law is None or y is None or not np.all(np.isfinite(y[:5])):
         return None
     y = np.ascontiguousarray(y, dtype=float)
+    n = int(law[2])
+    if not np.all(np.isfinite(y[5:])):
+        return t, (0.0, 0.0), tuple(float(v) for v in y[5:5 + n])
     f = laws.closed_loop_rhs_with(law, params, t, y)
     unit = MIN_STEP_ULPS * abs(np.nextafter(t, np.inf) - t)
     for steps in (0.0, 1.0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6):
         h = steps * unit
         yh = y + h * f if np.all(np.isfinite(f)) else y
-        s = laws.control_law_with(law, params, t + h, yh[0], yh[1], yh[2], yh[3], yh[4])
+        s, dxi = laws.control_and_rate_with(law, params, t + h, yh[0], yh[1], yh[2], yh[3], yh[4], state_tuple(law, yh))
         u1, u2 = s[laws.S_U1], s[laws.S_U2]
-        if all(np.isfinite(s[:laws.S_U1])) and not (np.isfinite(u1) and np.isfinite(u2)):
-            return t + h, (float(u1), float(u2))
+        if all(np.isfinite(s[:laws.S_U1])) and not (np.isfinite(u1) and np.isfinite(u2)
+                                                    and np.all(np.isfinite(dxi[:n]))):
+            return t + h, (float(u1), float(u2)), tuple(float(v) for v in dxi[:n])
     return None
 
 
@@ -186,7 +191,7 @@ def decide(params: np.ndarray, reason: Stop, t_end: float, y_last: np.ndarray | 
     ----------
     params : ndarray, shape (laws.N_PARAMS,) — the encoded scenario.
     reason : one of :data:`REASONS`.
-    t_end : s, the time of the last accepted state ``y_last`` (shape (5,)).
+    t_end : s, the time of the last accepted state ``y_last`` (shape (5 + n,): with a law's state).
     engine, method, rtol : named in the message (a verdict depends on the tolerance).
     detail : the integrator's own account (scipy's message, the budget in RHS evaluations).
     t_event, event : for :data:`Stop.EVENT`, the located time and the index of the margin.
@@ -214,7 +219,12 @@ def decide(params: np.ndarray, reason: Stop, t_end: float, y_last: np.ndarray | 
                                       Stop.NONFINITE_ACCEPTED) and np.all(margins > 0.0):
         failure = _law_failure(params, law, t_end, y_last)
         if failure is not None:
-            return Outcome(Status.INTEGRATION_FAILURE, nonfinite_message(law_name, *failure) + f" ({solver})")
+            t_fail, u, rates = failure
+            if np.isfinite(u).all():
+                message = nonfinite_state_message(law_name, t_fail, law_state_names_of(law_name), rates)
+            else:
+                message = nonfinite_message(law_name, t_fail, u)
+            return Outcome(Status.INTEGRATION_FAILURE, message + f" ({solver})")
     name = laws.CONSTRAINT_NAMES[i]
     if reason == Stop.BUDGET:
         a, b = segment if segment is not None else (float("nan"), float("nan"))
@@ -248,8 +258,10 @@ def decide(params: np.ndarray, reason: Stop, t_end: float, y_last: np.ndarray | 
             return Outcome(crossing_status(name), violation_message(name, t_cross) + f" (the margin goes from "
                            f"{margins[i]:.2e} at the last accepted state to {after:.2e} within "
                            f"{BRACKET_STEPS:g} smallest steps; {solver})", t_cross, name)
-        saturated = _bounded.saturated_exit(params, t_end, np.asarray(y_last, dtype=float), law,
-                                    None if segment is None else segment[1])
+        # a law with a state: its state moves while the torques are saturated, and the plant-only
+        # continuation below does not carry it: no decision from it (the stall stands)
+        saturated = None if law is not None and law[2] else _bounded.saturated_exit(
+            params, t_end, np.asarray(y_last, dtype=float)[:5], law, None if segment is None else segment[1])
         if saturated is not None:
             t_cross, j, tau = saturated
             crossed = laws.CONSTRAINT_NAMES[j]
@@ -259,7 +271,7 @@ def decide(params: np.ndarray, reason: Stop, t_end: float, y_last: np.ndarray | 
                            f"are ({tau[0]:g}, {tau[1]:g}) N·m whatever the law asks, and the plant (1) under them "
                            f"leaves the envelope {t_cross - t_end:.2e} s later, both still saturated; {solver})",
                            t_cross, crossed)
-        bounded = _bounded.bounded_torque_exit(params, t_end, np.asarray(y_last, dtype=float),
+        bounded = _bounded.bounded_torque_exit(params, t_end, np.asarray(y_last, dtype=float)[:5],
                                        None if segment is None else segment[1])
         if bounded is not None:
             t_cross, j = bounded

@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 
+from .. import laws
 from .._jit import jit
 from . import _outcome as _stop
 from ._summary import N_DENSE_F, N_DENSE_Q
@@ -80,8 +81,10 @@ def _stage_state(s, h, work, A):  # pragma: no cover - compiled (inlined)
 
 @functools.partial(jit, inline=True)
 def _store_stage(K, s, d):  # pragma: no cover - compiled (inlined)
-    """Stage s, the closed loop's derivative ``d`` (a 5-tuple, unpacked: see _summary._store), into K."""
-    K[s, 0], K[s, 1], K[s, 2], K[s, 3], K[s, 4] = d
+    """Stage s, the closed loop's derivative ``d`` (the plant's five entries, unpacked: see
+    _summary._store; then the law state's, as far as K has columns), into K."""
+    K[s, 0], K[s, 1], K[s, 2], K[s, 3], K[s, 4], dxi = d
+    laws.store_law_rate(K, s, dxi)
 
 
 @functools.partial(jit, inline=True)

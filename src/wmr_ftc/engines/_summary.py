@@ -133,16 +133,20 @@ def reset(acc, wacc):  # pragma: no cover - compiled (inlined)
 
 
 @functools.partial(jit, inline=True)
-def values(m, terms, ts, x0, x1, x2, x3, x4):  # pragma: no cover - compiled (inlined)
-    """(ok, v): the summary values (V_*, a tuple) of the state (x0 .. x4) at ``ts``, from
-    laws.signals_of; ok False (v undefined) if the state or a signal is not finite."""
-    s, p1, p2, tau1, tau2, margin = laws.signals_of(m, terms, ts, x0, x1, x2, x3, x4)
+def values(m, terms, ts, x0, x1, x2, x3, x4, xi):  # pragma: no cover - compiled (inlined)
+    """(ok, v): the summary values (V_*, a tuple) of the state (x0 .. x4) and the law's state
+    ``xi`` at ``ts``, from laws.signals_of; ok False (v undefined) if the state or a signal is
+    not finite."""
+    s, p1, p2, tau1, tau2, margin = laws.signals_of(m, terms, ts, x0, x1, x2, x3, x4, xi)
     ok = math.isfinite(p1) and math.isfinite(p2) and math.isfinite(tau1) and math.isfinite(tau2) \
         and math.isfinite(margin)
     for x in s:
         if not math.isfinite(x):
             ok = False
     for x in (x0, x1, x2, x3, x4):
+        if not math.isfinite(x):
+            ok = False
+    for x in xi:
         if not math.isfinite(x):
             ok = False
     v = (s[laws.S_U1], s[laws.S_U2], tau1, tau2,
@@ -153,10 +157,10 @@ def values(m, terms, ts, x0, x1, x2, x3, x4):  # pragma: no cover - compiled (in
 
 
 @jit
-def _cold_values(m, terms, ts, x0, x1, x2, x3, x4):  # pragma: no cover - compiled
+def _cold_values(m, terms, ts, x0, x1, x2, x3, x4, xi):  # pragma: no cover - compiled
     """values, not inlined: for the turning points (rare; one compiled copy of the closed
     loop instead of one per call site keeps the step's sampling code small and fast)."""
-    return values(m, terms, ts, x0, x1, x2, x3, x4)
+    return values(m, terms, ts, x0, x1, x2, x3, x4, xi)
 
 
 @functools.partial(jit, inline=True)
@@ -168,9 +172,9 @@ def _store(v, vals):  # pragma: no cover - compiled (inlined)
 
 
 @functools.partial(jit, inline=True)
-def _state(yv):  # pragma: no cover - compiled (inlined)
-    """The state vector's five entries."""
-    return yv[0], yv[1], yv[2], yv[3], yv[4]
+def _state(m, yv):  # pragma: no cover - compiled (inlined)
+    """The state vector's five plant entries and the law's state (laws.law_state_of)."""
+    return yv[0], yv[1], yv[2], yv[3], yv[4], laws.law_state_of(m[laws.M_LAW], yv)
 
 
 @functools.partial(jit, inline=True)
@@ -247,7 +251,7 @@ def cold_accumulate(m, terms, ts, yv, metrics, v):  # pragma: no cover - compile
     """The grid sample (ts, yv) through values and accumulate, not inlined: for the samples
     at segment starts (outside the step loop). Returns False (adding nothing) if the state or
     a signal is not finite."""
-    ok, vals = values(m, terms, ts, yv[0], yv[1], yv[2], yv[3], yv[4])
+    ok, vals = values(m, terms, ts, yv[0], yv[1], yv[2], yv[3], yv[4], laws.law_state_of(m[laws.M_LAW], yv))
     if ok:
         accumulate(ts, vals, metrics, v)
     return ok
@@ -420,10 +424,10 @@ def _push(m, terms, ts, dop, span, dense, before, metrics, scratch):  # pragma: 
     TURNING_REFINEMENTS steps of successive parabolic interpolation (:func:`_bracket`).
     Then the interval [previous, ts] (:func:`_add_interval`). Returns the time of a sample
     whose state or signals are not finite (its state left in yr), or -1.0."""
-    x0, x1, x2, x3, x4 = _state(scratch[2])
-    ok, vals = values(m, terms, ts, x0, x1, x2, x3, x4)
+    x0, x1, x2, x3, x4, xi = _state(m, scratch[2])
+    ok, vals = values(m, terms, ts, x0, x1, x2, x3, x4, xi)
     if not ok:
-        _store_state(scratch[3], x0, x1, x2, x3, x4)
+        _copy_state(scratch[3], scratch[2])
         return ts
     _store(scratch[0], vals)
     bad = -1.0
@@ -444,8 +448,8 @@ def _push(m, terms, ts, dop, span, dense, before, metrics, scratch):  # pragma: 
                 dense_into(dop, (tr - span[0]) / span[1], span[1], dense, scratch[3])
             else:
                 dense_into(dop, (tr - span[2]) / span[3], span[3], before, scratch[3])
-            x0, x1, x2, x3, x4 = _state(scratch[3])
-            ok, vals = _cold_values(m, terms, tr, x0, x1, x2, x3, x4)
+            x0, x1, x2, x3, x4, xi = _state(m, scratch[3])
+            ok, vals = _cold_values(m, terms, tr, x0, x1, x2, x3, x4, xi)
             if ok:
                 r = _add_point(tr, vals, j, metrics, scratch)
                 best, t_best, lo_t, lo_v, hi_t, hi_v, tr, refining = _bracket(sense, r, tr, best, t_best, lo_t,
@@ -462,9 +466,10 @@ def _push(m, terms, ts, dop, span, dense, before, metrics, scratch):  # pragma: 
 
 
 @functools.partial(jit, inline=True)
-def _store_state(yr, x0, x1, x2, x3, x4):  # pragma: no cover - compiled (inlined)
-    """The state (x0 .. x4) into yr."""
-    yr[0], yr[1], yr[2], yr[3], yr[4] = x0, x1, x2, x3, x4
+def _copy_state(yr, ys):  # pragma: no cover - compiled (inlined)
+    """The state vector ys into yr."""
+    for i in range(yr.shape[0]):
+        yr[i] = ys[i]
 
 
 @functools.partial(jit, inline=True)
@@ -517,7 +522,7 @@ def sample_step(m, terms, dop, span, dense, before, t_new, at_edge, y_new, metri
                 sums = _gl_sums(sums, GL_W[q], scratch[0])
             q += 1
         if bad < 0.0 and p == n_panels - 1 and at_edge:  # a segment's end: window edges and the run's end are samples
-            _store_state(scratch[2], y_new[0], y_new[1], y_new[2], y_new[3], y_new[4])
+            _copy_state(scratch[2], y_new)
             bad = _push(m, terms, t_new, dop, span, dense, before, metrics, scratch)
         if bad < 0.0:
             _add_panel((xb - xa) * h, w, sums, metrics)

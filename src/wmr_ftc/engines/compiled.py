@@ -57,7 +57,7 @@ from ..errors import UnsupportedByEngine
 from ..metrics import windows
 from ..results import SimulationResult, Status, build_result
 from ..scenario import Scenario
-from ..user_laws import law_slot
+from ..user_laws import initial_vector, law_slot
 from . import _outcome as _stop
 from . import _steps, _summary, tableaux
 from ._steps import (MAX_FACTOR, MIN_FACTOR, SAFETY, _BAD_START, _OK, _OUT_FULL, _SAMPLE_NONFINITE, _dense_dop,
@@ -166,7 +166,8 @@ def _kernel(m, terms, y0, edges, grid, wedges, control, tab, mode, out):  # prag
     ----------
     m, terms : the model tuple and the disturbance terms of :func:`wmr_ftc.laws.model` (the
         closed loop is inlined into the step loop, which therefore does no reference counting).
-    y0 : ndarray, shape (5,) — the initial state.
+    y0 : ndarray, shape (5 + n,) — the initial state [x, y, theta, v1, v2, xi] (xi: the n entries of a
+        law with a state, see :data:`wmr_ftc.laws.LAW_STATES`).
     edges : ndarray — 0, the breakpoints, the horizon (s).
     grid : ndarray — output times (s), sorted, in [edges[0], edges[-1]], including the end;
         empty: output at every accepted step (MODE_STATES). MODE_SUMMARY samples the
@@ -177,7 +178,7 @@ def _kernel(m, terms, y0, edges, grid, wedges, control, tab, mode, out):  # prag
         size (no error control); the budget of attempted steps (accepted + rejected).
     tab : the tableau, :meth:`_Tableau.args`.
     mode : MODE_STATES (states into t_out, y_out) or MODE_SUMMARY (metrics into acc, wacc).
-    out : (t_out, y_out, acc, wacc, info) — output buffers, shapes (cap,), (cap + 1, 5)
+    out : (t_out, y_out, acc, wacc, info) — output buffers, shapes (cap,), (cap + 1, 5 + n)
         (cap >= len(grid) + 1); MODE_SUMMARY accumulators, shapes (N_ACC,),
         (len(wedges) - 1, N_WACC); (N_INFO,): status, outputs written, end time, counters.
         The last row of y_out is the last accepted (or first non-finite) state.
@@ -244,7 +245,8 @@ def _kernel(m, terms, y0, edges, grid, wedges, control, tab, mode, out):  # prag
                         _stage_state(s, h, work, A)
                         ts = t_new if s == n_stages else t + C[s] * h
                         _store_stage(K, s, laws.closed_loop_derivative(m, terms, ts, ytmp[0], ytmp[1], ytmp[2],
-                                                                       ytmp[3], ytmp[4]))
+                                                                       ytmp[3], ytmp[4],
+                                                                       laws.law_state_of(m[laws.M_LAW], ytmp)))
                     _end_state(work)
                     nfev += n_stages
                     ok = _finite_stages(K, n_stages)
@@ -265,7 +267,8 @@ def _kernel(m, terms, y0, edges, grid, wedges, control, tab, mode, out):  # prag
                     for s in range(n_stages + 1, n_all):
                         _stage_state(s, h, work, A)
                         _store_stage(K, s, laws.closed_loop_derivative(m, terms, t + C[s] * h, ytmp[0], ytmp[1],
-                                                                       ytmp[2], ytmp[3], ytmp[4]))
+                                                                       ytmp[2], ytmp[3], ytmp[4],
+                                                                       laws.law_state_of(m[laws.M_LAW], ytmp)))
                     nfev += n_all - n_stages - 1
                     _dense_dop(h, y, y_new, K, F, D, n_stages)
                 else:
@@ -285,7 +288,8 @@ def _kernel(m, terms, y0, edges, grid, wedges, control, tab, mode, out):  # prag
                         n_out = _record(t_out, y_out, n_out, tg, ytmp)
                         gi += 1
                         continue
-                    ok, vals = values(m, terms, tg, ytmp[0], ytmp[1], ytmp[2], ytmp[3], ytmp[4])
+                    ok, vals = values(m, terms, tg, ytmp[0], ytmp[1], ytmp[2], ytmp[3], ytmp[4],
+                                      laws.law_state_of(m[laws.M_LAW], ytmp))
                     if ok:
                         accumulate(tg, vals, metrics, vm)
                         gi += 1
@@ -359,10 +363,9 @@ def _segment_start(m, terms, seg, a, work, grid, gi, n_out, nfev, flags, out, me
         gi += starts
     if at_steps and seg == 0:
         n_out = _record(t_out, y_out, n_out, a, y)
-    d = _cold_derivative(m, terms, a, y[0], y[1], y[2], y[3], y[4])
+    _cold_derivative_into(m, terms, a, y, f)
     ok = True
     for i in range(n):
-        f[i] = d[i]
         if not math.isfinite(f[i]):
             ok = False
     nfev += 1
@@ -405,7 +408,8 @@ def _initial_step(m, terms, a, b, work, control, error_order, nfev):  # pragma: 
     h0 = min(h0, b - a)
     for i in range(n):
         ytmp[i] = y[i] + h0 * f[i]
-    d = _cold_derivative(m, terms, a + h0, ytmp[0], ytmp[1], ytmp[2], ytmp[3], ytmp[4])
+    d = K[0]  # scratch until the first stage
+    _cold_derivative_into(m, terms, a + h0, ytmp, d)
     nfev += 1
     d2 = 0.0
     for i in range(n):
@@ -422,10 +426,13 @@ def _initial_step(m, terms, a, b, work, control, error_order, nfev):  # pragma: 
 
 
 @jit
-def _cold_derivative(m, terms, t, x0, x1, x2, x3, x4):  # pragma: no cover - compiled
-    """laws.closed_loop_derivative, not inlined: for the kernel's calls outside the step loop
-    (one compiled copy instead of one per call site; compile time)."""
-    return laws.closed_loop_derivative(m, terms, t, x0, x1, x2, x3, x4)
+def _cold_derivative_into(m, terms, t, y, out):  # pragma: no cover - compiled
+    """laws.closed_loop_derivative at the state vector ``y`` (with the law's state) into
+    ``out``, not inlined: for the kernel's calls outside the step loop (one compiled copy
+    instead of one per call site; compile time)."""
+    d = laws.closed_loop_derivative(m, terms, t, y[0], y[1], y[2], y[3], y[4], laws.law_state_of(m[laws.M_LAW], y))
+    out[0], out[1], out[2], out[3], out[4] = d[0], d[1], d[2], d[3], d[4]
+    laws.store_law_rate(out.reshape((1, out.shape[0])), 0, d[5])
 
 
 def encode_for_engine(scenario: Scenario) -> np.ndarray:
@@ -539,14 +546,14 @@ def integrator_for(rhs: Callable) -> Callable:
         return _CUSTOM_KERNELS[rhs]
 
     @numba.njit(error_model="numpy")
-    def derivative(params, terms, t, x0, x1, x2, x3, x4):  # pragma: no cover - compiled
+    def derivative(params, terms, t, x0, x1, x2, x3, x4, xi):  # pragma: no cover - compiled
         y = np.array([x0, x1, x2, x3, x4])
         out = np.empty(5)
         rhs(params, t, y, out)
-        return out[0], out[1], out[2], out[3], out[4]
+        return out[0], out[1], out[2], out[3], out[4], laws.NO_LAW_STATE
 
     @numba.njit(error_model="numpy")
-    def signals(params, terms, t, x0, x1, x2, x3, x4):  # pragma: no cover - compiled
+    def signals(params, terms, t, x0, x1, x2, x3, x4, xi):  # pragma: no cover - compiled
         return (0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0,
                 0.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, 0.0, 0.0
 
@@ -632,7 +639,7 @@ def run(scenario: Scenario, *, rtol: float, atol: float, method: str | None = No
     law = law_slot(scenario.controller)
     started = time.perf_counter()
     m, terms = laws.model(params, law)
-    t_out, y_out, info, _, _ = _run_kernel(_kernel, m, terms, scenario.initial.as_array(), edges, grid, tab,
+    t_out, y_out, info, _, _ = _run_kernel(_kernel, m, terms, initial_vector(scenario), edges, grid, tab,
                                            rtol=rtol, atol=atol, max_steps=scenario.solver.max_steps)
     n = int(info[I_NOUT])
     t, y = t_out[:n], y_out[:n]
@@ -712,7 +719,7 @@ def run_summary(scenario: Scenario, *, rtol: float, atol: float, method: str | N
     law = law_slot(scenario.controller)
     started = time.perf_counter()
     m, terms = laws.model(params, law)
-    _, y_out, info, acc, wacc = _run_kernel(_kernel, m, terms, scenario.initial.as_array(), edges, grid, tab,
+    _, y_out, info, acc, wacc = _run_kernel(_kernel, m, terms, initial_vector(scenario), edges, grid, tab,
                                             rtol=rtol, atol=atol, max_steps=scenario.solver.max_steps,
                                             mode=MODE_SUMMARY, wedges=wedges)
     wall = time.perf_counter() - started

@@ -25,7 +25,7 @@ from scipy.integrate import solve_ivp
 from .. import laws
 from ..results import SimulationResult, Status, build_result
 from ..scenario import Scenario
-from ..user_laws import law_slot
+from ..user_laws import initial_vector, law_slot
 from . import _outcome
 
 DEFAULT_METHOD = "DOP853"
@@ -33,7 +33,6 @@ DEFAULT_METHOD = "DOP853"
 _EVALS_PER_STEP = {"DOP853": 12, "RK45": 6, "LSODA": 2, "Radau": 4, "BDF": 2}
 
 
-_EXHAUSTED = np.full(5, np.nan)
 
 
 def _events(params: np.ndarray) -> list:
@@ -60,7 +59,7 @@ def run(scenario: Scenario, *, rtol: float, atol: float, method: str | None = No
         nonlocal nfev
         nfev += 1
         if nfev > budget:  # past the budget every step is rejected: scipy stops, keeping what it accepted
-            return _EXHAUSTED.copy()
+            return np.full(y.shape[0], np.nan)
         if law is not None:
             return laws.closed_loop_rhs_with(law, params, t, y)
         return laws.closed_loop_rhs(params, t, y)
@@ -69,7 +68,7 @@ def run(scenario: Scenario, *, rtol: float, atol: float, method: str | None = No
     events = _events(params)
     grid = scenario.output_times()
     edges = [0.0, *scenario.breakpoints(), scenario.horizon]
-    y0 = scenario.initial.as_array()
+    y0 = initial_vector(scenario)
     ts, ys = [], []
     status, message = Status.SUCCESS, _outcome.HELD_MESSAGE
     violation_time = violated = None
@@ -117,13 +116,13 @@ def run(scenario: Scenario, *, rtol: float, atol: float, method: str | None = No
         if status == Status.SUCCESS and last and (not len(t_eval) or t_eval[-1] < b):
             t_eval = np.append(t_eval, b)
         ts.append(t_eval)
-        ys.append(sol.sol(t_eval).T if len(t_eval) else np.empty((0, 5)))
+        ys.append(sol.sol(t_eval).T if len(t_eval) else np.empty((0, len(y0))))
         if status != Status.SUCCESS:
             break
         y0 = sol.y[:, -1].copy()
     wall = time.perf_counter() - started
     t = np.concatenate(ts) if ts else np.empty(0)
-    y = np.concatenate(ys) if ys else np.empty((0, 5))
+    y = np.concatenate(ys) if ys else np.empty((0, len(y0)))
     provenance = {"engine": "reference", "method": method, "rtol": rtol, "atol": atol, "nfev": nfev,
                   "wall_time_s": wall, "breakpoints": list(edges[1:-1]), **extra}
     return build_result(scenario, t, y, status=status, message=message, provenance=provenance,

@@ -45,10 +45,10 @@ import numpy as np
 from .. import laws
 from .._jit import jit
 from ..errors import ConfigError
-from ..realtime import DIAG0, DIAG_NAMES, MEM_SIZE, SafetyPolicy, rt_reset, rt_step_with
+from ..realtime import DIAG0, DIAG_NAMES, MEM_SIZE, XI0, SafetyPolicy, rt_reset, rt_step_with
 from ..results import SimulationResult, Status, build_result, violation_message
 from ..scenario import SampledData, Scenario
-from ..user_laws import law_slot
+from ..user_laws import initial_law_state, law_slot
 from ._outcome import HELD_MESSAGE, Stop
 
 # the loop's stop codes (the engines' one code, as ints numba compiles as constants)
@@ -243,21 +243,23 @@ def sample_interval(params: np.ndarray, ls: np.ndarray, tk: float, t_next: float
 
 
 @jit
-def sampled_loop(params: np.ndarray, cfg: np.ndarray, mem: np.ndarray, y0: np.ndarray, horizon: float,
-                 period: float, n_sub: int, breakpoints: np.ndarray, noise: np.ndarray, dq: float,
+def sampled_loop(params: np.ndarray, cfg: np.ndarray, mem: np.ndarray, y0: np.ndarray, xi0: np.ndarray,
+                 horizon: float, period: float, n_sub: int, breakpoints: np.ndarray, noise: np.ndarray, dq: float,
                  delay: bool, u_max: float, du_max: float, t_out: np.ndarray, y_out: np.ndarray,
-                 u_out: np.ndarray) -> tuple[int, int, int, float, int]:
+                 u_out: np.ndarray, xi_out: np.ndarray) -> tuple[int, int, int, float, int]:
     """:func:`sampled_loop_with` the built-in law of the scenario."""
-    return sampled_loop_with(None, params, cfg, mem, y0, horizon, period, n_sub, breakpoints, noise, dq, delay,
-                             u_max, du_max, t_out, y_out, u_out)
+    return sampled_loop_with(None, params, cfg, mem, y0, xi0, horizon, period, n_sub, breakpoints, noise, dq,
+                             delay, u_max, du_max, t_out, y_out, u_out, xi_out)
 
 
 @jit
-def sampled_loop_with(law, params: np.ndarray, cfg: np.ndarray, mem: np.ndarray, y0: np.ndarray, horizon: float,
-                      period: float, n_sub: int, breakpoints: np.ndarray, noise: np.ndarray, dq: float,
-                      delay: bool, u_max: float, du_max: float, t_out: np.ndarray, y_out: np.ndarray,
-                      u_out: np.ndarray) -> tuple[int, int, int, float, int]:
-    """Run the sampled loop; fill t_out, y_out (n, 7), u_out (n, 2) with the sub-step grid.
+def sampled_loop_with(law, params: np.ndarray, cfg: np.ndarray, mem: np.ndarray, y0: np.ndarray, xi0: np.ndarray,
+                      horizon: float, period: float, n_sub: int, breakpoints: np.ndarray, noise: np.ndarray,
+                      dq: float, delay: bool, u_max: float, du_max: float, t_out: np.ndarray, y_out: np.ndarray,
+                      u_out: np.ndarray, xi_out: np.ndarray) -> tuple[int, int, int, float, int]:
+    """Run the sampled loop; fill t_out, y_out (n, 7), u_out (n, 2) with the sub-step grid and
+    xi_out (n, laws.LAW_STATES) with the law's state held on it (the controller's, advanced
+    once per sample: :func:`wmr_ftc.realtime.rt_step_with`; ``xi0`` its initial value).
     ``law``: None for the built-in law, else a user law's slot (:func:`wmr_ftc.user_laws.law_slot`).
 
     Per sample: :func:`measure`, the controller kernel (:func:`wmr_ftc.realtime.rt_step_with`),
@@ -272,7 +274,7 @@ def sampled_loop_with(law, params: np.ndarray, cfg: np.ndarray, mem: np.ndarray,
     mid = np.empty(7)
     work = np.empty((5, 7))
     ls = np.empty(LS_SIZE)
-    rt_reset(mem, y0[0], y0[1], y0[2], y0[3], y0[4])
+    rt_reset(mem, y0[0], y0[1], y0[2], y0[3], y0[4], xi0)
     loop_reset(ls, y0, dq)
     row = 0
     t_out[0] = 0.0
@@ -288,6 +290,9 @@ def sampled_loop_with(law, params: np.ndarray, cfg: np.ndarray, mem: np.ndarray,
         last, stop, which, t_viol = sample_interval(params, ls, tk, t_next, n_sub, y, c1u, c2u, delay, u_max,
                                                     du_max, period, breakpoints, 4, ynew, mid, work, t_out,
                                                     y_out, u_out, row)
+        for r in range(row, last + 1):  # right-continuous, as the command
+            for i in range(laws.LAW_STATES):
+                xi_out[r, i] = mem[XI0 + i]
         if stop == _EVENT:
             return last + 1, _EVENT, which, t_viol, 4 * (last + 1)  # the bisection's not counted
         row = last
@@ -347,14 +352,16 @@ def simulate_sampled(scenario: Scenario, sampled: SampledData, *, max_step: floa
     t_out = np.empty(n_rows)
     y_out = np.empty((n_rows, 7))
     u_out = np.empty((n_rows, 2))
+    xi_out = np.zeros((n_rows, laws.LAW_STATES))
+    xi0 = initial_law_state(scenario.controller)
     dq = 2.0 * math.pi / sampled.encoder_cpr if sampled.encoder_cpr else 0.0
     started = time.perf_counter()
     law = law_slot(scenario.controller)
     loop = sampled_loop if law is None else functools.partial(sampled_loop_with, law)
     rows, stop, which, t_viol, nfev = loop(
-        params, cfg, mem, y0, horizon, period, n_sub, np.array(scenario.breakpoints(), dtype=float),
+        params, cfg, mem, y0, xi0, horizon, period, n_sub, np.array(scenario.breakpoints(), dtype=float),
         _noise(sampled, n_samples), dq, sampled.delay, float(sampled.u_max), float(sampled.u_rate_max),
-        t_out, y_out, u_out)
+        t_out, y_out, u_out, xi_out)
     wall = time.perf_counter() - started
     if stop == _EVENT:
         status = Status.ENVELOPE_VIOLATION
@@ -372,7 +379,8 @@ def simulate_sampled(scenario: Scenario, sampled: SampledData, *, max_step: floa
                   "wall_time_s": wall, "breakpoints": list(scenario.breakpoints()),
                   "sampled": sampled.to_dict(), "controller_events": events}
     t = t_out[:rows]
-    result = build_result(scenario, t, y_out[:rows, :5], status=status, message=message,
+    states = np.column_stack([y_out[:rows, :5], xi_out[:rows, :len(xi0)]])
+    result = build_result(scenario, t, states, status=status, message=message,
                           provenance=provenance, violation_time=violation_time, violated_constraint=violated)
     n = len(result.t)
     signals = np.array(result.signals)
