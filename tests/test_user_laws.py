@@ -151,10 +151,10 @@ def test_both_engines_find_the_same_internal_barrier_exit_of_the_baseline_on_the
     ("user_law_examples:NOT_A_FUNCTION", r"`controller.law`: expected a function .*got "
                                          r"'user_law_examples:NOT_A_FUNCTION' \(.* is a float\)"),
     ("user_law_examples:not_compilable", r"`controller.law`: the law user_law_examples:not_compilable returns "
-                                         r"Tuple\(DictType.* but declares no state: expected 2 floats"),
+                                         r"non-numbers \(Tuple\(DictType.* but declares no state: expected 2 floats"),
     ("user_law_examples:untypable", r"`controller.law`: the law user_law_examples:untypable does not "
                                     r"compile as law\(t, state, ref, env, ppc, robot, gains\)"),
-    ("user_law_examples:returns_one_value", r"the law user_law_examples:returns_one_value returns float64 but "
+    ("user_law_examples:returns_one_value", r"the law user_law_examples:returns_one_value returns 1 value\(s\) \(float64\) but "
                                             r"declares no state: expected 2 floats"),
     ("pid", r"`controller.law`: expected one of .*mixed_gain.* or a user law \"package.module:function\", "
             r"got 'pid'"),

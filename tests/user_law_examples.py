@@ -71,3 +71,39 @@ def pd_ppc(t, state, ref, env, ppc, robot, gains):
     """A proportional law on the PPC signals with a wheel-speed damping term (the issue-29
     replay case): u_i = k_p rho_i phi_i - k_d v_i."""
     return gains[0] * ppc[13] * ppc[11] - gains[1] * state[3], gains[0] * ppc[14] * ppc[12] - gains[1] * state[4]
+
+
+# ---------------------------------------------------------------------------- laws with a state
+@control_law(gains={"lambda3": 10.0}, states={"clock": 0.5, "area": 0.0}, units={"clock": "s", "area": "m s"})
+def clocked_mixed(t, state, ref, env, ppc, robot, gains, xi):
+    """The paper's law (23) with two states it does not use: a clock (d/dt = 1) and the
+    integral of the position error e (d/dt = e): analytic values to check every engine."""
+    gain = gains[0] * math.sqrt(ppc[11] ** 2 + ppc[12] ** 2)
+    return gain * ppc[13] * ppc[11], gain * ppc[14] * ppc[12], 1.0, ppc[2]
+
+
+@control_law(gains={"lambda3": 10.0})
+def mixed_memoryless(t, state, ref, env, ppc, robot, gains):
+    """clocked_mixed without its states: the same arithmetic for u (benchmarks/law_state.py)."""
+    gain = gains[0] * math.sqrt(ppc[11] ** 2 + ppc[12] ** 2)
+    return gain * ppc[13] * ppc[11], gain * ppc[14] * ppc[12]
+
+
+@control_law(states={"a": 0.0, "b": 0.0}, units={"a": "1", "b": "1"})
+def one_rate_for_two_states(t, state, ref, env, ppc, robot, gains, xi):
+    """Declares two states and returns one rate: refused."""
+    return 0.0, 0.0, 1.0
+
+
+@control_law(states={"blow": 0.0}, units={"blow": "1"})
+def nan_rate_at_start(t, state, ref, env, ppc, robot, gains, xi):
+    """A state derivative that is NaN at t = 0: refused."""
+    return 0.0, 0.0, math.nan
+
+
+@control_law(gains={"lambda3": 10.0}, states={"fuse": 0.0}, units={"fuse": "1"})
+def state_fails_at_50ms(t, state, ref, env, ppc, robot, gains, xi):
+    """The paper's law (23) with a state whose derivative sqrt(0.05 - t) is NaN after t = 0.05 s:
+    the run ends there with integration_failure naming the state."""
+    gain = gains[0] * math.sqrt(ppc[11] ** 2 + ppc[12] ** 2)
+    return gain * ppc[13] * ppc[11], gain * ppc[14] * ppc[12], math.sqrt(0.05 - t)

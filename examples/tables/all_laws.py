@@ -9,7 +9,7 @@ from wmr_ftc.controllers import Controller
 
 laws = ["mixed_gain", "variable_gain", "fixed_gain", "wmr_ftc.baselines.kanayama:kanayama",
         "wmr_ftc.baselines.funnel:funnel", "wmr_ftc.baselines.sliding_mode:sliding_mode",
-        "wmr_ftc.baselines.ppc_feedforward:ppc_feedforward"]
+        "wmr_ftc.baselines.ppc_feedforward:ppc_feedforward", "wmr_ftc.baselines.adaptive_ftc:adaptive_ftc"]
 for preset in ("paper", "not-strongly-controllable"):
     print(f"## {preset}")
     print("| law | status | t_end (s) | final e (m) | max e/k | IAE e (m·s) | peak abs(tau) R/L (N·m), t >= 20 s |")

@@ -453,7 +453,9 @@ def _check_outputs(inner: Any, law: UserLaw, n_gains: int, field: str) -> None:
     parts = tuple(result.types) if isinstance(result, types.BaseTuple) else (result,)
     if len(parts) != expected or not all(isinstance(t, (types.Float, types.Integer)) for t in parts):
         declared = f"declares {n_states} state(s) ({', '.join(law.state_names)})" if n_states else "declares no state"
-        raise ConfigError(f"`{field}`: the law {law.name} returns {result} but {declared}: expected "
+        numeric = all(isinstance(t, (types.Float, types.Integer)) for t in parts)
+        got = f"{len(parts)} value(s) ({result})" if numeric else f"non-numbers ({result})"
+        raise ConfigError(f"`{field}`: the law {law.name} returns {got} but {declared}: expected "
                           f"{expected} floats ({_signature_hint(law)})")
 
 

@@ -46,7 +46,8 @@ dist = "uniform"
 low = 0.2
 high = 0.8
 """
-USER_LAWS = ("wmr_ftc.baselines.kanayama:kanayama", "user_law_examples:pd_ppc")
+USER_LAWS = ("wmr_ftc.baselines.kanayama:kanayama", "user_law_examples:pd_ppc",
+             "wmr_ftc.baselines.adaptive_ftc:adaptive_ftc")  # the last: a law with a state
 
 
 @pytest.fixture(scope="module")

@@ -11,6 +11,9 @@ import path, ``law = "wmr_ftc.baselines.<module>:<function>"``:
                                       sliding-mode wheel-speed loop (passive FTC)
 ``ppc_feedforward:ppc_feedforward``   the paper's PPC with a velocity feed-forward in alpha1
                                       (our variant, not the paper's)
+``adaptive_ftc:adaptive_ftc``         active FTC: Kanayama's commands, a speed loop scaled by
+                                      projection-bounded adaptive estimates of the inverse
+                                      actuator effectiveness (a law with a state)
 
 Each module's notes give its references, equations, gains and why; ``docs/baselines.md``
 compares them.
