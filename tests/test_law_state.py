@@ -250,3 +250,15 @@ def test_the_cli_refuses_a_bad_initial_state_in_one_line(tmp_path):
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr.strip().count("\n") == 0 and "controller.initial_state.clok" in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_exports_carry_the_law_state_with_its_declared_units(tmp_path):
+    pytest.importorskip("xarray")
+    from wmr_ftc.export import to_xarray, write_mat
+    from scipy.io import loadmat
+    r = wmr_ftc.simulate(scenario(horizon=0.05), engine="compiled")
+    ds = to_xarray(r)
+    assert ds["area"].attrs["units"] == "m s" and ds["clock"].attrs["units"] == "s"
+    np.testing.assert_array_equal(ds["area"].values, r["area"])
+    mat = loadmat(write_mat(r, tmp_path / "r.mat"))
+    np.testing.assert_array_equal(mat["clock"].ravel(), r["clock"])

@@ -70,6 +70,13 @@ def columns(result: SimulationResult) -> dict[str, np.ndarray]:
     return {"t": result.t, **{name: result[name] for name in result.names}}
 
 
+def series_units(result: SimulationResult) -> dict[str, str]:
+    """The unit of every series of :func:`columns`: :data:`UNITS`, and a law's own state in the
+    units its law declares."""
+    return {"t": UNITS["t"], **{name: UNITS[name] for name in result.names if name in UNITS},
+            **dict(zip(result.law_state_names, result.law_state_units))}
+
+
 def outcome_attrs(result: SimulationResult) -> dict[str, Any]:
     """The outcome and provenance as flat attributes (strings and numbers only)."""
     return {
@@ -96,7 +103,10 @@ def to_xarray(result: SimulationResult) -> Any:
         raise _missing("xarray") from None
     data = columns(result)
     t = data.pop("t")
-    variables = {name: ("t", np.asarray(v), {"units": UNITS[name], "long_name": DESCRIPTIONS[name]})
+    units = series_units(result)
+    law = result.scenario.controller.law
+    variables = {name: ("t", np.asarray(v), {"units": units[name],
+                                             "long_name": DESCRIPTIONS.get(name) or f"state {name} of the law {law}"})
                  for name, v in data.items()}
     return xr.Dataset(variables, coords={"t": ("t", t, {"units": "s", "long_name": "time"})},
                       attrs={**outcome_attrs(result), "Conventions": "CF-1.8", "title": "wmr-ftc simulation result"})
@@ -130,7 +140,7 @@ def write_mat(result: SimulationResult, path: str | Path) -> Path:
 
     path = Path(path)
     data: dict[str, Any] = {name: np.asarray(v, dtype=float).reshape(-1, 1) for name, v in columns(result).items()}
-    data["units"] = {name: UNITS[name] for name in columns(result)}
+    data["units"] = series_units(result)
     data.update(outcome_attrs(result))
     savemat(path, data, oned_as="column", long_field_names=True)
     return path

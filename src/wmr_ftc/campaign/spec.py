@@ -478,7 +478,7 @@ def _parse_controllers(raw: Any, scenario_data: dict[str, Any]) -> tuple[Control
         for key, value in item.items():
             if key in ("name", "law"):
                 continue
-            if key == "gains":  # a user law's own gains (checked when the runs' scenarios are built)
+            if key in ("gains", "initial_state"):  # a user law's own (checked when the runs' scenarios are built)
                 gains[key] = value
                 continue
             if key not in gains_allowed:
@@ -630,7 +630,8 @@ def _with_controller(data: dict[str, Any], ctrl: ControllerSpec) -> dict[str, An
     data = copy.deepcopy(data)
     base = dict(data["controller"])
     if base.get("law") != ctrl.law:
-        base.pop("gains", None)  # a user law's gains belong to that law only
+        base.pop("gains", None)  # a user law's gains and initial state belong to that law only
+        base.pop("initial_state", None)
     data["controller"] = {**base, "law": ctrl.law, **dict(ctrl.gains)}
     return data
 
