@@ -107,3 +107,46 @@ def state_fails_at_50ms(t, state, ref, env, ppc, robot, gains, xi):
     the run ends there with integration_failure naming the state."""
     gain = gains[0] * math.sqrt(ppc[11] ** 2 + ppc[12] ** 2)
     return gain * ppc[13] * ppc[11], gain * ppc[14] * ppc[12], math.sqrt(0.05 - t)
+
+
+# ---------------------------------------------------------------------------- policies (observation -> action)
+from wmr_ftc.user_laws import policy  # noqa: E402
+
+
+def _rt_policy():
+    """The paper's law through RealTimeController on the observation: a policy that must give the
+    sampled engine's own run with the built-in law, sample for sample."""
+    import wmr_ftc
+    ctrl = {"c": None}
+
+    def act(obs):
+        if ctrl["c"] is None or obs[0] == 0.0:
+            ctrl["c"] = wmr_ftc.RealTimeController(wmr_ftc.paper_scenario())
+        return ctrl["c"].step(obs[0], obs[1:4], obs[4:6])
+    return act
+
+
+paper_law_policy = policy(_rt_policy())
+
+
+@policy
+def zero_policy(obs):
+    """Commands nothing."""
+    return (0.0, 0.0)
+
+
+@policy
+def nan_after_100ms(obs):
+    """A policy whose action turns NaN at t >= 0.1 s."""
+    return (math.nan, 0.0) if obs[0] >= 0.1 else (0.0, 0.0)
+
+
+@policy(factory=True)
+def gain_policy(path):
+    """A factory: a proportional heading-free policy whose gain is read from a JSON file."""
+    import json
+    gain = json.loads(open(path).read())["gain"]
+
+    def act(obs):
+        return (gain * (obs[6] - obs[1]), gain * (obs[7] - obs[2]))
+    return act

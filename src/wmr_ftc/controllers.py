@@ -36,7 +36,8 @@ class Controller:
     or a registered name, :mod:`wmr_ftc.user_laws`); ``gains`` are a user law's own
     parameters (a table name -> value, or a list in its declared order; None for a built-in
     law). lambda1 and lambda2 shape the PPC signals (14), (15) a user law also receives.
-    ``initial_state`` overrides, by name, the initial values of a user law's own state (None:
+    ``policy_file`` is the file a policy factory builds its policy from
+    (:func:`wmr_ftc.user_laws.policy`). ``initial_state`` overrides, by name, the initial values of a user law's own state (None:
     the values it declares; see "A law with a state" in :mod:`wmr_ftc.user_laws`).
     """
 
@@ -46,6 +47,7 @@ class Controller:
     lambda3: float = 10.0
     gains: dict[str, float] | list[float] | None = None
     initial_state: dict[str, float] | None = None
+    policy_file: str | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.law, str):
@@ -55,7 +57,12 @@ class Controller:
                               self.law, hint=did_you_mean(self.law, [*LAWS, *user_laws.registered()]))
         for name in ("lambda1", "lambda2", "lambda3"):
             positive(f"controller.{name}", getattr(self, name))
+        if self.policy_file is not None and not isinstance(self.policy_file, str):
+            raise field_error("controller.policy_file", "a path (a string)", self.policy_file)
         if self.law in LAWS:
+            if self.policy_file is not None:
+                raise field_error("controller.policy_file", f"no policy file for the built-in law {self.law}",
+                                  self.policy_file)
             if self.initial_state is not None:
                 raise field_error("controller.initial_state", f"no initial state for the built-in law {self.law} "
                                   "(it has no state of its own)", self.initial_state)
@@ -63,13 +70,13 @@ class Controller:
                 raise field_error("controller.gains", f"no gains for the built-in law {self.law} (its gains are "
                                   "lambda1, lambda2, lambda3)", self.gains)
         else:
-            user_laws.law_slot(self)  # resolves, validates the gains and compiles: bad input fails here
+            user_laws.validate(self)  # resolves, validates the gains and compiles (a policy: loads it)
 
     def __hash__(self) -> int:
         gains: Any = self.gains
         frozen = tuple(sorted(gains.items())) if isinstance(gains, dict) else (tuple(gains) if gains else gains)
         xi0 = tuple(sorted(self.initial_state.items())) if self.initial_state else None
-        return hash((self.law, self.lambda1, self.lambda2, self.lambda3, frozen, xi0))
+        return hash((self.law, self.lambda1, self.lambda2, self.lambda3, frozen, xi0, self.policy_file))
 
     @property
     def structure(self) -> str:

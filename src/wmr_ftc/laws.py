@@ -484,7 +484,10 @@ def reference_acceleration_of(ref, t: float) -> tuple[float, float]:
 def final_law(law: int, lam3: float, rho3: float, phi3: float, rho4: float, phi4: float) -> tuple[float, float]:
     """(u1, u2) of the final laws, written once: (23) gain lambda3 ||phi||, (24) gain
     lambda3 ||rho phi|| (sign corrected; ``LAW_VARIABLE_GAIN_PRINTED`` with its printed minus),
-    fixed gain lambda3; u_i = gain rho_i phi_i."""
+    fixed gain lambda3; u_i = gain rho_i phi_i. ``LAW_WHOLE_CONTROLLER``: zero (such a law's u
+    is its own function's, or a policy's command)."""
+    if law == LAW_WHOLE_CONTROLLER:                          # a whole controller without a law slot (a
+        return 0.0, 0.0                                      # policy: the sampled loop holds its commands)
     if law == LAW_MIXED_GAIN:                                # (23): gain ||phi||
         gain = lam3 * math.sqrt(phi3 * phi3 + phi4 * phi4)
     elif law == LAW_FIXED_GAIN:                              # conventional PPC, constant gain

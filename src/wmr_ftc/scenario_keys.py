@@ -121,6 +121,7 @@ _DOC: dict[tuple[str, str], tuple[str, str]] = {
     ("controller", "law"): ("", "one of " + ", ".join(sorted(LAWS)) + ", or a user law \"package.module:function\""),
     ("controller", "gains"): ("", "a user law's parameters: a table name = value (or a list), see wmr_ftc.user_laws"),
     ("controller", "initial_state"): ("", "a user law's own state at t = 0 by name (default: its declared values)"),
+    ("controller", "policy_file"): ("", "the file a policy factory builds its policy from (wmr_ftc.user_laws.policy)"),
     ("controller", "lambda1"): ("", "gain of the position-error law (8)"),
     ("controller", "lambda2"): ("", "gain of the heading-error law (14)"),
     ("controller", "lambda3"): ("", "gain of the wheel-speed law (23)/(24)"),

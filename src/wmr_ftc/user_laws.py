@@ -119,7 +119,7 @@ import numpy as np
 from numba import types
 
 from . import laws
-from .errors import ConfigError, closest, did_you_mean, field_error
+from .errors import ConfigError, UnsupportedByEngine, closest, did_you_mean, field_error
 
 # the engines call user laws through first-class function pointers; numba warns at each typing
 warnings.filterwarnings("ignore", message=".*First-class function type feature is experimental")
@@ -131,6 +131,7 @@ _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_.+-]*$")
 _GAINS_ATTR = "__wmr_ftc_gains__"
 _STRUCTURE_ATTR = "__wmr_ftc_structure__"
 _STATES_ATTR = "__wmr_ftc_states__"        # name -> (initial value, unit)
+_POLICY_ATTR = "__wmr_ftc_policy__"        # "policy" (observation -> action) or "factory" (path -> policy)
 # what a law is judged on: "ppc", a final law on the paper's structure (its run ends where the
 # structure's barriers z2, z3, z4 are left: internal_barrier); "whole", a whole controller of its own,
 # judged on the performance spec e < k (6) alone
@@ -235,6 +236,7 @@ class UserLaw:
     defaults: tuple[float, ...]
     structure: str = "ppc"                # one of STRUCTURES (control_law's ``structure``)
     states: tuple[tuple[str, float, str], ...] = ()   # the declared state: (name, initial value, unit)
+    policy: str | None = None             # None: a numba law; "policy" or "factory" (see :func:`policy`)
 
     @property
     def state_names(self) -> tuple[str, ...]:
@@ -358,9 +360,12 @@ def resolve(name: str, field: str = FIELD) -> UserLaw:
             declared = getattr(py, _GAINS_ATTR, None)
         structure = getattr(function, _STRUCTURE_ATTR, None) or getattr(py, _STRUCTURE_ATTR, "ppc")
         states = getattr(function, _STATES_ATTR, None) or getattr(py, _STATES_ATTR, {})
+        kind = getattr(function, _POLICY_ATTR, None)
+        if kind is not None:
+            py = function  # a policy stays a Python callable
         law = UserLaw(name, py, None if declared is None else tuple(declared),
                       () if declared is None else tuple(declared.values()), structure,
-                      tuple((k, v, unit) for k, (v, unit) in states.items()))
+                      tuple((k, v, unit) for k, (v, unit) in states.items()), kind)
         _RESOLVED[key] = law
         return law
 
@@ -507,6 +512,79 @@ def structure_of(name: str) -> str:
     return resolve(name).structure
 
 
+def policy(function: Callable | None = None, *, factory: bool = False) -> Any:
+    """Decorator declaring a learned (or any Python) policy a controller of the sampled loop.
+
+    ``@policy`` marks ``function(observation) -> action``: the observation is the vector of
+    :data:`wmr_ftc.engines.sampled.OBS_KEYS` (what :class:`wmr_ftc.gym.WmrFtcEnv` observes), the
+    action the two wheel commands (u_right, u_left), N·m. ``@policy(factory=True)`` marks
+    ``function(path) -> policy``, called once per process with ``[controller] policy_file``
+    (a stable-baselines3 model's ``.zip``, a torch state dict, an ``.npz``) to build it. A
+    policy is a whole controller judged on e < k (6), run by the sampled loop only: a scenario
+    that names one needs a ``[sampled]`` section; the continuous engines refuse it.
+    """
+    def mark(fn: Callable) -> Callable:
+        if not callable(fn):
+            raise field_error("policy", "a callable", fn)
+        setattr(fn, _POLICY_ATTR, "factory" if factory else "policy")
+        setattr(fn, _STRUCTURE_ATTR, "whole")
+        return fn
+
+    return mark if function is None else mark(function)
+
+
+def is_policy(controller: Any) -> bool:
+    """Whether the controller's law is a policy (:func:`policy`), run by the sampled loop only."""
+    law = _stateful(controller)
+    return law is not None and law.policy is not None
+
+
+_POLICIES: dict[tuple, Callable] = {}
+
+
+def load_policy(controller: Any) -> Callable:
+    """The callable observation -> action of a policy controller, built once per process (a
+    factory is called with ``controller.policy_file``; cached by law, path and file time)."""
+    law = resolve(controller.law)
+    path = getattr(controller, "policy_file", None)
+    if law.policy == "policy":
+        if path is not None:
+            raise field_error("controller.policy_file", f"no file for {law.name}, a policy of its own (declare it "
+                              "@policy(factory=True) to build it from a file)", path)
+        return law.function
+    if path is None:
+        raise field_error("controller.policy_file", f"the file {law.name} builds its policy from (it is declared "
+                          "@policy(factory=True))", None)
+    file = os.path.abspath(os.path.expanduser(str(path)))
+    if not os.path.isfile(file):
+        raise field_error("controller.policy_file", "an existing file", path)
+    key = (law.name, id(law.function), file, os.path.getmtime(file))
+    with _LOCK:
+        if key not in _POLICIES:
+            try:
+                built = law.function(file)
+            except Exception as exc:  # noqa: BLE001 - the user's loader failed: bad input, named
+                raise field_error("controller.policy_file", f"a file {law.name} can build its policy from", path,
+                                  hint=f"{type(exc).__name__}: {exc}") from None
+            if not callable(built):
+                raise field_error("controller.law", f"a factory returning a callable observation -> action",
+                                  controller.law, hint=f"it returned a {type(built).__name__}")
+            _POLICIES[key] = built
+        return _POLICIES[key]
+
+
+def policy_action(fn: Callable, observation: np.ndarray) -> tuple[float, float] | None:
+    """The policy's action at ``observation`` as two floats, or None where it is not two finite
+    numbers (or the call raised)."""
+    try:
+        a = np.asarray(fn(observation), dtype=float).reshape(-1)
+    except Exception:  # noqa: BLE001 - any failure of the policy is a bad action
+        return None
+    if a.shape != (2,) or not np.all(np.isfinite(a)):
+        return None
+    return float(a[0]), float(a[1])
+
+
 def law_slot(controller: Any) -> Any:
     """The engines' law slot of a :class:`~wmr_ftc.controllers.Controller`: None for a
     built-in law, else ``(compiled function, gains tuple, number of states)`` (see
@@ -521,9 +599,26 @@ def law_slot(controller: Any) -> Any:
         check_path(controller.law)
         return None
     law = resolve(controller.law)
+    if law.policy is not None:
+        raise UnsupportedByEngine(f"`controller.law`: {law.name} is a policy, a sampled-data controller: only the "
+                                  "sampled loop runs it (give the scenario a [sampled] section: rate, noise, "
+                                  "encoders, limits); the continuous engines integrate numba laws only")
     gains = law.gains_tuple(controller.gains)
     law.initial_state(getattr(controller, "initial_state", None))
     return compiled(law, len(gains)), gains + (0.0,) * (slot_width(len(gains)) - len(gains)), len(law.states)
+
+
+def validate(controller: Any) -> None:
+    """Resolve, validate and compile the controller's user law (a policy: resolve and load it)."""
+    if is_user_law(controller.law) and not (_NO_IMPORT.get() and controller.law not in _REGISTRY) \
+            and resolve(controller.law).policy is not None:
+        for key in ("gains", "initial_state"):
+            if getattr(controller, key, None) is not None:
+                raise field_error(f"controller.{key}", f"none for the policy {controller.law} (its parameters "
+                                  "are its own)", getattr(controller, key))
+        load_policy(controller)
+        return
+    law_slot(controller)
 
 
 def _stateful(controller: Any) -> UserLaw | None:
@@ -576,6 +671,8 @@ def check_output(scenario: Any, t: float, state: Sequence[float]) -> str | None:
     """What is wrong with the user law's output at ``state`` (the engines' vector with xi):
     a non-finite u, or a non-finite derivative of a declared state; None if nothing (a
     built-in law: None)."""
+    if is_policy(scenario.controller):
+        return None  # the sampled loop checks the policy's first action (engines/sampled.py)
     slot = law_slot(scenario.controller)
     if slot is None:
         return None
@@ -606,8 +703,9 @@ def nonfinite_message(name: str, t: float, u: tuple[float, float]) -> str:
 
 
 def closed_loop_signals(scenario: Any, t: Any, states: Any) -> Any:
-    """:func:`wmr_ftc.laws.closed_loop_signals` of ``scenario`` with its law (built-in or user)."""
-    slot = law_slot(scenario.controller)
+    """:func:`wmr_ftc.laws.closed_loop_signals` of ``scenario`` with its law (built-in or user; a
+    policy's u is not a function of the state: the sampled loop writes the commands it held)."""
+    slot = None if is_policy(scenario.controller) else law_slot(scenario.controller)
     if slot is None:
         return laws.closed_loop_signals(scenario.encode(), t, states)
     return laws.closed_loop_signals_with(slot, scenario.encode(), t, states)

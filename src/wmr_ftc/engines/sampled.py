@@ -48,13 +48,20 @@ from ..errors import ConfigError
 from ..realtime import DIAG0, DIAG_NAMES, MEM_SIZE, XI0, SafetyPolicy, rt_reset, rt_step_with
 from ..results import SimulationResult, Status, build_result, violation_message
 from ..scenario import SampledData, Scenario
-from ..user_laws import initial_law_state, law_slot
+from ..user_laws import initial_law_state, is_policy, law_slot, load_policy, policy_action
 from ._outcome import HELD_MESSAGE, Stop
 
 # the loop's stop codes (the engines' one code, as ints numba compiles as constants)
 _COMPLETED, _EVENT = int(Stop.COMPLETED), int(Stop.EVENT)
 
 BISECTION_ITERATIONS = 40
+
+# what a policy (wmr_ftc.user_laws.policy) observes at each sample, in this order (the
+# observation of wmr_ftc.gym.WmrFtcEnv, docs/gym.md): the time, the measured pose and wheel
+# speeds, the reference and its velocity, the envelope k(t) of (6) and its rate, the command
+# held on the last interval
+OBS_KEYS = ("t", "x", "y", "theta", "v1", "v2", "x_d", "y_d", "xdot_d", "ydot_d", "k", "kdot", "u1_held", "u2_held")
+N_OBS = len(OBS_KEYS)
 
 
 # ------------------------------------------------------------------ compiled integrator
@@ -195,6 +202,30 @@ def hold_command(ls: np.ndarray, c1u: float, c2u: float, delay: bool, u_max: flo
 
 
 @jit
+def observe(params: np.ndarray, t: float, mx: float, my: float, mth: float, w1: float, w2: float,
+            held1: float, held2: float, obs: np.ndarray) -> None:
+    """The observation of :data:`OBS_KEYS` at t into ``obs``: the measurement, the reference
+    (x_d, y_d, ẋ_d, ẏ_d), the envelope k(t), k̇(t) of eq (6) and the command held on the last
+    interval."""
+    xd, yd, xdd, ydd = laws.reference(params, t)
+    k, kdot = laws.envelope_at(params, laws.ENV_K, t)
+    obs[0] = t
+    obs[1] = mx
+    obs[2] = my
+    obs[3] = mth
+    obs[4] = w1
+    obs[5] = w2
+    obs[6] = xd
+    obs[7] = yd
+    obs[8] = xdd
+    obs[9] = ydd
+    obs[10] = k
+    obs[11] = kdot
+    obs[12] = held1
+    obs[13] = held2
+
+
+@jit
 def sample_interval(params: np.ndarray, ls: np.ndarray, tk: float, t_next: float, n_sub: int, y: np.ndarray,
                     c1u: float, c2u: float, delay: bool, u_max: float, du_max: float, period: float,
                     breakpoints: np.ndarray, n_check: int, ynew: np.ndarray, mid: np.ndarray, work: np.ndarray,
@@ -312,6 +343,51 @@ def _delivered(params: np.ndarray, t: np.ndarray, u: np.ndarray, out: np.ndarray
         out[i, 3] = tau2
 
 
+def _policy_loop(policy, params: np.ndarray, y0: np.ndarray, horizon: float, period: float, n_sub: int,
+                 breakpoints: np.ndarray, noise: np.ndarray, dq: float, sampled: SampledData, t_out: np.ndarray,
+                 y_out: np.ndarray, u_out: np.ndarray) -> tuple:
+    """:func:`sampled_loop_with` with a Python policy as the controller: per sample :func:`measure`,
+    :func:`observe`, the policy's action (the command; no safety policy of the real-time
+    controller: a policy answers for its own), :func:`sample_interval`. Judged on e < k (6) alone
+    (a policy is a whole controller). Returns sampled_loop_with's tuple and (t, action) of a
+    policy output that is not two finite numbers (the run ends there), else None."""
+    n_samples = noise.shape[0]
+    y = y0.copy()
+    ynew, mid, work = np.empty(7), np.empty(7), np.empty((5, 7))
+    ls = np.empty(LS_SIZE)
+    loop_reset(ls, y0, dq)
+    obs = np.empty(N_OBS)
+    t_out[0] = 0.0
+    y_out[0, :] = y0
+    row = 0
+    for k in range(n_samples):
+        tk = k * period
+        t_next = min((k + 1) * period, horizon)
+        if t_next <= tk:
+            break
+        mx, my, mth, w1, w2 = measure(ls, k, y, noise, dq, period)
+        observe(params, tk, mx, my, mth, w1, w2, ls[LS_HELD1], ls[LS_HELD2], obs)
+        action = policy_action(policy, obs.copy())
+        if action is None:
+            u_out[row] = ls[LS_HELD1], ls[LS_HELD2]
+            return row + 1, _COMPLETED, -1, math.nan, 4 * row, (tk, _raw_action(policy, obs))
+        last, stop, which, t_viol = sample_interval(params, ls, tk, t_next, n_sub, y, action[0], action[1],
+                                                    sampled.delay, float(sampled.u_max), float(sampled.u_rate_max),
+                                                    period, breakpoints, 1, ynew, mid, work, t_out, y_out, u_out, row)
+        if stop == _EVENT:
+            return last + 1, _EVENT, which, t_viol, 4 * (last + 1), None
+        row = last
+    u_out[row] = ls[LS_HELD1], ls[LS_HELD2]
+    return row + 1, _COMPLETED, -1, math.nan, 4 * row, None
+
+
+def _raw_action(policy, obs: np.ndarray) -> object:
+    try:
+        return policy(obs.copy())
+    except Exception as exc:  # noqa: BLE001 - reported, not raised
+        return f"an exception ({type(exc).__name__}: {exc})"
+
+
 def _noise(sampled: SampledData, n: int) -> np.ndarray:
     noise = np.zeros((n, 5))
     if sampled.noisy:
@@ -356,14 +432,26 @@ def simulate_sampled(scenario: Scenario, sampled: SampledData, *, max_step: floa
     xi0 = initial_law_state(scenario.controller)
     dq = 2.0 * math.pi / sampled.encoder_cpr if sampled.encoder_cpr else 0.0
     started = time.perf_counter()
-    law = law_slot(scenario.controller)
-    loop = sampled_loop if law is None else functools.partial(sampled_loop_with, law)
-    rows, stop, which, t_viol, nfev = loop(
-        params, cfg, mem, y0, xi0, horizon, period, n_sub, np.array(scenario.breakpoints(), dtype=float),
-        _noise(sampled, n_samples), dq, sampled.delay, float(sampled.u_max), float(sampled.u_rate_max),
-        t_out, y_out, u_out, xi_out)
+    breakpoints = np.array(scenario.breakpoints(), dtype=float)
+    bad_action = None
+    if is_policy(scenario.controller):
+        rows, stop, which, t_viol, nfev, bad_action = _policy_loop(
+            load_policy(scenario.controller), params, y0, horizon, period, n_sub, breakpoints,
+            _noise(sampled, n_samples), dq, sampled, t_out, y_out, u_out)
+    else:
+        law = law_slot(scenario.controller)
+        loop = sampled_loop if law is None else functools.partial(sampled_loop_with, law)
+        rows, stop, which, t_viol, nfev = loop(
+            params, cfg, mem, y0, xi0, horizon, period, n_sub, breakpoints,
+            _noise(sampled, n_samples), dq, sampled.delay, float(sampled.u_max), float(sampled.u_rate_max),
+            t_out, y_out, u_out, xi_out)
     wall = time.perf_counter() - started
-    if stop == _EVENT:
+    if bad_action is not None:
+        t_bad, action = bad_action
+        status, violated, violation_time = Status.INTEGRATION_FAILURE, None, None
+        message = (f"the policy {scenario.controller.law} returned {action!r} at t = {t_bad:.6g} s, not two finite "
+                   "wheel commands; a policy must return (u_right, u_left), N·m")
+    elif stop == _EVENT:
         status = Status.ENVELOPE_VIOLATION
         violated: str | None = laws.CONSTRAINT_NAMES[which]
         violation_time: float | None = float(t_viol)
@@ -374,6 +462,8 @@ def simulate_sampled(scenario: Scenario, sampled: SampledData, *, max_step: floa
     diag = {name: float(mem[DIAG0 + i]) for i, name in enumerate(DIAG_NAMES)}
     events = {key: int(diag[key]) for key in ("steps", "n_clamped", "n_nonfinite", "n_limited", "n_held",
                                                 "n_bad_output")}
+    if is_policy(scenario.controller):  # no real-time controller ran: the samples the policy answered
+        events["steps"] = int(math.ceil((rows - 1) / n_sub)) if rows > 1 else 0
     provenance = {"engine": "sampled", "integrator": "rk4", "max_step": sampled.max_step,
                   "substeps_per_sample": n_sub, "samples": events["steps"], "nfev": nfev,
                   "wall_time_s": wall, "breakpoints": list(scenario.breakpoints()),

@@ -18,7 +18,8 @@ import numpy as np
 
 from .. import laws
 from .._jit import jit
-from ..engines.sampled import (LS_HELD1, LS_HELD2, LS_SIZE, _advance, loop_reset, measure, sample_interval)
+from ..engines.sampled import (LS_HELD1, LS_HELD2, LS_SIZE, N_OBS, OBS_KEYS, _advance, loop_reset, measure,  # noqa: F401
+                               observe, sample_interval)
 from ..engines._outcome import Stop
 
 EVENT = int(Stop.EVENT)
@@ -31,9 +32,8 @@ ST_LS = 10
 ST_Y = ST_LS + LS_SIZE                # x, y, theta, v1, v2, wheel angles q1, q2
 ST_SIZE = ST_Y + 7
 
-# ---- the observation vector (float64), in this order (docs/gym.md: the table)
-OBS_KEYS = ("t", "x", "y", "theta", "v1", "v2", "x_d", "y_d", "xdot_d", "ydot_d", "k", "kdot", "u1_held", "u2_held")
-N_OBS = len(OBS_KEYS)
+# ---- the observation vector (float64): the sampled loop's, in the order of OBS_KEYS (docs/gym.md: the
+# table), written by engines.sampled.observe (what a policy named as a law observes too)
 
 # ---- the analysis vector (float64): margins, true state, faults, delivered torque, held command
 INFO_KEYS = ("t", "e", "k", "margin_e", "margin_z2", "margin_z3", "margin_z4", "x", "y", "theta", "v1", "v2",
@@ -45,24 +45,8 @@ N_INFO = len(INFO_KEYS)
 @jit
 def _observe(params: np.ndarray, st: np.ndarray, t: float, mx: float, my: float, mth: float, w1: float,
              w2: float, obs: np.ndarray) -> None:
-    """The observation at t: the measurement, the reference (x_d, y_d, ẋ_d, ẏ_d), the envelope
-    k(t), k̇(t) of eq (6) and the command held on the last interval."""
-    xd, yd, xdd, ydd = laws.reference(params, t)
-    k, kdot = laws.envelope_at(params, laws.ENV_K, t)
-    obs[0] = t
-    obs[1] = mx
-    obs[2] = my
-    obs[3] = mth
-    obs[4] = w1
-    obs[5] = w2
-    obs[6] = xd
-    obs[7] = yd
-    obs[8] = xdd
-    obs[9] = ydd
-    obs[10] = k
-    obs[11] = kdot
-    obs[12] = st[ST_LS + LS_HELD1]
-    obs[13] = st[ST_LS + LS_HELD2]
+    """The observation at t (:func:`~wmr_ftc.engines.sampled.observe`) with the command held in ``st``."""
+    observe(params, t, mx, my, mth, w1, w2, st[ST_LS + LS_HELD1], st[ST_LS + LS_HELD2], obs)
 
 
 @jit
