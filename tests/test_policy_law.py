@@ -104,3 +104,32 @@ def test_a_factory_that_fails_on_its_file_is_named(tmp_path):
     with pytest.raises(ConfigError, match=r"`controller.policy_file`: expected a file user_law_examples:gain_policy "
                                           r"can build its policy from, got .*bad.json.*JSONDecodeError"):
         Controller(law="user_law_examples:gain_policy", policy_file=str(path))
+
+
+def test_a_campaign_runs_a_policy_beside_a_law_on_the_same_sampled_runs(tmp_path):
+    pytest.importorskip("distributed")
+    from wmr_ftc.campaign.runner import run_campaign
+    from wmr_ftc.campaign.spec import load_spec
+    from wmr_ftc.export import campaign_dataset
+    base = tmp_path / "base.toml"
+    base.write_text(scenario_to_toml(scenario(horizon=1.0)))  # zero_policy leaves e < k at 0.6 s
+    (tmp_path / "spec.toml").write_text(f"""
+[campaign]
+name = "policy"
+base = "{base.name}"
+controllers = ["mixed_gain", "user_law_examples:paper_law_policy", "user_law_examples:zero_policy"]
+runs = 2
+seed = 31
+engine = "compiled"
+[sample."sampled.seed"]
+dist = "seed"
+""")
+    spec = load_spec(tmp_path / "spec.toml")
+    assert run_campaign(spec, tmp_path / "store", workers=1, processes=False, progress=False).complete
+    rows = campaign_dataset(tmp_path / "store").to_table().to_pylist()
+    by = {(r["run"], r["controller"]): r for r in rows}
+    for run in range(2):
+        law, pol = by[(run, "mixed_gain")], by[(run, "paper_law_policy")]
+        assert law["status"] == pol["status"] == "success"
+        assert law["iae_e"] == pol["iae_e"] and law["final_e"] == pol["final_e"]  # the same run, bit for bit
+        assert by[(run, "zero_policy")]["status"] == "envelope_violation"
