@@ -245,10 +245,25 @@ def format_value(value: Any) -> str:
     return tomli_w.dumps({"v": value}).strip()[len("v = "):]
 
 
+def default_text(section: str, key: Key) -> str:
+    """A key's default as the keys table shows it: a TOML value; for a tagged-union table its
+    kind (the kind's own defaults are the rest: ``scenario keys SECTION.KIND``); for another
+    table the section that lists its keys (a dataclass is not a TOML value)."""
+    value = key.default
+    if value is None:
+        return "-"
+    if dataclasses.is_dataclass(value) and not isinstance(value, Envelope):
+        kind = getattr(value, "kind", None)
+        if isinstance(kind, str):
+            return f'{{ kind = "{kind}" }}'
+        path = _resolve(section)[0]
+        return f"see `scenario keys {path + '.' if path else ''}{key.name}`"
+    return format_value(value)
+
+
 def keys_table(section: str) -> str:
     """``wmr-ftc scenario keys SECTION``: one line per key, ``name  type  unit  default  meaning``."""
-    rows = [(k.name, k.type, k.unit or "-", "-" if k.default is None else format_value(k.default), k.meaning)
-            for k in keys(section)]
+    rows = [(k.name, k.type, k.unit or "-", default_text(section, k), k.meaning) for k in keys(section)]
     widths = [max(len(r[i]) for r in rows + [("key", "type", "unit", "default", "")]) for i in range(4)]
     head = ("key", "type", "unit", "default", "meaning")
     lines = ["  ".join(c.ljust(w) for c, w in zip(head[:4], widths)) + "  " + head[4]]
