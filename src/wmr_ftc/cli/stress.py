@@ -15,7 +15,7 @@ from ..errors import ConfigError
 from ..presets import load_scenario
 from ..scenario_format import scenario_to_toml
 from ..studies import admissible, breakdown, theorem
-from ..studies.rate import figures, rate_study, report_markdown
+from ..studies.rate import DEFAULT_NOISY_SEEDS, figures, rate_study, rated_scenario, report_markdown
 from .common import EXIT_FAILURE, EXIT_OK, add_engine_argument, int_at_least, positive_float, subgroup, out_path
 
 
@@ -99,10 +99,21 @@ def _cmd_breakdown(args: argparse.Namespace) -> int:
 
 
 def _cmd_rate(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario)
+    laws = None
+    if args.laws is not None:
+        laws = [name.strip() for name in args.laws.split(",")]
+        if not all(laws):
+            raise ConfigError(f"`--laws`: expected comma-separated law names, got {args.laws!r}")
+        for name in laws:   # before any run: each law must be able to take the scenario's controller place
+            try:
+                rated_scenario(scenario, name, scenario.horizon)
+            except ConfigError as exc:
+                raise ConfigError(f"`--laws`: {name!r} cannot rate on scenario {scenario.name!r}: {exc}") from None
     out = Path(args.out)
+    study = rate_study(noise=args.noise, horizon=args.horizon, seed=args.seed, scenario=scenario,
+                       laws=laws, ideal=args.ideal, seeds=args.seeds, progress=None if args.quiet else print)
     out.mkdir(parents=True, exist_ok=True)
-    study = rate_study(noise=args.noise, horizon=args.horizon, seed=args.seed, scenario=load_scenario(args.scenario),
-                       progress=None if args.quiet else print)
     write_json(out / "rate.json", study)
     text = report_markdown(study)
     (out / "rate.md").write_text(text, encoding="utf-8")
@@ -157,14 +168,27 @@ def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
     bd.add_argument("--workers", type=int_at_least(1), default=None, help="threads (default: one per CPU)")
     bd.set_defaults(func=_cmd_breakdown)
 
-    p = grp.add_parser("rate", help="lowest control rate keeping the envelopes, per controller (sampled-data)")
+    p = grp.add_parser("rate", help="lowest control rate keeping the envelopes on the scenario's deployment",
+                       description="Rates the scenario's own loop ([sampled]: delay, noise, encoders, limits; the "
+                       "rate varied) or, with --ideal, the noise-free loop: a margin sweep, a bisection, and a "
+                       "verification of every rate tested above the minimum, reported as measured.")
     p.add_argument("scenario", nargs="?", default="paper",
                    help="scenario TOML file or preset name (default: paper)")
     p.add_argument("--out", type=out_path, default="stress-rate", help="output directory (default stress-rate)")
+    p.add_argument("--laws", default=None,
+                   help="comma-separated laws to rate: built-in names, user laws \"package.module:function\" or "
+                        "registered names (default: the scenario's own [controller] law, its gains kept)")
+    p.add_argument("--ideal", action="store_true",
+                   help="rate the ideal loop (no delay, exact state, no command limits) instead of the deployment")
+    p.add_argument("--seeds", type=int_at_least(1), default=None,
+                   help=f"noise realisations per tested rate on a noisy loop (default {DEFAULT_NOISY_SEEDS}; "
+                        "a noise-free loop runs one)")
     p.add_argument("--noise", action="store_true",
-                   help="also with sensor noise, and the noise-level study of the control fluctuation")
+                   help="also the ideal loop with the base sensor noise, and the noise-level study of the control "
+                        "fluctuation")
     p.add_argument("--horizon", type=positive_float, default=None,
                    help="seconds (default: the scenario's horizon); must end after the first fault")
-    p.add_argument("--seed", type=int_at_least(0), default=0, help="noise seed (default 0)")
+    p.add_argument("--seed", type=int_at_least(0), default=None,
+                   help="first noise seed (default: the scenario's sampled.seed, else 0)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=_cmd_rate)
