@@ -195,7 +195,7 @@ def test_a_scenario_without_faults_is_studied_as_such():
 
 
 def test_rate_plot_covers_the_failures():
-    assert min(SWEEP_RATES) <= 10.0                                  # failures are at 13-17 Hz
+    assert min(SWEEP_RATES) <= 10.0             # the ideal loop's failures start at 10-106 Hz
     sweep = [{"rate_hz": r, "held": r >= 15, "margin": 0.5 if r >= 15 else 0.0} for r in SWEEP_RATES]
     study = {"scenario": "paper", "cases": ["ideal"], "controllers": {"mixed_gain": {"ideal": {"tested": sweep}}}}
     ax = figures(study)["rate_margin"].axes[0]

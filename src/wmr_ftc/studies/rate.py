@@ -49,8 +49,8 @@ NOISE = {"noise_x": 1e-5, "noise_y": 1e-5, "noise_theta": 1e-4, "noise_wheel": 0
 NOISE_KEYS = tuple(NOISE)
 RATE_LOW, RATE_HIGH = 5.0, 5000.0          # Hz, the bracket (both ends are tested)
 REL_TOL = 0.02                             # bisection stops when hi / lo < 1 + REL_TOL
-# 16 rates, ratio 1.585, from 5 Hz (below the 13-17 Hz where the built-in laws fail on the
-# ideal loop, so the plot shows the failures) to the bracket's top
+# 16 rates, ratio 1.585, from 5 Hz (below the 55-106 Hz under which the built-in laws fail on
+# the paper's scenario, ideal loop, 60 s: the plot shows the failures) to the bracket's top
 SWEEP_RATES = tuple(float(r) for r in np.round(np.geomspace(RATE_LOW, RATE_HIGH, 16), 1))
 # The verification above the minimum m: rates m * VERIFY_RATIO**i up to VERIFY_SPAN * m.
 # Independent checks found failures above a bisected minimum at 1.02-1.08 m (variable_gain,
