@@ -132,26 +132,44 @@ def _trials(out):
 
 def test_small_tuning_seeded_resumable_and_reported(tmp_path):
     spec = tune_spec_from_dict(small())
-    a = tune(spec.with_budgets(trials=2), tmp_path / "a", workers=2, accuracy=False, figures=False)
+    # a accepts at a Wilson lower bound of 0.5: 5/5 held-out runs reach it (0.566), 1/1 does not (0.207)
+    spec_a = tune_spec_from_dict(small(**{"tune.accept_lower_bound": 0.5}))
+    a = tune(spec_a.with_budgets(trials=2), tmp_path / "a", workers=2, accuracy=False, figures=False)
     b = tune(spec, tmp_path / "b", workers=2)
     assert a.tuning.trials_total == 2 and b.tuning.trials_total == 3
+    assert a.verification["tuned"]["accepted"] and (tmp_path / "a" / "tuned.toml").exists()
+    assert not (tmp_path / "a" / "closest.toml").exists() and "tuned.toml" in a.files
     # resuming a to 3 trials keeps its first two; a fresh study with the same seed makes the same first two
-    tune(spec, tmp_path / "a", workers=2, accuracy=False, figures=False)
+    a3 = tune(spec_a.with_budgets(verify_runs=1), tmp_path / "a", workers=2, accuracy=False, figures=False)
     ta, tb = _trials(tmp_path / "a"), _trials(tmp_path / "b")
     assert len(ta) == 3 and ta[:2] == tb[:2]
+    # verified on 1 run, nothing is accepted: the earlier tuned.toml goes, closest.toml says what it is
+    assert not a3.verification["tuned"]["accepted"] and not (tmp_path / "a" / "tuned.toml").exists()
+    assert (tmp_path / "a" / "closest.toml").read_text().startswith("# NOT a tuned design: the closest of")
     out = tmp_path / "b"
     for name in ("report.md", "tune.json", "study.db", "spec.toml", "pareto.png"):
         assert (out / name).exists(), name
     text = (out / "report.md").read_text()
     assert "Held-out verification" in text and "Wilson" in text and "Theorem 1" in text
     assert "accuracy your sensors can promise" in text
+    # the achieved error beside the promise, at the default times (quarters of the 2 s horizon)
+    assert "## Achieved error beside the promise" in text and "| 0.5 | " in text and "| 2 | " in text
+    for entry in [b.verification["paper"], *b.verification["designs"]]:
+        ach = entry["achieved"]
+        assert [r["t"] for r in ach["error"]] == [0.5, 1.0, 1.5, 2.0] and ach["held_runs"] == entry["held"]
+        for r in ach["error"]:         # e < k(t) in every held run: the envelope (6) held
+            assert r["max"] is None or r["max"] < r["k"]
+        assert entry["quantum"]["ratio"] == pytest.approx(2 * math.pi / 4096 * 100 / 0.5)   # k3_inf = 0.5 (base)
     ver = b.verification
     assert ver["runs"] == 5 and ver["paper"]["runs"] == 5
     assert all(d["runs"] == 5 for d in ver["designs"])
-    # the tuned (or closest) design is a scenario file ready for simulate, with the deployment
+    # 5 held-out runs cannot reach 98.5 %: no tuned.toml; the closest design is a scenario file
+    # ready for simulate, with the deployment, and the report says which file it is
     from wmr_ftc.presets import load_scenario
 
-    scn = load_scenario(out / "tuned.toml")
+    assert not ver["tuned"]["accepted"] and not (out / "tuned.toml").exists()
+    assert "written to `closest.toml` as the closest design; no `tuned.toml` is written" in text
+    scn = load_scenario(out / "closest.toml")
     assert scn.sampled is not None and scn.sampled.rate_hz == 100.0
     tuned = next(d for d in ver["designs"] if d["trial"] == ver["tuned"]["trial"])
     assert scn.envelopes.k.k_inf == pytest.approx(tuned["design"]["envelopes.k.k_inf"])
@@ -210,3 +228,69 @@ def test_cli_runs_with_budgets(tmp_path, capsys):
     assert "small: 1 trials" in capsys.readouterr().out
     stored = tomllib.loads((out / "spec.toml").read_text())
     assert stored["tune"]["runs_per_trial"] == 2
+
+
+class _Res:
+    """What achieved_error reads of a SimulationResult: t, success, result[name]."""
+
+    def __init__(self, t, success, sig):
+        self.t, self.success, self._sig = t, success, sig
+
+    def __getitem__(self, name):
+        return self._sig[name]
+
+
+def _result(t, e, tau1, tau2, success=True):
+    import numpy as np
+
+    return _Res(np.array(t, dtype=float), success, {"e": np.array(e, dtype=float), "tau1": np.array(tau1, dtype=float),
+                                                    "tau2": np.array(tau2, dtype=float)})
+
+
+def test_achieved_error_by_hand():
+    from wmr_ftc.studies.tune.design import achieved_error, achieved_summary
+
+    res = _result([0, 1, 2, 3, 4], [1.0, 0.5, 0.3, 0.05, 0.04], [5, 1, 1, 3, 1], [-6, 0, 0, 0, -2])
+    got = achieved_error(res, [0.5, 4.0, 5.0], [0.1, 0.04, 0.01], first_fault=2.5)
+    assert got["e_at"] == [0.75, 0.04, None]            # interpolated at 0.5 s; 5 s is past the run
+    # within 0.1 from t = 3 on; within 0.04 (e <= b) from t = 4; 0.04 > 0.01 at the end: not settled
+    assert got["settle"] == [3.0, 4.0, None]
+    assert got["tau_peak_startup"] == 6.0 and got["tau_peak_faulted"] == 3.0   # |tau2(0)|; |tau1(3)|
+    violated = achieved_error(_result([0, 1], [0.5, 0.01], [1, 1], [1, 1], success=False), [1.0], [0.1], None)
+    assert violated["settle"] == [None] and violated["tau_peak_faulted"] is None and violated["tau_peak_startup"] == 1
+    rows = [{"held": True, **got}, {"held": True, **achieved_error(res, [0.5, 4.0, 5.0], [0.1, 0.04, 0.01], 0.5)},
+            {"held": False, **got}]
+    design = {"envelopes.k.k0": 2.0, "envelopes.k.k_inf": 0.5, "envelopes.k.mu": 0.0}
+    s = achieved_summary(rows, design, [0.5, 4.0, 5.0], [0.1, 0.04, 0.01])
+    assert s["held_runs"] == 2 and s["error"][0] == {"t": 0.5, "k": 2.0, "runs": 2, "median": 0.75, "p95": 0.75,
+                                                      "max": 0.75}
+    assert s["error"][2]["runs"] == 0 and s["error"][2]["median"] is None
+    assert s["settle"][0]["settled"] == 2 and s["settle"][2] == {"band": 0.01, "runs": 2, "settled": 0,
+                                                                 "median": math.inf, "p95": math.inf, "max": math.inf}
+    # the second run's first fault at 0.5 s: start-up peak 6 (t = 0); after it 3 (t = 3)
+    assert s["tau_peak_startup"]["max"] == 6.0 and s["tau_peak_faulted"]["median"] == 3.0
+
+
+def test_report_section_of_the_spec():
+    spec = tune_spec_from_dict(small())
+    assert spec.report_times == (0.5, 1.0, 1.5, 2.0) and spec.settle_bands == (0.02, 0.05, 0.1, 0.2)
+    other = tune_spec_from_dict(small(report={"error_times": [2.0, 1.0], "settle_bands": [0.3]}))
+    assert other.report_times == (1.0, 2.0) and other.settle_bands == (0.3,)
+    assert other.study_hash == spec.study_hash          # what is reported does not change the study
+    with pytest.raises(ConfigError, match=r"^`report.times`: unknown key \(expected one of error_times, settle_bands\)$"):
+        tune_spec_from_dict(small(report={"times": [1.0]}))
+    with pytest.raises(ConfigError, match=r"^`report.error_times`: expected a number in \(0, 2\], got 3.0$"):
+        tune_spec_from_dict(small(report={"error_times": [3.0]}))
+    with pytest.raises(ConfigError, match=r"^`report.settle_bands`: expected a non-empty list of numbers \(m\), got"):
+        tune_spec_from_dict(small(report={"settle_bands": []}))
+
+
+def test_the_encoder_quantum_warning():
+    from wmr_ftc.studies.tune.study import quantum_warning
+
+    assert quantum_warning(tune_spec_from_dict(small())) is None   # 2 pi / 4096 * 100 = 0.153 rad/s, 0.31 k3_inf
+    coarse = small(sampled={**SMALL["sampled"], "encoder_cpr": 1024},
+                   search={**SMALL["search"], "envelopes.k3.k_inf": {"low": 0.3, "high": 3.0}})
+    text = quantum_warning(tune_spec_from_dict(coarse))
+    # 2 pi / 1024 * 100 = 0.6136 rad/s against the searched range's low end 0.3: 2.05 x
+    assert text.startswith("warning: the encoder speed quantum 2π/1024 × 100 Hz = 0.614 rad/s is 2.05 × the smallest")

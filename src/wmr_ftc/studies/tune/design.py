@@ -6,6 +6,7 @@ from __future__ import annotations
 import copy
 import itertools
 import math
+import os
 import time
 from dataclasses import dataclass
 from typing import Any, Mapping, Sequence
@@ -19,6 +20,8 @@ from ...envelopes import Envelope, Envelopes
 from ...errors import ConfigError
 from ...scenario import encode_law_blocks
 from ...scenario_format import scenario_from_dict
+from ...faults import first_fault_start
+from ...metrics import summarize
 from ...simulation import simulate_batch
 from .spec import DEFAULT_BATCH, ENVS, LOOSE_K2, SEARCHABLE, TuneSpec, get_key
 
@@ -238,6 +241,72 @@ def _row(run: int, summary: Mapping[str, Any]) -> dict[str, Any]:
             "max_e_over_k": summary["max_e_over_k"], "final_e": summary["final_e"]}
 
 
+def achieved_error(result: Any, times: Sequence[float], bands: Sequence[float],
+                   first_fault: float | None) -> dict[str, Any]:
+    """What the run achieved, beside what the envelopes promised.
+
+    ``e_at``: the position error e(t), m, at each of ``times`` (linear interpolation on the
+    output grid; None where the run ended before t). ``settle``: per band b (m), the
+    settling time, s: the earliest output time after which e <= b to the end of a held run
+    (0 when e never exceeds b; None when e > b at the end, or the run did not hold).
+    ``tau_peak_startup``: peak |tau|, N·m, before the first fault (the start-up transient
+    included; the whole run without a fault); ``tau_peak_faulted``: peak |tau| from the
+    first fault on (None without a fault inside the run)."""
+    t = np.asarray(result.t, dtype=float)
+    if not len(t):
+        return {"e_at": [None] * len(times), "settle": [None] * len(bands), "tau_peak_startup": None,
+                "tau_peak_faulted": None}
+    e = np.asarray(result["e"], dtype=float)
+    tau = np.maximum(np.abs(np.asarray(result["tau1"], dtype=float)), np.abs(np.asarray(result["tau2"], dtype=float)))
+    t_end = float(t[-1])
+    # a time at the horizon is reached when the grid ends there to rounding (1e-9 s << any step)
+    e_at = [float(np.interp(ti, t, e)) if ti <= t_end + 1e-9 else None for ti in times]
+    settle: list[float | None] = []
+    for band in bands:
+        above = np.flatnonzero(e > band)
+        if not result.success or (len(above) and above[-1] == len(t) - 1):
+            settle.append(None)
+        else:
+            settle.append(0.0 if not len(above) else float(t[above[-1] + 1]))
+    before = t < first_fault if first_fault is not None else np.ones(len(t), dtype=bool)
+    return {"e_at": e_at, "settle": settle,
+            "tau_peak_startup": float(tau[before].max()) if before.any() else None,
+            "tau_peak_faulted": float(tau[~before].max()) if (~before).any() else None}
+
+
+def _quantiles(values: Sequence[float]) -> dict[str, float | None]:
+    """Median, 95th percentile and max as observed values (``method="inverted_cdf"``: no
+    interpolation, so an unsettled run's inf stays inf rather than turning into nan)."""
+    if not len(values):
+        return {"median": None, "p95": None, "max": None}
+    arr = np.asarray(values, dtype=float)
+    return {"median": float(np.percentile(arr, 50, method="inverted_cdf")),
+            "p95": float(np.percentile(arr, 95, method="inverted_cdf")), "max": float(arr.max())}
+
+
+def achieved_summary(rows: Sequence[Mapping[str, Any]], design: Mapping[str, float], times: Sequence[float],
+                     bands: Sequence[float]) -> dict[str, Any]:
+    """Over the HELD runs among ``rows`` (with :func:`achieved_error` data): e(t) quantiles
+    beside the promise k(t) at each time; settling-time quantiles per band (an unsettled run
+    counts as inf, so a median of inf says most did not settle); peak |tau| before and after
+    the first fault."""
+    held = [r for r in rows if r["held"] and "e_at" in r]
+    per_time = []
+    for i, t in enumerate(times):
+        vals = [r["e_at"][i] for r in held if r["e_at"][i] is not None]
+        per_time.append({"t": float(t), "k": k_at(design, float(t)), "runs": len(vals), **_quantiles(vals)})
+    per_band = []
+    for j, band in enumerate(bands):
+        vals = [math.inf if r["settle"][j] is None else r["settle"][j] for r in held]
+        per_band.append({"band": float(band), "runs": len(vals), "settled": sum(math.isfinite(v) for v in vals),
+                         **_quantiles(vals)})
+    torque = {}
+    for key in ("tau_peak_startup", "tau_peak_faulted"):
+        vals = [r[key] for r in held if r[key] is not None]
+        torque[key] = {"runs": len(vals), **_quantiles(vals)}
+    return {"held_runs": len(held), "error": per_time, "settle": per_band, **torque}
+
+
 def run_data(campaign: Any) -> list[tuple[int, dict[str, Any]]]:
     """(run index, scenario data without the design) of every run of ``campaign``."""
     return [(run, run_scenario_data(campaign, sample_run(campaign, run), "design")) for run in range(campaign.runs)]
@@ -245,14 +314,16 @@ def run_data(campaign: Any) -> list[tuple[int, dict[str, Any]]]:
 
 def evaluate_design(design: Mapping[str, float], runs: Sequence[tuple[int, dict[str, Any]]], *,
                     workers: int | None = None, batch_size: int = DEFAULT_BATCH, stop_after: int | None = None,
-                    sampled: Mapping[str, Any] | None = None, name: str = "design") -> DesignEvaluation:
+                    sampled: Mapping[str, Any] | None = None, name: str = "design",
+                    achieved: tuple[Sequence[float], Sequence[float]] | None = None) -> DesignEvaluation:
     """Simulate ``design`` on ``runs`` (from :func:`run_data`) through the batch API, in sub-batches.
 
     A run whose initial state the design cannot start from (conditions (7), (12), (19)) is a
     row with status ``infeasible``; a violated envelope a row with its constraint: failures
     are data. ``stop_after``: stop after the sub-batch in which the violations exceed it
     (the trial is then scored on the runs done). ``sampled``: replace deployment keys
-    (the accuracy table's noise grid).
+    (the accuracy table's noise grid). ``achieved = (times, bands)``: each row also gets
+    :func:`achieved_error` (full results, reduced as they come, a few per worker at a time).
     """
     started = time.perf_counter()
     rows: list[dict[str, Any]] = []
@@ -277,9 +348,18 @@ def evaluate_design(design: Mapping[str, float], runs: Sequence[tuple[int, dict[
                              "u_tv": None,
                              "violated": "initial conditions (7), (12), (19)", "violation_time": 0.0,
                              "max_e_over_k": None, "final_e": None, "message": str(exc)})
-        if scenarios:
+        if scenarios and achieved is None:
             for run, summary in zip(indices, simulate_batch(scenarios, workers=workers, summary=True), strict=True):
                 rows.append(_row(run, summary))
+        elif scenarios:
+            step = 2 * (workers or os.cpu_count() or 1)   # full results in memory: a few per worker
+            for i in range(0, len(scenarios), step):
+                part = scenarios[i:i + step]
+                for run, scn, res in zip(indices[i:i + step], part, simulate_batch(part, workers=workers), strict=True):
+                    row = _row(run, summarize(res))
+                    row.update(achieved_error(res, achieved[0], achieved[1],
+                                              first_fault_start(scn.faults.right, scn.faults.left)))
+                    rows.append(row)
         if stop_after is not None and sum(not r["held"] for r in rows) > stop_after and end < len(runs):
             stopped = True
             break

@@ -104,7 +104,8 @@ def report_figures(spec: TuneSpec, out: Path, records: Sequence[Mapping[str, Any
                 if o is not None:
                     for ax in axes:
                         ax.axvline(o, color="tab:red", lw=0.6, ls=":")
-            axes[0].set_title(f"tuned design on held-out run {pick} ({res.status}); dotted: fault onsets")
+            chosen = "tuned" if (verification.get("tuned") or {}).get("accepted") else "closest"
+            axes[0].set_title(f"{chosen} design on held-out run {pick} ({res.status}); dotted: fault onsets")
             fig.savefig(out / "tuned_run.png", dpi=120)
             files.append("tuned_run.png")
     return files
@@ -154,6 +155,58 @@ def _design_table(entries: Sequence[tuple[str, Mapping[str, float]]]) -> list[st
     return lines
 
 
+def _q(v: float | None, unit: str = "", digits: int = 3) -> str:
+    if v is None:
+        return "—"
+    if math.isinf(v):
+        return "not settled"
+    return f"{v:.{digits}g}{unit}"
+
+
+def _achieved_section(spec: TuneSpec, entries: Sequence[Mapping[str, Any]], best: Mapping[str, Any]) -> list[str]:
+    """The achieved error beside the promise k(t), settling times and the two torque peaks."""
+    if "achieved" not in best:
+        return []
+    a = best["achieved"]
+    t_last = a["error"][-1]["t"]
+    lines = ["## Achieved error beside the promise", "",
+             f"On the {a['held_runs']} held-out runs that {best['label']} held: the position error e(t) (m) at "
+             "set times (`[report] error_times`), beside the envelope k(t) that promises e < k(t); quantiles over "
+             "the runs as observed values (median, 95th percentile, max).", "",
+             "| t (s) | k(t) promised (m) | e median (m) | e 95th pct (m) | e max (m) | max e / k(t) |",
+             "|---|---|---|---|---|---|"]
+    for row in a["error"]:
+        ratio = row["max"] / row["k"] if row["max"] is not None else None
+        lines.append(f"| {row['t']:g} | {row['k']:.4g} | {_q(row['median'])} | {_q(row['p95'])} | {_q(row['max'])} | "
+                     f"{_q(ratio, digits=3)} |")
+    lines += ["", "Settling time (s): the earliest time after which e stays within the band to the end of the run "
+              f"(`[report] settle_bands`; 'not settled': e is outside the band at t = {spec.horizon:g} s).", "",
+              "| band (m) | settled | median | 95th pct | max |", "|---|---|---|---|---|"]
+    for row in a["settle"]:
+        lines.append(f"| {row['band']:g} | {row['settled']}/{row['runs']} | {_q(row['median'])} | {_q(row['p95'])} | "
+                     f"{_q(row['max'])} |")
+    lines += ["", "Peak |τ| (N·m), start-up (before each run's first fault, the start-up transient included) apart "
+              "from the peak from the first fault on, per verified design, over its held runs "
+              "(median / 95th pct / max); and the encoder speed quantum at the deployment's rate against the design's "
+              "min(k3_inf, k4_inf) (comparable from 0.5 ×, docs/stress.md):", "",
+              f"| design | held | e({t_last:g} s) median (m) | e({t_last:g} s) max (m) | k({t_last:g} s) (m) | "
+              "peak \\|τ\\| start-up | peak \\|τ\\| after the first fault | encoder quantum / k3,4_inf |",
+              "|---|---|---|---|---|---|---|---|"]
+    for e in entries:
+        if "achieved" not in e:
+            continue
+        ach, last = e["achieved"], e["achieved"]["error"][-1]
+        s, f = ach["tau_peak_startup"], ach["tau_peak_faulted"]
+        quantum = e.get("quantum")
+        qtext = "exact speeds" if not quantum else \
+            f"{quantum['ratio']:.2f}" + (" (comparable)" if quantum["comparable"] else "")
+        lines.append(f"| {e['label']} | {e['held']}/{e['runs']} | {_q(last['median'])} | {_q(last['max'])} | "
+                     f"{last['k']:.4g} | {_q(s['median'])} / {_q(s['p95'])} / {_q(s['max'])} | {_q(f['median'])} / "
+                     f"{_q(f['p95'])} / {_q(f['max'])} | {qtext} |")
+    lines.append("")
+    return lines
+
+
 def report_markdown(spec: TuneSpec, data: Mapping[str, Any], files: Sequence[str]) -> tuple[str, str]:
     """``(report.md text, one-line headline)``."""
     dep = data["deployment"]
@@ -182,6 +235,8 @@ def report_markdown(spec: TuneSpec, data: Mapping[str, Any], files: Sequence[str
            f", k(T) ≤ {1 + spec.settle_tolerance:g} k_inf (the promise is reached, and so tested, within the runs; "
            "designs that do not settle are scored infeasible without simulation)")
         + (f" and an envelope margin ≥ {spec.min_margin:g}" if spec.min_margin else "") + ".", ""]
+    if data.get("quantum_warning"):
+        lines += [f"**{data['quantum_warning'][:1].upper() + data['quantum_warning'][1:]}.**", ""]
     lines += ["## The study", "",
               f"optuna, sampler `{spec.sampler}` (seed {spec.seed}, constrained multi-objective), study in `study.db` "
               f"(resume: run the same command again; inspect: `optuna.load_study(study_name={spec.name!r}, "
@@ -234,6 +289,8 @@ def report_markdown(spec: TuneSpec, data: Mapping[str, Any], files: Sequence[str
                          + " |")
         lines.append("")
         tuned = ver.get("tuned")
+        chosen = "tuned" if tuned and tuned["accepted"] else "closest"
+        achieved: list[str] = []
         if tuned:
             best = next(d for d in ver["designs"] if d["trial"] == tuned["trial"])
             if tuned["accepted"]:
@@ -242,7 +299,7 @@ def report_markdown(spec: TuneSpec, data: Mapping[str, Any], files: Sequence[str
                           f"**k(T) = {k_at(best['design'], spec.horizon):.4g} m** at the end of the {spec.horizon:g} s "
                           f"runs (k_inf = {best['design']['envelopes.k.k_inf']:.4g} m beyond it), held in "
                           f"{best['held']}/{best['runs']} held-out runs ({100 * best['wilson_low']:.1f}–"
-                          f"{100 * best['wilson_high']:.1f} %). Written to `tuned.toml`.", ""]
+                          f"{100 * best['wilson_high']:.1f} %). Written to `{data.get('design_file')}`.", ""]
                 headline += (f"; tuned trial {tuned['trial']}: k(T) {k_at(best['design'], spec.horizon):.4g} m, "
                              f"k_inf {best['design']['envelopes.k.k_inf']:.4g} m, "
                              f"held {best['held']}/{best['runs']} (Wilson {100 * best['wilson_low']:.1f}–"
@@ -252,11 +309,13 @@ def report_markdown(spec: TuneSpec, data: Mapping[str, Any], files: Sequence[str
                           f"the searched ranges.** The closest is trial {tuned['trial']} (k(T) = "
                           f"{k_at(best['design'], spec.horizon):.4g} m, k_inf = "
                           f"{best['design']['envelopes.k.k_inf']:.4g} m, {best['held']}/{best['runs']} held, "
-                          f"{100 * best['wilson_low']:.1f}–{100 * best['wilson_high']:.1f} %), written to `tuned.toml` "
-                          "as the closest design, not as a tuned one.", ""]
+                          f"{100 * best['wilson_low']:.1f}–{100 * best['wilson_high']:.1f} %), written to "
+                          f"`{data.get('design_file')}` as the closest design; no `tuned.toml` is written for a "
+                          "design that was not accepted.", ""]
                 headline += (f"; NO design accepted; closest trial {tuned['trial']}: held {best['held']}/{best['runs']}")
             lines += _design_table([("paper", ver["paper"]["design"]), (f"trial {tuned['trial']}", best["design"])])
             lines.append("")
+            achieved = _achieved_section(spec, [ver["paper"], *ver["designs"]], best)
         rate = data.get("minimum_rate") or {}
         if rate:
             def fmt_rate(r: Mapping[str, Any]) -> str:
@@ -266,13 +325,14 @@ def report_markdown(spec: TuneSpec, data: Mapping[str, Any], files: Sequence[str
                     return f"≤ {r['min_rate_hz']:g} Hz"
                 return f"{r['min_rate_hz']:.1f} Hz (fails at {r['max_failing_hz']:.1f} Hz)"
 
-            lines += [f"Minimum control rate of the tuned design (geometric bisection up to the deployment's "
+            lines += [f"Minimum control rate of the {chosen} design (geometric bisection up to the deployment's "
                       f"{dep['rate_hz']:g} Hz, on {min(RATE_RUNS, spec.verify_runs)} held-out runs, "
                       f"`wmr_ftc.studies.rate.minimum_rate`): with the deployment's noise and encoders "
                       f"{fmt_rate(rate['with_noise'])}; noise-free with exact wheel speeds "
                       f"{fmt_rate(rate['noise_free'])}.", ""]
         if "tuned_run.png" in files:
-            lines += ["![tuned design on a representative faulty run](tuned_run.png)", ""]
+            lines += [f"![{chosen} design on a representative faulty run](tuned_run.png)", ""]
+        lines += achieved
     acc = data.get("accuracy")
     acc_name = "k_inf" if accuracy_of({"envelopes.k.k_inf": 1.0, "envelopes.k.k0": 2.0, "envelopes.k.mu": 0.0},
                                       spec) == 1.0 else "k(T)"

@@ -55,8 +55,14 @@ _TUNE_KEYS = {"name", "base", "law", "seed", "trials", "runs_per_trial", "verify
               "settle_tolerance",
               "time_budget_s", "sampler", "objectives", "batch_size", "max_violations", "min_margin",
               "accept_lower_bound", "confidence", "verify_designs"}
-_TOP_KEYS = {"tune", "sampled", "overrides", "sample", "search", "k0", "accuracy"}
+_TOP_KEYS = {"tune", "sampled", "overrides", "sample", "search", "k0", "accuracy", "report"}
 _ACCURACY_KEYS = {"noise_pose", "encoder_cpr", "runs", "candidates"}
+_REPORT_KEYS = {"error_times", "settle_bands"}
+# the achieved error is reported at these fractions of the horizon (the last: its end T, beside k(T))
+REPORT_TIME_FRACTIONS = (0.25, 0.5, 0.75, 1.0)
+# settling bands, m: from the paper's k_inf (0.02 m) to above the k(T) of the paper-200hz study's
+# tuned design (0.16 m), so a design's achieved error falls inside some and outside others
+DEFAULT_SETTLE_BANDS = (0.02, 0.05, 0.1, 0.2)
 SAMPLERS = ("tpe", "nsga2", "random")
 
 
@@ -106,6 +112,8 @@ class TuneSpec:
     accuracy_cpr: tuple[int, ...]
     accuracy_runs: int
     accuracy_candidates: int
+    report_times: tuple[float, ...]   # s: the achieved error e(t) is reported at these times
+    settle_bands: tuple[float, ...]   # m: settling time of e into each band
     campaign: Any                     # the CampaignSpec of the tuning runs (base + deployment inlined)
     base_source: str
     document: Mapping[str, Any] = field(repr=False)   # the normalised spec (what the hash covers)
@@ -147,6 +155,7 @@ class TuneSpec:
         for key in ("trials", "verify_runs", "time_budget_s", "workers", "verify_designs"):
             doc["tune"].pop(key, None)
         doc.pop("accuracy", None)
+        doc.pop("report", None)   # what the report shows, not what the study searched
         text = json.dumps(doc, sort_keys=True, allow_nan=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()
 
@@ -355,6 +364,8 @@ def tune_spec_from_dict(data: Mapping[str, Any], *, base_dir: str | Path = ".") 
     acc_runs = integer("accuracy.runs", acc.get("runs", 10), 0)
     acc_candidates = integer("accuracy.candidates", acc.get("candidates", ACCURACY_CANDIDATES), 1)
 
+    report_times, settle_bands = _parse_report(data.get("report", {}), float(campaign.scenario_data["horizon"]))
+
     document = {
         "tune": {"name": name, "law": law, "seed": seed, "trials": trials, "runs_per_trial": runs,
                  "verify_runs": verify_runs, "verify_seed": verify_seed, "workers": workers,
@@ -365,6 +376,7 @@ def tune_spec_from_dict(data: Mapping[str, Any], *, base_dir: str | Path = ".") 
         "overrides": copy.deepcopy(overrides), "sample": copy.deepcopy(samples),
         "search": {p.key: p.to_dict() for p in search}, "k0": {"mode": k0_mode, "margin": dict(k0_margin)},
         "accuracy": {"noise_pose": pose, "encoder_cpr": cpr, "runs": acc_runs, "candidates": acc_candidates},
+        "report": {"error_times": list(report_times), "settle_bands": list(settle_bands)},
     }
     return TuneSpec(name=name, law=law, seed=seed, trials=trials, runs_per_trial=runs, verify_runs=verify_runs,
                     verify_seed=verify_seed, workers=workers, time_budget_s=budget, sampler=sampler,
@@ -372,8 +384,29 @@ def tune_spec_from_dict(data: Mapping[str, Any], *, base_dir: str | Path = ".") 
                     min_margin=min_margin, accept_lower_bound=accept, confidence=confidence,
                     verify_designs=verify_designs, settle_tolerance=settle, search=search, k0_mode=k0_mode, k0_margin=k0_margin,
                     accuracy_noise_pose=tuple(pose), accuracy_cpr=tuple(cpr), accuracy_runs=acc_runs,
-                    accuracy_candidates=acc_candidates, campaign=campaign, base_source=base_source,
+                    accuracy_candidates=acc_candidates, report_times=report_times, settle_bands=settle_bands,
+                    campaign=campaign, base_source=base_source,
                     document=document)
+
+
+def _parse_report(raw: Any, horizon: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """``[report]``: ``error_times`` (s, in (0, horizon]; default the horizon times
+    :data:`REPORT_TIME_FRACTIONS`) and ``settle_bands`` (m, > 0; default
+    :data:`DEFAULT_SETTLE_BANDS`), each sorted and distinct."""
+    if not isinstance(raw, dict):
+        raise ConfigError(f"`report`: expected a table with error_times, settle_bands, got {raw!r}")
+    for key in raw:
+        if key not in _REPORT_KEYS:
+            raise ConfigError(f"`report.{key}`: unknown key (expected one of {', '.join(sorted(_REPORT_KEYS))})")
+    out = []
+    for key, default, unit in (("error_times", tuple(f * horizon for f in REPORT_TIME_FRACTIONS), "s"),
+                               ("settle_bands", DEFAULT_SETTLE_BANDS, "m")):
+        values = raw.get(key, list(default))
+        if not isinstance(values, list) or not values:
+            raise ConfigError(f"`report.{key}`: expected a non-empty list of numbers ({unit}), got {values!r}")
+        high = horizon if key == "error_times" else None
+        out.append(tuple(sorted({_number(f"report.{key}", v, low=0.0, low_open=True, high=high) for v in values})))
+    return out[0], out[1]
 
 
 def _sample_keys(samples: Mapping[str, Any], prefix: str = "", *, leaves_only: bool = True) -> list[str]:

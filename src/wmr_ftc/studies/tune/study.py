@@ -13,8 +13,9 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from ...errors import ConfigError
-from ..rate import RATE_LOW, minimum_rate
-from .design import (DesignEvaluation, PoseStart, initial_states, max_z34, pose_starts, violation_counts,
+from ..rate import QUANTUM_WARN_RATIO, RATE_LOW, encoder_quantum, minimum_rate
+from .design import (DesignEvaluation, PoseStart, achieved_summary, initial_states, max_z34, pose_starts,
+                     violation_counts,
                      base_design, complete_design, evaluate_design, k_at, run_data)
 from .spec import DEFAULT_CONFIDENCE, MARGIN_KEYS, OBJECTIVES, TuneSpec
 
@@ -283,14 +284,55 @@ def verification_campaign(spec: TuneSpec, runs: int | None = None, seed: int | N
     return dataclasses.replace(camp, seed=spec.verify_seed if seed is None else seed)
 
 
-def verified_entry(label: str, ev: DesignEvaluation, confidence: float) -> dict[str, Any]:
+def verified_entry(label: str, ev: DesignEvaluation, confidence: float,
+                   spec: TuneSpec | None = None) -> dict[str, Any]:
+    """A verified design as JSON-ready data; with ``spec`` (and rows evaluated with
+    ``achieved``), its achieved error (:func:`~.design.achieved_summary`) and the encoder
+    quantum check (:func:`quantum_of`)."""
     low, high = wilson(ev.held, ev.runs_done, confidence)
     margins = [r["margin"] for r in ev.rows]
-    return {"label": label, "design": ev.design, "runs": ev.runs_done, "held": ev.held,
+    extra: dict[str, Any] = {}
+    if spec is not None:
+        extra["achieved"] = achieved_summary(ev.rows, ev.design, spec.report_times, spec.settle_bands)
+        extra["quantum"] = quantum_of(spec, ev.design)
+    return {**extra, "label": label, "design": ev.design, "runs": ev.runs_done, "held": ev.held,
             "held_rate": ev.held / ev.runs_done if ev.runs_done else math.nan, "wilson_low": low, "wilson_high": high,
             "min_margin": ev.min_margin, "margin_p05": float(np.percentile(margins, 5)) if margins else math.nan,
             "tau_peak_max": ev.tau_peak, "tau_peak_median": ev.tau_peak_median(), "u_tv_median": ev.u_tv_median(),
             "statuses": ev.status_counts(), "violated": violation_counts(ev.rows), "wall_s": ev.wall_s}
+
+
+def quantum_of(spec: TuneSpec, design: Mapping[str, float], rate_hz: float | None = None) -> dict[str, Any] | None:
+    """The deployment's encoder speed quantum 2 pi / cpr * rate (rad/s) against the design's
+    min(k3_inf, k4_inf) (:data:`wmr_ftc.studies.rate.QUANTUM_WARN_RATIO` for "comparable");
+    None with exact wheel speeds."""
+    dep = spec.deployment
+    cpr = int(dep["encoder_cpr"])
+    if not cpr:
+        return None
+    rate = float(dep["rate_hz"] if rate_hz is None else rate_hz)
+    k34 = min(design["envelopes.k3.k_inf"], design["envelopes.k4.k_inf"])
+    q = encoder_quantum(cpr, rate)
+    return {"quantum_rad_s": q, "k34_inf": k34, "ratio": q / k34, "comparable": q / k34 >= QUANTUM_WARN_RATIO,
+            "rate_hz": rate, "encoder_cpr": cpr}
+
+
+def quantum_warning(spec: TuneSpec) -> str | None:
+    """Before the study: a warning when the deployment's encoder quantum is comparable to
+    k3_inf or k4_inf anywhere in the searched ranges (their low ends) or at the base design."""
+    dep = spec.deployment
+    if not dep["encoder_cpr"]:
+        return None
+    lows = {p.key: p.low for p in spec.search if p.same_as is None}
+    base = base_design(spec)
+    k34 = min(lows.get(f"envelopes.{env}.k_inf", base[f"envelopes.{env}.k_inf"]) for env in ("k3", "k4"))
+    q = encoder_quantum(int(dep["encoder_cpr"]), float(dep["rate_hz"]))
+    if q / k34 < QUANTUM_WARN_RATIO:
+        return None
+    return (f"warning: the encoder speed quantum 2π/{dep['encoder_cpr']} × {dep['rate_hz']:g} Hz = {q:.3g} rad/s is "
+            f"{q / k34:.2f} × the smallest k3_inf, k4_inf the study may use ({k34:.3g} rad/s): comparable (>= "
+            f"{QUANTUM_WARN_RATIO:g}); the quantisation alone can take that much of the wheel-speed envelopes "
+            "(docs/stress.md, \"The encoder speed quantum\")")
 
 
 def minimum_rate_of(spec: TuneSpec, design: Mapping[str, float], runs: Sequence[tuple[int, dict[str, Any]]], *,
@@ -316,15 +358,16 @@ def verify(spec: TuneSpec, candidates: Sequence[Mapping[str, Any]], *, workers: 
     say = progress or (lambda _m: None)
     runs = run_data(verification_campaign(spec))
     out: dict[str, Any] = {"runs": len(runs), "seed": spec.verify_seed, "designs": []}
+    achieved = (spec.report_times, spec.settle_bands)
     ev = evaluate_design(base_design(spec), runs, workers=workers, batch_size=max(spec.batch_size, 50),
-                         name="paper")
-    out["paper"] = verified_entry("paper design", ev, spec.confidence)
+                         name="paper", achieved=achieved)
+    out["paper"] = verified_entry("paper design", ev, spec.confidence, spec)
     evals: dict[int, DesignEvaluation] = {}
     say(f"verify paper design: {ev.held}/{ev.runs_done} held ({ev.wall_s:.0f} s)")
     for rec in candidates:
         ev = evaluate_design(rec["design"], runs, workers=workers, batch_size=max(spec.batch_size, 50),
-                             name=f"trial{rec['number']}")
-        entry = verified_entry(f"trial {rec['number']}", ev, spec.confidence)
+                             name=f"trial{rec['number']}", achieved=achieved)
+        entry = verified_entry(f"trial {rec['number']}", ev, spec.confidence, spec)
         entry["trial"] = rec["number"]
         entry["tuning"] = rec["evaluation"]
         out["designs"].append(entry)
