@@ -163,6 +163,15 @@ def test_small_tuning_seeded_resumable_and_reported(tmp_path):
     ver = b.verification
     assert ver["runs"] == 5 and ver["paper"]["runs"] == 5
     assert all(d["runs"] == 5 for d in ver["designs"])
+    # the minimum rate is verified above the bisection, up to the deployment's 100 Hz
+    import json
+
+    from wmr_ftc.studies.rate import verify_rates
+
+    for found in json.loads((out / "tune.json").read_text())["minimum_rate"].values():
+        m = found["min_rate_hz"]
+        assert found["verdict"]["tested_above"] >= 1 + len(verify_rates(m, 100.0))
+        assert found["verdict"]["text"] in text
     # 5 held-out runs cannot reach 98.5 %: no tuned.toml; the closest design is a scenario file
     # ready for simulate, with the deployment, and the report says which file it is
     from wmr_ftc.presets import load_scenario

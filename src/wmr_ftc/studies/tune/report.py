@@ -323,11 +323,13 @@ def report_markdown(spec: TuneSpec, data: Mapping[str, Any], files: Sequence[str
                     return f"fails at {r['max_failing_hz']:g} Hz"
                 if r["bracket"] == "holds_at_low":
                     return f"≤ {r['min_rate_hz']:g} Hz"
-                return f"{r['min_rate_hz']:.1f} Hz (fails at {r['max_failing_hz']:.1f} Hz)"
+                text = f"{r['min_rate_hz']:.1f} Hz (fails at {r['max_failing_hz']:.1f} Hz)"
+                return text + (f": {r['verdict']['text']}" if "verdict" in r else "")
 
             lines += [f"Minimum control rate of the {chosen} design (geometric bisection up to the deployment's "
                       f"{dep['rate_hz']:g} Hz, on {min(RATE_RUNS, spec.verify_runs)} held-out runs, "
-                      f"`wmr_ftc.studies.rate.minimum_rate`): with the deployment's noise and encoders "
+                      "`wmr_ftc.studies.rate.minimum_rate`, then every 5 % up to twice the minimum or the "
+                      "deployment's rate; a rate holds when all the runs held): with the deployment's noise and encoders "
                       f"{fmt_rate(rate['with_noise'])}; noise-free with exact wheel speeds "
                       f"{fmt_rate(rate['noise_free'])}.", ""]
         if "tuned_run.png" in files:

@@ -13,7 +13,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from ...errors import ConfigError
-from ..rate import QUANTUM_WARN_RATIO, RATE_LOW, encoder_quantum, minimum_rate
+from ..rate import QUANTUM_WARN_RATIO, RATE_LOW, encoder_quantum, minimum_rate, rate_verdict, verify_rates
 from .design import (DesignEvaluation, PoseStart, achieved_summary, initial_states, max_z34, pose_starts,
                      violation_counts,
                      base_design, complete_design, evaluate_design, k_at, run_data)
@@ -339,16 +339,28 @@ def minimum_rate_of(spec: TuneSpec, design: Mapping[str, float], runs: Sequence[
                     noise: bool = True, workers: int | None = None) -> dict[str, Any]:
     """The lowest control rate (<= the deployment's) at which ``design`` holds on ``runs``
     (:func:`wmr_ftc.studies.rate.minimum_rate`, geometric bisection), with the deployment's
-    noise or (``noise=False``) noise-free and with exact wheel speeds."""
+    noise or (``noise=False``) noise-free and with exact wheel speeds; then verified at the
+    rates of :func:`~wmr_ftc.studies.rate.verify_rates` up to the deployment's rate, and
+    ``"verdict"`` (:func:`~wmr_ftc.studies.rate.rate_verdict`) says what every tested rate showed."""
     quiet = {} if noise else {"noise_x": 0.0, "noise_y": 0.0, "noise_theta": 0.0, "noise_wheel": 0.0,
                               "encoder_cpr": 0}
+    tested: dict[float, dict[str, Any]] = {}
 
     def holds(rate: float) -> bool:
-        ev = evaluate_design(design, runs, workers=workers, batch_size=len(runs), sampled={"rate_hz": rate, **quiet})
-        return ev.violations == 0
+        if rate not in tested:
+            ev = evaluate_design(design, runs, workers=workers, batch_size=len(runs),
+                                 sampled={"rate_hz": rate, **quiet})
+            # "seeds": the runs behind a rate (each its own faults and noise seed)
+            tested[rate] = {"rate_hz": rate, "held": ev.violations == 0, "seeds": 1, "runs": len(runs)}
+        return bool(tested[rate]["held"])
 
     high = float(spec.deployment["rate_hz"])
-    return minimum_rate(holds, low=min(RATE_LOW, high / 2), high=high)
+    found = minimum_rate(holds, low=min(RATE_LOW, high / 2), high=high)
+    if found["min_rate_hz"] is not None:
+        for rate in verify_rates(found["min_rate_hz"], high):
+            holds(rate)
+    found["verdict"] = rate_verdict(list(tested.values()), found["min_rate_hz"])
+    return found
 
 
 def verify(spec: TuneSpec, candidates: Sequence[Mapping[str, Any]], *, workers: int | None = None,
