@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from ..studies.tune import load_tune_spec, require_optuna, tune
+from ..studies.tune.study import quantum_warning
 from ..studies.tune.spec import MAX_TRIALS, MAX_WORKERS
 from .common import EXIT_FAILURE, EXIT_OK, int_at_least, out_path
 
@@ -16,6 +17,9 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     spec = load_tune_spec(Path(args.spec)).with_budgets(trials=args.trials, runs_per_trial=args.runs_per_trial,
                                                          verify_runs=args.verify_runs)
     say = None if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    warning = quantum_warning(spec) if args.quiet else None   # without --quiet, tune() says it
+    if warning:
+        print(warning, file=sys.stderr)
     report = tune(spec, Path(args.out), workers=args.workers, accuracy=not args.no_accuracy, progress=say)
     print(report.headline)
     print(f"wrote {args.out}/" + ", ".join(report.files))
@@ -27,7 +31,8 @@ def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
     p = sub.add_parser("tune", help="design envelopes and gains for a sampled-data deployment (optuna study, "
                                     "held-out verification, report)",
                        epilog="exit status: 0 a tuned design reached the spec's accept_lower_bound on the held-out "
-                              "runs; 1 the tuning ran but none did (report.md shows the closest); 2 bad input")
+                              "runs (written to tuned.toml); 1 the tuning ran but none did (report.md shows the "
+                              "closest, written to closest.toml; no tuned.toml); 2 bad input")
     p.add_argument("spec", help="tune spec TOML (see examples/tune/)")
     p.add_argument("--out", type=out_path, required=True, help="output directory (study.db, report.md; rerun to resume)")
     p.add_argument("--trials", type=int_at_least(1, MAX_TRIALS), default=None, help="override the spec's trials")
