@@ -92,9 +92,16 @@ def loop_of(scenario: Scenario, *, ideal: bool) -> tuple[str, SampledData]:
     return ("deployment", scenario.sampled)
 
 
+def delay_text(delay: Any) -> str:
+    """``sampled.delay`` in words (true / false, or a count of samples)."""
+    n = int(delay)
+    return "no computation delay" if n == 0 else ("one-sample computation delay" if n == 1
+                                                  else f"{n}-sample computation delay")
+
+
 def describe_loop(label: str, loop: SampledData, *, has_section: bool, asked_ideal: bool) -> str:
     """One sentence: which loop was rated, with its settings."""
-    parts = [f"{'one-sample' if loop.delay else 'no'} computation delay"]
+    parts = [delay_text(loop.delay)]
     noise = [f"{n} {getattr(loop, n):g}" for n in NOISE_KEYS if getattr(loop, n) > 0]
     parts.append("sensor noise std " + ", ".join(noise) + " (m, rad, rad/s)" if noise else "exact measurements")
     parts.append(f"encoders {loop.encoder_cpr} counts/rev" if loop.encoder_cpr else "exact wheel speeds")

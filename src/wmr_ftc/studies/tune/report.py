@@ -14,6 +14,7 @@ from ...campaign.spec import run_scenario_data, sample_run
 from ...errors import ConfigError
 from ...scenario_format import scenario_from_dict
 from ...simulation import simulate
+from ..rate import delay_text
 from .design import DesignEvaluation, base_design, design_scenario_data, k_at
 from .spec import OBJECTIVES, SEARCHABLE, TuneSpec
 from .study import accuracy_of, pareto_front, verification_campaign, wilson
@@ -207,6 +208,28 @@ def _achieved_section(spec: TuneSpec, entries: Sequence[Mapping[str, Any]], best
     return lines
 
 
+def _rate_lines(spec: TuneSpec, rate: Mapping[str, Any], chosen: str) -> list[str]:
+    """The minimum control rate paragraph (with its verification's verdict)."""
+    if not rate:
+        return []
+    dep = spec.deployment
+
+    def fmt_rate(r: Mapping[str, Any]) -> str:
+        if r["min_rate_hz"] is None:
+            return f"fails at {r['max_failing_hz']:g} Hz"
+        if r["bracket"] == "holds_at_low":
+            return f"≤ {r['min_rate_hz']:g} Hz"
+        text = f"{r['min_rate_hz']:.1f} Hz (fails at {r['max_failing_hz']:.1f} Hz)"
+        return text + (f": {r['verdict']['text']}" if "verdict" in r else "")
+
+    return [f"Minimum control rate of the {chosen} design (geometric bisection up to the deployment's "
+            f"{dep['rate_hz']:g} Hz, on {min(RATE_RUNS, spec.verify_runs)} held-out runs, "
+            "`wmr_ftc.studies.rate.minimum_rate`, then every 5 % up to twice the minimum or the "
+            "deployment's rate; a rate holds when all the runs held): with the deployment's noise and encoders "
+            f"{fmt_rate(rate['with_noise'])}; noise-free with exact wheel speeds "
+            f"{fmt_rate(rate['noise_free'])}.", ""]
+
+
 def report_markdown(spec: TuneSpec, data: Mapping[str, Any], files: Sequence[str]) -> tuple[str, str]:
     """``(report.md text, one-line headline)``."""
     dep = data["deployment"]
@@ -218,7 +241,7 @@ def report_markdown(spec: TuneSpec, data: Mapping[str, Any], files: Sequence[str
     lines = [f"# Tuning `{spec.name}`: envelopes and gains for the deployment", ""]
     lines += ["## The question", "",
               f"Base scenario `{spec.base_source}` (law `{spec.law}`, horizon {spec.horizon:g} s) under sampled-data "
-              f"control at **{dep['rate_hz']:g} Hz**{', one-sample delay' if dep['delay'] else ''}, pose noise "
+              f"control at **{dep['rate_hz']:g} Hz**, {delay_text(dep['delay'])}, pose noise "
               f"σ = {dep['noise_x']:g} m (x, y), σθ = {dep['noise_theta']:g} rad, wheel-speed noise "
               f"{dep['noise_wheel']:g} rad/s, encoders {dep['encoder_cpr'] or 'exact'} counts/rev, |u| ≤ "
               f"{dep['u_max']:g} N·m, |u̇| ≤ {dep['u_rate_max']:g} N·m/s; plant sub-step {dep['max_step']:g} s.",
@@ -316,22 +339,7 @@ def report_markdown(spec: TuneSpec, data: Mapping[str, Any], files: Sequence[str
             lines += _design_table([("paper", ver["paper"]["design"]), (f"trial {tuned['trial']}", best["design"])])
             lines.append("")
             achieved = _achieved_section(spec, [ver["paper"], *ver["designs"]], best)
-        rate = data.get("minimum_rate") or {}
-        if rate:
-            def fmt_rate(r: Mapping[str, Any]) -> str:
-                if r["min_rate_hz"] is None:
-                    return f"fails at {r['max_failing_hz']:g} Hz"
-                if r["bracket"] == "holds_at_low":
-                    return f"≤ {r['min_rate_hz']:g} Hz"
-                text = f"{r['min_rate_hz']:.1f} Hz (fails at {r['max_failing_hz']:.1f} Hz)"
-                return text + (f": {r['verdict']['text']}" if "verdict" in r else "")
-
-            lines += [f"Minimum control rate of the {chosen} design (geometric bisection up to the deployment's "
-                      f"{dep['rate_hz']:g} Hz, on {min(RATE_RUNS, spec.verify_runs)} held-out runs, "
-                      "`wmr_ftc.studies.rate.minimum_rate`, then every 5 % up to twice the minimum or the "
-                      "deployment's rate; a rate holds when all the runs held): with the deployment's noise and encoders "
-                      f"{fmt_rate(rate['with_noise'])}; noise-free with exact wheel speeds "
-                      f"{fmt_rate(rate['noise_free'])}.", ""]
+        lines += _rate_lines(spec, data.get("minimum_rate") or {}, chosen)
         if "tuned_run.png" in files:
             lines += [f"![{chosen} design on a representative faulty run](tuned_run.png)", ""]
         lines += achieved
