@@ -260,13 +260,16 @@ def report_markdown(spec: TuneSpec, data: Mapping[str, Any], files: Sequence[str
         + (f" and an envelope margin ≥ {spec.min_margin:g}" if spec.min_margin else "") + ".", ""]
     if data.get("quantum_warning"):
         lines += [f"**{data['quantum_warning'][:1].upper() + data['quantum_warning'][1:]}.**", ""]
+    if tun["trials_run"]:
+        session = (f"{tun['trials_run']} in this session, {tun['wall_s']:.0f} s, {tun['runs_simulated']} runs "
+                   f"simulated: {tun['runs_simulated'] / tun['wall_s'] if tun['wall_s'] > 0 else math.nan:.1f} "
+                   f"runs/s{'; stopped by the time budget' if tun['stopped_by_budget'] else ''}")
+    else:   # a resumed, complete study: no trial timed here
+        session = "all of them in an earlier session: this one resumed the complete study"
     lines += ["## The study", "",
               f"optuna, sampler `{spec.sampler}` (seed {spec.seed}, constrained multi-objective), study in `study.db` "
               f"(resume: run the same command again; inspect: `optuna.load_study(study_name={spec.name!r}, "
-              f"storage=\"sqlite:///study.db\")`). {tun['trials_total']} trials complete ({tun['trials_run']} in this "
-              f"session, {tun['wall_s']:.0f} s, {tun['runs_simulated']} runs simulated: "
-              f"{tun['runs_simulated'] / tun['wall_s'] if tun['wall_s'] > 0 else float('nan'):.1f} runs/s"
-              f"{'; stopped by the time budget' if tun['stopped_by_budget'] else ''}), "
+              f"storage=\"sqlite:///study.db\")`). {tun['trials_total']} trials complete ({session}), "
               f"{spec.runs_per_trial} paired runs per trial (seed {spec.seed}), sub-batches of {spec.batch_size}: "
               f"{stopped} trials stopped early after violations, {len(feas)} held every run.", ""]
     paper = data["paper_on_tuning_runs"]
