@@ -37,6 +37,13 @@ A spec (TOML)::
     mode = "derived"          # or "searched"
     margin = 0.2
 
+    [report]                  # what the report shows (not part of the study: a resume may change it)
+    error_times = [15.0, 30.0, 45.0, 60.0]   # s: the achieved error e(t) beside k(t)
+    settle_bands = [0.02, 0.05, 0.1, 0.2]    # m: settling time of e into each band
+
+An accepted design is written to ``tuned.toml``; when none is accepted, the closest to
+``closest.toml`` (and no ``tuned.toml``).
+
 Runs are drawn with the campaign sampler (:mod:`wmr_ftc.campaign`): run i of every trial is
 the same sampled scenario (the same faults, disturbance, initial state and noise seed), so
 trials are compared on common random numbers; verification uses another seed (fresh runs).
