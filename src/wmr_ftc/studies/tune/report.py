@@ -14,6 +14,7 @@ from ...campaign.spec import run_scenario_data, sample_run
 from ...errors import ConfigError
 from ...scenario_format import scenario_from_dict
 from ...simulation import simulate
+from ..rate import delay_text
 from .design import DesignEvaluation, base_design, design_scenario_data, k_at
 from .spec import OBJECTIVES, SEARCHABLE, TuneSpec
 from .study import accuracy_of, pareto_front, verification_campaign, wilson
@@ -104,7 +105,8 @@ def report_figures(spec: TuneSpec, out: Path, records: Sequence[Mapping[str, Any
                 if o is not None:
                     for ax in axes:
                         ax.axvline(o, color="tab:red", lw=0.6, ls=":")
-            axes[0].set_title(f"tuned design on held-out run {pick} ({res.status}); dotted: fault onsets")
+            chosen = "tuned" if (verification.get("tuned") or {}).get("accepted") else "closest"
+            axes[0].set_title(f"{chosen} design on held-out run {pick} ({res.status}); dotted: fault onsets")
             fig.savefig(out / "tuned_run.png", dpi=120)
             files.append("tuned_run.png")
     return files
@@ -154,6 +156,80 @@ def _design_table(entries: Sequence[tuple[str, Mapping[str, float]]]) -> list[st
     return lines
 
 
+def _q(v: float | None, unit: str = "", digits: int = 3) -> str:
+    if v is None:
+        return "—"
+    if math.isinf(v):
+        return "not settled"
+    return f"{v:.{digits}g}{unit}"
+
+
+def _achieved_section(spec: TuneSpec, entries: Sequence[Mapping[str, Any]], best: Mapping[str, Any]) -> list[str]:
+    """The achieved error beside the promise k(t), settling times and the two torque peaks."""
+    if "achieved" not in best:
+        return []
+    a = best["achieved"]
+    t_last = a["error"][-1]["t"]
+    lines = ["## Achieved error beside the promise", "",
+             f"On the {a['held_runs']} held-out runs that {best['label']} held: the position error e(t) (m) at "
+             "set times (`[report] error_times`), beside the envelope k(t) that promises e < k(t); quantiles over "
+             "the runs as observed values (median, 95th percentile, max).", "",
+             "| t (s) | k(t) promised (m) | e median (m) | e 95th pct (m) | e max (m) | max e / k(t) |",
+             "|---|---|---|---|---|---|"]
+    for row in a["error"]:
+        ratio = row["max"] / row["k"] if row["max"] is not None else None
+        lines.append(f"| {row['t']:g} | {row['k']:.4g} | {_q(row['median'])} | {_q(row['p95'])} | {_q(row['max'])} | "
+                     f"{_q(ratio, digits=3)} |")
+    lines += ["", "Settling time (s): the earliest time after which e stays within the band to the end of the run "
+              f"(`[report] settle_bands`; 'not settled': e is outside the band at t = {spec.horizon:g} s).", "",
+              "| band (m) | settled | median | 95th pct | max |", "|---|---|---|---|---|"]
+    for row in a["settle"]:
+        lines.append(f"| {row['band']:g} | {row['settled']}/{row['runs']} | {_q(row['median'])} | {_q(row['p95'])} | "
+                     f"{_q(row['max'])} |")
+    lines += ["", "Peak |τ| (N·m), start-up (before each run's first fault, the start-up transient included) apart "
+              "from the peak from the first fault on, per verified design, over its held runs "
+              "(median / 95th pct / max); and the encoder speed quantum at the deployment's rate against the design's "
+              "min(k3_inf, k4_inf) (comparable from 0.5 ×, docs/stress.md):", "",
+              f"| design | held | e({t_last:g} s) median (m) | e({t_last:g} s) max (m) | k({t_last:g} s) (m) | "
+              "peak \\|τ\\| start-up | peak \\|τ\\| after the first fault | encoder quantum / k3,4_inf |",
+              "|---|---|---|---|---|---|---|---|"]
+    for e in entries:
+        if "achieved" not in e:
+            continue
+        ach, last = e["achieved"], e["achieved"]["error"][-1]
+        s, f = ach["tau_peak_startup"], ach["tau_peak_faulted"]
+        quantum = e.get("quantum")
+        qtext = "exact speeds" if not quantum else \
+            f"{quantum['ratio']:.2f}" + (" (comparable)" if quantum["comparable"] else "")
+        lines.append(f"| {e['label']} | {e['held']}/{e['runs']} | {_q(last['median'])} | {_q(last['max'])} | "
+                     f"{last['k']:.4g} | {_q(s['median'])} / {_q(s['p95'])} / {_q(s['max'])} | {_q(f['median'])} / "
+                     f"{_q(f['p95'])} / {_q(f['max'])} | {qtext} |")
+    lines.append("")
+    return lines
+
+
+def _rate_lines(spec: TuneSpec, rate: Mapping[str, Any], chosen: str) -> list[str]:
+    """The minimum control rate paragraph (with its verification's verdict)."""
+    if not rate:
+        return []
+    dep = spec.deployment
+
+    def fmt_rate(r: Mapping[str, Any]) -> str:
+        if r["min_rate_hz"] is None:
+            return f"fails at {r['max_failing_hz']:g} Hz"
+        if r["bracket"] == "holds_at_low":
+            return f"≤ {r['min_rate_hz']:g} Hz"
+        text = f"{r['min_rate_hz']:.1f} Hz (fails at {r['max_failing_hz']:.1f} Hz)"
+        return text + (f": {r['verdict']['text']}" if "verdict" in r else "")
+
+    return [f"Minimum control rate of the {chosen} design (geometric bisection up to the deployment's "
+            f"{dep['rate_hz']:g} Hz, on {min(RATE_RUNS, spec.verify_runs)} held-out runs, "
+            "`wmr_ftc.studies.rate.minimum_rate`, then every 5 % up to twice the minimum or the "
+            "deployment's rate; a rate holds when all the runs held): with the deployment's noise and encoders "
+            f"{fmt_rate(rate['with_noise'])}; noise-free with exact wheel speeds "
+            f"{fmt_rate(rate['noise_free'])}.", ""]
+
+
 def report_markdown(spec: TuneSpec, data: Mapping[str, Any], files: Sequence[str]) -> tuple[str, str]:
     """``(report.md text, one-line headline)``."""
     dep = data["deployment"]
@@ -165,7 +241,7 @@ def report_markdown(spec: TuneSpec, data: Mapping[str, Any], files: Sequence[str
     lines = [f"# Tuning `{spec.name}`: envelopes and gains for the deployment", ""]
     lines += ["## The question", "",
               f"Base scenario `{spec.base_source}` (law `{spec.law}`, horizon {spec.horizon:g} s) under sampled-data "
-              f"control at **{dep['rate_hz']:g} Hz**{', one-sample delay' if dep['delay'] else ''}, pose noise "
+              f"control at **{dep['rate_hz']:g} Hz**, {delay_text(dep['delay'])}, pose noise "
               f"σ = {dep['noise_x']:g} m (x, y), σθ = {dep['noise_theta']:g} rad, wheel-speed noise "
               f"{dep['noise_wheel']:g} rad/s, encoders {dep['encoder_cpr'] or 'exact'} counts/rev, |u| ≤ "
               f"{dep['u_max']:g} N·m, |u̇| ≤ {dep['u_rate_max']:g} N·m/s; plant sub-step {dep['max_step']:g} s.",
@@ -182,13 +258,18 @@ def report_markdown(spec: TuneSpec, data: Mapping[str, Any], files: Sequence[str
            f", k(T) ≤ {1 + spec.settle_tolerance:g} k_inf (the promise is reached, and so tested, within the runs; "
            "designs that do not settle are scored infeasible without simulation)")
         + (f" and an envelope margin ≥ {spec.min_margin:g}" if spec.min_margin else "") + ".", ""]
+    if data.get("quantum_warning"):
+        lines += [f"**{data['quantum_warning'][:1].upper() + data['quantum_warning'][1:]}.**", ""]
+    if tun["trials_run"]:
+        session = (f"{tun['trials_run']} in this session, {tun['wall_s']:.0f} s, {tun['runs_simulated']} runs "
+                   f"simulated: {tun['runs_simulated'] / tun['wall_s'] if tun['wall_s'] > 0 else math.nan:.1f} "
+                   f"runs/s{'; stopped by the time budget' if tun['stopped_by_budget'] else ''}")
+    else:   # a resumed, complete study: no trial timed here
+        session = "all of them in an earlier session: this one resumed the complete study"
     lines += ["## The study", "",
               f"optuna, sampler `{spec.sampler}` (seed {spec.seed}, constrained multi-objective), study in `study.db` "
               f"(resume: run the same command again; inspect: `optuna.load_study(study_name={spec.name!r}, "
-              f"storage=\"sqlite:///study.db\")`). {tun['trials_total']} trials complete ({tun['trials_run']} in this "
-              f"session, {tun['wall_s']:.0f} s, {tun['runs_simulated']} runs simulated: "
-              f"{tun['runs_simulated'] / tun['wall_s'] if tun['wall_s'] > 0 else float('nan'):.1f} runs/s"
-              f"{'; stopped by the time budget' if tun['stopped_by_budget'] else ''}), "
+              f"storage=\"sqlite:///study.db\")`). {tun['trials_total']} trials complete ({session}), "
               f"{spec.runs_per_trial} paired runs per trial (seed {spec.seed}), sub-batches of {spec.batch_size}: "
               f"{stopped} trials stopped early after violations, {len(feas)} held every run.", ""]
     paper = data["paper_on_tuning_runs"]
@@ -234,6 +315,8 @@ def report_markdown(spec: TuneSpec, data: Mapping[str, Any], files: Sequence[str
                          + " |")
         lines.append("")
         tuned = ver.get("tuned")
+        chosen = "tuned" if tuned and tuned["accepted"] else "closest"
+        achieved: list[str] = []
         if tuned:
             best = next(d for d in ver["designs"] if d["trial"] == tuned["trial"])
             if tuned["accepted"]:
@@ -242,7 +325,7 @@ def report_markdown(spec: TuneSpec, data: Mapping[str, Any], files: Sequence[str
                           f"**k(T) = {k_at(best['design'], spec.horizon):.4g} m** at the end of the {spec.horizon:g} s "
                           f"runs (k_inf = {best['design']['envelopes.k.k_inf']:.4g} m beyond it), held in "
                           f"{best['held']}/{best['runs']} held-out runs ({100 * best['wilson_low']:.1f}–"
-                          f"{100 * best['wilson_high']:.1f} %). Written to `tuned.toml`.", ""]
+                          f"{100 * best['wilson_high']:.1f} %). Written to `{data.get('design_file')}`.", ""]
                 headline += (f"; tuned trial {tuned['trial']}: k(T) {k_at(best['design'], spec.horizon):.4g} m, "
                              f"k_inf {best['design']['envelopes.k.k_inf']:.4g} m, "
                              f"held {best['held']}/{best['runs']} (Wilson {100 * best['wilson_low']:.1f}–"
@@ -252,27 +335,17 @@ def report_markdown(spec: TuneSpec, data: Mapping[str, Any], files: Sequence[str
                           f"the searched ranges.** The closest is trial {tuned['trial']} (k(T) = "
                           f"{k_at(best['design'], spec.horizon):.4g} m, k_inf = "
                           f"{best['design']['envelopes.k.k_inf']:.4g} m, {best['held']}/{best['runs']} held, "
-                          f"{100 * best['wilson_low']:.1f}–{100 * best['wilson_high']:.1f} %), written to `tuned.toml` "
-                          "as the closest design, not as a tuned one.", ""]
+                          f"{100 * best['wilson_low']:.1f}–{100 * best['wilson_high']:.1f} %), written to "
+                          f"`{data.get('design_file')}` as the closest design; no `tuned.toml` is written for a "
+                          "design that was not accepted.", ""]
                 headline += (f"; NO design accepted; closest trial {tuned['trial']}: held {best['held']}/{best['runs']}")
             lines += _design_table([("paper", ver["paper"]["design"]), (f"trial {tuned['trial']}", best["design"])])
             lines.append("")
-        rate = data.get("minimum_rate") or {}
-        if rate:
-            def fmt_rate(r: Mapping[str, Any]) -> str:
-                if r["min_rate_hz"] is None:
-                    return f"fails at {r['max_failing_hz']:g} Hz"
-                if r["bracket"] == "holds_at_low":
-                    return f"≤ {r['min_rate_hz']:g} Hz"
-                return f"{r['min_rate_hz']:.1f} Hz (fails at {r['max_failing_hz']:.1f} Hz)"
-
-            lines += [f"Minimum control rate of the tuned design (geometric bisection up to the deployment's "
-                      f"{dep['rate_hz']:g} Hz, on {min(RATE_RUNS, spec.verify_runs)} held-out runs, "
-                      f"`wmr_ftc.studies.rate.minimum_rate`): with the deployment's noise and encoders "
-                      f"{fmt_rate(rate['with_noise'])}; noise-free with exact wheel speeds "
-                      f"{fmt_rate(rate['noise_free'])}.", ""]
+            achieved = _achieved_section(spec, [ver["paper"], *ver["designs"]], best)
+        lines += _rate_lines(spec, data.get("minimum_rate") or {}, chosen)
         if "tuned_run.png" in files:
-            lines += ["![tuned design on a representative faulty run](tuned_run.png)", ""]
+            lines += [f"![{chosen} design on a representative faulty run](tuned_run.png)", ""]
+        lines += achieved
     acc = data.get("accuracy")
     acc_name = "k_inf" if accuracy_of({"envelopes.k.k_inf": 1.0, "envelopes.k.k0": 2.0, "envelopes.k.mu": 0.0},
                                       spec) == 1.0 else "k(T)"
