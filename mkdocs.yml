@@ -5,8 +5,12 @@ strict: true
 theme:
   name: material
   features: [navigation.sections, content.code.copy]
+  font: false        # no Google Fonts: the pages request nothing from another host
+exclude_docs: |
+  /hooks/
 hooks:
-  - docs_hooks.py
+  - docs/hooks/scenario_keys.py
+  - docs/hooks/math.py
 nav:
   - Home: index.md
   - Getting started: getting-started.md
@@ -44,6 +48,5 @@ plugins:
             show_root_heading: true
             members_order: source
             show_signature_annotations: true
-extra_javascript:
-  - js/mathjax-config.js
-  - https://unpkg.com/mathjax@3/es5/tex-mml-chtml.js
+extra_css:
+  - css/math.css
