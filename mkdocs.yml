@@ -44,6 +44,11 @@ plugins:
           paths: [src]
           options:
             docstring_style: numpy
+            # the docstrings' reST roles, literals and compact entries, converted at build time
+            extensions: [docs/hooks/griffe_docstrings.py]
+            docstring_section_style: list   # a list, not a table: long types and units are not cut
+            show_if_no_docstring: false
+            filters: ["!^_"]
             show_source: false
             show_root_heading: true
             members_order: source
