@@ -105,8 +105,8 @@ def _entry_lines(names: str, rest: str, continuation: list[str], section: str) -
         if not is_type(names):
             names, description = "Exception", f"{names} {description}".strip()
     head = f"{names} : {kind}" if names and kind else (names or kind or "Any")
-    desc = ([description] if description else []) + continuation
-    return [head] + _indented(desc)
+    # the continuation lines keep their indentation relative to each other, not to the first line
+    return [head] + ([" " * 4 + description] if description else []) + _indented(continuation)
 
 
 def _rewrite_items(lines: list[str], section: str) -> tuple[list[str], list[str]]:
