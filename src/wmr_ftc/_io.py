@@ -124,6 +124,35 @@ def parse_toml(text: str, source: str) -> dict[str, Any]:
     return data
 
 
+def parse_json(text: str, source: str) -> dict[str, Any]:
+    """``json.loads`` with the limits of :func:`parse_toml` (nesting depth, string length, a
+    leading byte-order mark dropped), and, as TOML has, no key given twice in one object.
+    Errors are ConfigError naming ``source`` (or the key)."""
+    if text.startswith(_BOM):
+        text = text[1:]
+    shown = elide(source)
+    depth = _bracket_depth(text)
+    if depth > MAX_NESTING:
+        raise ConfigError(f"`{shown}`: nested {depth} levels deep, expected at most {MAX_NESTING}")
+
+    def unique(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+        data: dict[str, Any] = {}
+        for key, value in pairs:
+            if key in data:   # json keeps the last silently; an input is never ignored silently
+                raise ConfigError(f"`{shown}`: the key {elide(repr(key), 60)} is given twice in one object")
+            data[key] = value
+        return data
+
+    try:
+        data = json.loads(text, object_pairs_hook=unique)
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"`{shown}`: not valid JSON ({exc.msg}: line {exc.lineno} column {exc.colno})") from None
+    except RecursionError:
+        raise ConfigError(f"`{shown}`: nested too deeply, expected at most {MAX_NESTING} levels") from None
+    _check_limits(data, "", shown)
+    return data
+
+
 def _bracket_depth(text: str) -> int:
     """The deepest nesting of [ and { outside strings and comments (an upper bound of the
     TOML nesting; cheap, and done before the recursive parser sees the text)."""

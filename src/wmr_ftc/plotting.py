@@ -142,7 +142,7 @@ def _law(result: SimulationResult) -> str:
 
 
 def _law_label(name: str) -> str:
-    return LAW_LABELS.get(name, name.replace("_", " "))
+    return LAW_LABELS.get(name, name)   # a name of the user's, exactly as written (underscores kept)
 
 
 def _default_title(what: str, result: SimulationResult) -> str:
@@ -491,7 +491,7 @@ def plot_controllability_margin(results: SimulationResult | Mapping[str, Simulat
     styles = ("-", "--", ":", "-.")
     for i, (r, names) in enumerate(groups):
         which = (", ".join(_law_label(n) for n in names) if len(names) < 2
-                 else "all laws (" + ", ".join(n.replace("_", " ") for n in names) + "; identical)")
+                 else "all laws (" + ", ".join(names) + "; identical)")
         ax.plot(r.t, r["controllability_margin"], color=_COLORS[i % len(_COLORS)],
                 linestyle=styles[i % len(styles)], linewidth=1.3,
                 label=rf"$\lambda_{{\min}}(BP + (BP)^T)$: {which}")

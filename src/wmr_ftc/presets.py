@@ -14,7 +14,7 @@ from .errors import ConfigError, closest
 from .faults import Ramp, Sinusoid, paper_faults
 from .plant import RobotParams
 from .scenario import Faults, InitialState, Scenario, Solver
-from .scenario_format import scenario_from_toml
+from .scenario_format import scenario_from_text
 
 
 def paper_scenario(controller: str | Controller = "mixed_gain", horizon: float = 60.0) -> Scenario:
@@ -79,11 +79,12 @@ def get_preset(name: str, **kwargs: Any) -> Scenario:
 
 
 def load_scenario(path: str | Path) -> Scenario:
-    """Load a scenario TOML file, or a preset by name (``"paper"``)."""
+    """Load a scenario file (TOML, or JSON for a name ending in ``.json``), or a preset by
+    name (``"paper"``)."""
     path_str = str(path)
     if path_str in PRESETS and not Path(path_str).exists():
         return get_preset(path_str)
     text = read_input_text(path, "scenario file")
-    return scenario_from_toml(text, source=path_str)
+    return scenario_from_text(text, source=path_str)
 
 

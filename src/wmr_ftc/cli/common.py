@@ -11,6 +11,7 @@ from typing import Callable
 
 from ..engines import ENGINES
 from ..errors import ConfigError
+from ..scenario_format import LawRecord
 
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
 EXITS = ("exit status: 0 success; 1 a simulation ran but did not succeed (envelope violation, step budget, "
@@ -103,3 +104,11 @@ def add_engine_argument(parser: argparse.ArgumentParser, default: str | None = "
                         help: str = "scipy solve_ivp (reference) or the numba engine (compiled)") -> None:
     """``--engine reference|compiled`` (the names of :data:`wmr_ftc.engines.ENGINES`)."""
     parser.add_argument("--engine", default=default, choices=tuple(ENGINES), help=help)
+
+
+def note_recorded_laws(record: "LawRecord") -> None:
+    """One line on stderr per user law a saved result names but that could not be used here
+    (:func:`wmr_ftc.scenario_format.laws_as_recorded`): the series are the file's."""
+    for law, reason in record.stood_in.items():
+        print(f"wmr-ftc: note: `controller.law` = {law!r} is not available here ({reason}); the result's series "
+              "are read from the file, the law's name and gains kept as its provenance", file=sys.stderr)

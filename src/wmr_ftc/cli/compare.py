@@ -24,7 +24,7 @@ def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
                        description="Runs SCENARIO once per law (only controller.law differs) and writes a "
                        "table of paired metrics and overlay figures. Exit 0 when every run was simulated, "
                        "whether or not it kept the envelopes (that is the table's finding); 2 for bad input.")
-    p.add_argument("scenario", help="scenario TOML file, or a preset name (wmr-ftc scenario list)")
+    p.add_argument("scenario", help="scenario file (TOML, or JSON if named *.json), or a preset name (wmr-ftc scenario list)")
     p.add_argument("--laws", default=",".join(COMPARED),
                    help="comma-separated law names: built-in ones and user laws \"package.module:function\" "
                         "(importable; see wmr_ftc.user_laws); default %(default)s")

@@ -4,16 +4,23 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from ..errors import ConfigError
 from ..html_report import write_html
-from .common import out_path
+from ..scenario_format import laws_as_recorded
+from .common import note_recorded_laws, out_path
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
     if not args.html:
         raise ConfigError("`report`: choose a format: --html (a self-contained interactive page)")
-    path = write_html(args.source, args.out)
+    if Path(args.source).is_file():   # a result: its law need not be importable (write_html reads it so too)
+        with laws_as_recorded(args.source) as record:
+            path = write_html(args.source, args.out)
+        note_recorded_laws(record)
+    else:
+        path = write_html(args.source, args.out)
     print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB, opens offline)")
     return 0
 

@@ -7,7 +7,7 @@ import contextlib
 import sys
 
 from ..presets import PRESETS, get_preset, load_scenario
-from ..scenario_format import scenario_to_toml
+from ..scenario_format import scenario_to_json, scenario_to_toml
 from ..scenario_keys import keys_table
 from ..user_laws import is_user_law, no_import
 from .common import EXIT_OK, Parser
@@ -15,7 +15,8 @@ from .common import EXIT_OK, Parser
 
 def _cmd_scenario_show(args: argparse.Namespace) -> int:
     kwargs = {} if args.controller is None else {"controller": args.controller}
-    sys.stdout.write(scenario_to_toml(get_preset(args.name, **kwargs), comments=not args.plain))
+    scn = get_preset(args.name, **kwargs)
+    sys.stdout.write(scenario_to_json(scn) if args.json else scenario_to_toml(scn, comments=not args.plain))
     return EXIT_OK
 
 
@@ -54,7 +55,9 @@ def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
     show = scn_sub.add_parser("show", help="print a preset as commented TOML, ready to copy and edit")
     show.add_argument("name", help="preset name (wmr-ftc scenario list)")
     show.add_argument("--controller", default=None, help="law to put in the preset (default: the preset's)")
-    show.add_argument("--plain", action="store_true", help="no comments, keys in the library's order")
+    how = show.add_mutually_exclusive_group()
+    how.add_argument("--plain", action="store_true", help="no comments, keys in the library's order")
+    how.add_argument("--json", action="store_true", help="as JSON (the same keys; load it from a *.json file)")
     show.set_defaults(func=_cmd_scenario_show)
     lst = scn_sub.add_parser("list", help="list the presets, one line each")
     lst.set_defaults(func=_cmd_scenario_list)
@@ -64,7 +67,7 @@ def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
     keys.set_defaults(func=_cmd_scenario_keys)
     check = scn_sub.add_parser("check", help="validate a scenario file (naming a user law imports its module)",
                                description=CHECK_HELP)
-    check.add_argument("scenario", help="scenario TOML file, or a preset name")
+    check.add_argument("scenario", help="scenario file (TOML, or JSON if named *.json), or a preset name")
     check.add_argument("--no-import", action="store_true",
                        help="do not import a user law's module (its path is checked; its gains and output are not)")
     check.set_defaults(func=_cmd_scenario_check)

@@ -20,7 +20,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
     sim = sub.add_parser("simulate", help="simulate one scenario file (or preset name)", epilog=EXITS)
-    sim.add_argument("scenario", help="scenario TOML file, or a preset name such as 'paper'")
+    sim.add_argument("scenario", help="scenario file (TOML, or JSON if named *.json), or a preset name such as 'paper'")
     sim.add_argument("--out", type=out_path, required=True, help="output directory")
     add_engine_argument(sim)
     sim.add_argument("--no-figures", action="store_true", help="write result.npz and metrics.json only")
