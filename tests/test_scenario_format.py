@@ -99,3 +99,61 @@ def test_sampled_section_round_trips_and_routes_simulate():
         assert r.provenance["engine"] == "sampled" and r.provenance["sampled"]["rate_hz"] == 250.0
     with pytest.raises(wmr_ftc.ConfigError, match=r"`sampled.rate_hz`: expected a number > 0"):
         scenario_from_toml(text.replace("rate_hz = 250.0", "rate_hz = -1.0"))
+
+
+# ----------------------------------------------------------------------------- JSON scenarios
+def _as_json(toml_text: str) -> str | None:
+    """The TOML document as JSON (None where it is not valid TOML)."""
+    import json
+    import tomllib
+
+    try:
+        return json.dumps(tomllib.loads(toml_text))
+    except tomllib.TOMLDecodeError:
+        return None
+
+
+@pytest.mark.parametrize("text,match", [(t, m) for t, m in BAD if _as_json(t) is not None])
+def test_json_scenarios_get_the_same_messages(text, match):
+    """The same document, written as JSON, fails with the very message TOML gives."""
+    from wmr_ftc.scenario_format import scenario_from_json
+
+    with pytest.raises(wmr_ftc.ConfigError, match=match) as from_toml:
+        scenario_from_toml(text)
+    with pytest.raises(type(from_toml.value)) as from_json:
+        scenario_from_json(_as_json(text), source="s.json")
+    assert str(from_json.value) == str(from_toml.value)
+
+
+def test_json_round_trip_file_and_cli(tmp_path, capsys):
+    from wmr_ftc.cli import main
+    from wmr_ftc.scenario_format import scenario_from_json, scenario_to_json
+
+    for name in ("paper", "figure-eight"):
+        scn = get_preset(name)
+        assert scenario_from_json(scenario_to_json(scn)) == scn
+    assert main(["scenario", "show", "paper", "--json"]) == 0
+    path = tmp_path / "paper.JSON"                 # the suffix in any case
+    path.write_text(capsys.readouterr().out)
+    assert load_scenario(path) == wmr_ftc.paper_scenario()
+    assert main(["scenario", "check", str(path)]) == 0
+    assert "valid (mixed_gain, horizon 60 s" in capsys.readouterr().out
+    (tmp_path / "bad.json").write_text('{"robot": {"b": 0.75, "bb": 1.0}}')
+    assert main(["scenario", "check", str(tmp_path / "bad.json")]) == 2
+    assert capsys.readouterr().err.startswith("wmr-ftc: error: `robot.bb`: unknown key; `[robot]` accepts")
+
+
+@pytest.mark.parametrize("text,match", [
+    ('{"horizon": 5.0, "horizon": 6.0}', r"^`s\.json`: the key 'horizon' is given twice in one object$"),
+    ('{"robot": {"b": 0.7, "b": 0.8}}', r"^`s\.json`: the key 'b' is given twice in one object$"),
+    ('{"horizon": 5.0,}', r"^`s\.json`: not valid JSON \(Expecting property name enclosed in double quotes: "
+                          r"line 1 column 17\)$"),
+    ("[1, 2]", r"^`scenario`: expected a table of sections, got list$"),
+    ('{"name": "' + "n" * 5000 + '"}', r"^`name`: expected a string of at most 4096 characters, got 5000"),
+    ('{"a": ' * 40 + "1" + "}" * 40, r"^`s\.json`: nested 40 levels deep, expected at most 32$"),
+])
+def test_json_bad_input(text, match):
+    from wmr_ftc.scenario_format import scenario_from_json
+
+    with pytest.raises(wmr_ftc.ConfigError, match=match):
+        scenario_from_json(text, source="s.json")
