@@ -311,3 +311,93 @@ def test_violation_marker_and_label():
     assert not [ln for ln in bottom.get_lines() if str(ln.get_label()).startswith("violation")]
     assert vertical_lines_at(bottom, r.violation_time) == 1
     assert vertical_lines_at(plotting.plot_position_error(r).axes[0], r.violation_time) == 1
+
+
+# --------------------------------------------------------------------------- nothing cut, names kept
+def _drawn_figures(monkeypatch, make) -> dict[str, Figure]:
+    """The figures ``make()`` would save, by stem (plotting._save spied on; nothing written)."""
+    figures: dict[str, Figure] = {}
+
+    def spy(fig, out_dir, stem, formats):
+        figures[stem] = fig
+        return []
+
+    monkeypatch.setattr(plotting, "_save", spy)
+    make()
+    return figures
+
+
+def _outside(fig: Figure) -> list[str]:
+    """The artists drawn outside ``fig``'s canvas (a title or a legend the saved file would cut).
+
+    The figure is drawn (Agg, its own dpi) and every text and legend's window extent is
+    compared with the canvas, with a tolerance of one device pixel: text extents are rounded
+    to whole pixels when drawn, and constrained layout keeps a pad of 3 pt (about 4 px at
+    100 dpi) inside the edge, so anything honestly placed is at least that far in."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    renderer = canvas.get_renderer()
+    width, height = canvas.get_width_height()
+    tol = 1.0   # px
+    artists = [*fig.texts, *fig.legends]
+    for ax in fig.axes:
+        artists += [ax.title, ax._left_title, ax._right_title, ax.xaxis.label, ax.yaxis.label]
+        if ax.get_legend() is not None:
+            artists.append(ax.get_legend())
+    out = []
+    for artist in artists:
+        if not artist.get_visible() or (hasattr(artist, "get_text") and not artist.get_text()):
+            continue
+        box = artist.get_window_extent(renderer)
+        if box.x0 < -tol or box.y0 < -tol or box.x1 > width + tol or box.y1 > height + tol:
+            label = artist.get_text() if hasattr(artist, "get_text") else type(artist).__name__
+            out.append(f"{label!r}: {box.bounds} outside (0, 0, {width}, {height})")
+    tight = fig.get_tightbbox(renderer)        # inches: everything drawn, the legends included
+    w_in, h_in = fig.get_size_inches()
+    if tight.x0 < -tol / fig.dpi or tight.y0 < -tol / fig.dpi or tight.x1 > w_in + tol / fig.dpi \
+            or tight.y1 > h_in + tol / fig.dpi:
+        out.append(f"tight bbox {tight.bounds} outside the {w_in} x {h_in} in figure")
+    return out
+
+
+def test_no_figure_cuts_its_title_or_legend(results, result, faulted, tmp_path, monkeypatch):
+    figures = _drawn_figures(monkeypatch, lambda: plotting.paper_figures(results, tmp_path))
+    figures |= {f"run_{k}": v for k, v in
+                _drawn_figures(monkeypatch, lambda: plotting.result_figures(faulted, tmp_path)).items()}
+    assert len(figures) == 15 + 8
+    cut = {stem: where for stem, fig in figures.items() if (where := _outside(fig))}
+    assert cut == {}
+    # the check sees a cut: a title wider than its figure, a legend placed past its right edge
+    wide = Figure(figsize=(3.0, 2.0))
+    ax = wide.add_subplot()
+    ax.set_title("a title far too long for a figure three inches wide, " * 2)
+    ax.plot([0, 1], label="a line")
+    ax.legend(loc="center left", bbox_to_anchor=(1.3, 0.5))
+    found = _outside(wide)
+    assert any(f.startswith("'a title far") for f in found) and any(f.startswith("'Legend'") or "Legend" in f
+                                                                      for f in found)
+
+
+def test_a_law_name_is_shown_exactly(result, tmp_path, monkeypatch):
+    """A user law's name keeps its underscores in titles and legends (no "pd ppc")."""
+    from dataclasses import replace
+
+    from wmr_ftc import user_laws
+    from user_law_examples import mixed_copy  # noqa: E402 - tests/ is on sys.path (conftest)
+
+    name = "my_lab.pd_ppc_v2"
+    user_laws.register_law(name, mixed_copy)
+    try:
+        named = replace(result, scenario=replace(result.scenario, controller=wmr_ftc.Controller(law=name)))
+        assert plotting._law_label(name) == name and plotting._law_label("mixed_gain") == "mixed gain, law (23)"
+        assert plotting.plot_position_error(named).axes[0].get_title().endswith(f"({name})")
+        figures = _drawn_figures(monkeypatch, lambda: plotting.result_figures(named, tmp_path))
+        for stem, fig in figures.items():
+            shown = [fig.axes[0].get_title(), *(t.get_text() for t in fig.texts),
+                     *(legend_texts(fig.axes[0]) if fig.axes[0].get_legend() else [])]
+            assert any(name in text for text in shown), (stem, shown)
+            assert not any(name.replace("_", " ") in text for text in shown), (stem, shown)
+    finally:
+        user_laws.unregister_law(name)
