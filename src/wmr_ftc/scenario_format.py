@@ -26,6 +26,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import tomli_w
 from pydantic import ConfigDict, TypeAdapter, ValidationError
 
@@ -278,8 +279,6 @@ def _unavailable(law: str) -> str | None:
 def _saved_meta(path: str | Path) -> dict[str, Any]:
     """The ``meta`` record of the saved result ``path`` ({} where it cannot be read: loading
     the file then says why)."""
-    import numpy as np
-
     try:
         with np.load(Path(path), allow_pickle=False) as data:
             meta = json.loads(str(data["meta"])) if "meta" in data.files else {}
