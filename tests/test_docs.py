@@ -143,6 +143,11 @@ def test_docstring_extension_converts_roles_and_entries():
         "t : ndarray", "    shape (n,), s — the grid.", "    More.", "engine", '    `"compiled"`; or x']
     assert "Notes\n-----\n\nA run that fails\nis data." in converted          # no phantom parameter "A"
     assert "See:\n\n```\ncode ``here``\n```" in converted                    # code is left as written
+    table = ext.convert("Args:\n\n=====  ========\n``t``  float, s\n``x``  the state,\n       and more\n=====  ========\n",
+                        None)
+    assert "- `t`: float, s\n- `x`: the state, and more" in table and "====" not in table
+    headed = ext.convert("=  =\na  b\n=  =\n1  2\n=  =\n", None)
+    assert "| a | b |\n|---|---|\n| 1 | 2 |" in headed
     roles = ext.convert("Use :func:`~wmr_ftc.simulate` or :class:`xarray.Dataset`.", None)
     assert roles == ('Use <autoref identifier="wmr_ftc.simulate" optional><code>simulate</code></autoref> or '
                      '<autoref identifier="xarray.Dataset" optional><code>xarray.Dataset</code></autoref>.')

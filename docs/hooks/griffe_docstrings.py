@@ -9,6 +9,8 @@ parses a docstring this rewrites, outside code blocks:
   where the target is on the site, inline code where it is not, never a warning);
 - reST literals (double backticks) into Markdown code spans;
 - ``text::`` followed by an indented block, and ``.. code-block:: lang``, into fenced code;
+- reST simple tables (``====  ====`` borders) into a list (two columns, no header) or a
+  Markdown table;
 - in the Parameters, Other Parameters, Attributes, Returns, Yields and Raises sections:
   an entry whose "type" is a description (``engine : the engine to use …``) into a name and
   an indented description (the type then comes from the signature's annotation); an entry
@@ -181,6 +183,60 @@ def _code_blocks(lines: list[str]) -> list[str]:
     return out
 
 
+TABLE_BORDER = re.compile(r"^(\s*)=+(?:\s+=+)+\s*$")
+
+
+def _table_rows(lines: list[str], spans: list[tuple[int, int]]) -> list[list[str]]:
+    """The rows of a reST simple table's body: a line whose first column is blank continues
+    the row above."""
+    rows: list[list[str]] = []
+    for line in lines:
+        if not line.strip():
+            continue
+        cells = [line[a:b].strip() if i < len(spans) - 1 else line[a:].strip() for i, (a, b) in enumerate(spans)]
+        if rows and not cells[0]:
+            rows[-1] = [f"{old} {new}".strip() for old, new in zip(rows[-1], cells)]
+        else:
+            rows.append(cells)
+    return rows
+
+
+def _simple_tables(lines: list[str]) -> list[str]:
+    """reST simple tables (``====  ====`` borders) as Markdown: a two-column table without a
+    header as a list (``- name: what``), any other as a Markdown table."""
+    out: list[str] = []
+    i = 0
+    while i < len(lines):
+        border = TABLE_BORDER.match(lines[i])
+        ends = [j for j in range(i + 1, len(lines)) if TABLE_BORDER.match(lines[j])] if border else []
+        if not ends:
+            out.append(lines[i])
+            i += 1
+            continue
+        pad = border.group(1)
+        spans = [(m.start(), m.end()) for m in re.finditer(r"=+", lines[i])]
+        # a header: a border after the first row, and another closing the body
+        header = None
+        if len(ends) >= 2 and ends[0] - i == 2:
+            header = _table_rows([lines[i + 1]], spans)[0]
+            body_end = ends[1]
+            rows = _table_rows(lines[ends[0] + 1:body_end], spans)
+        else:
+            body_end = ends[0]
+            rows = _table_rows(lines[i + 1:body_end], spans)
+        out.append("")
+        if header is None and len(spans) == 2:
+            out.extend(f"{pad}- {name}: {what}" for name, what in rows)
+        else:
+            head = header or [""] * len(spans)
+            out.append(pad + "| " + " | ".join(head) + " |")
+            out.append(pad + "|" + "---|" * len(spans))
+            out.extend(pad + "| " + " | ".join(c.replace("|", "\\|") for c in row) + " |" for row in rows)
+        out.append("")
+        i = body_end + 1
+    return out
+
+
 def _sections(lines: list[str]) -> list[str]:
     """Every item section's entries rewritten; prose after them moved to a Notes section."""
     out: list[str] = []
@@ -259,7 +315,7 @@ def _inline(lines: list[str], resolve: _Resolver) -> list[str]:
 
 def convert(docstring: str, obj: griffe.Object) -> str:
     """``docstring`` (as griffe holds it: dedented) in the form the numpy parser and Markdown read."""
-    lines = _code_blocks(docstring.splitlines())
+    lines = _simple_tables(_code_blocks(docstring.splitlines()))
     lines = _sections(lines)
     return "\n".join(_inline(lines, _Resolver(obj)))
 
