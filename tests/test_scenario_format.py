@@ -157,3 +157,16 @@ def test_json_bad_input(text, match):
 
     with pytest.raises(wmr_ftc.ConfigError, match=match):
         scenario_from_json(text, source="s.json")
+
+
+def test_a_campaign_base_may_be_a_json_scenario(tmp_path):
+    pytest.importorskip("pyarrow")
+    pytest.importorskip("distributed")
+    from wmr_ftc.campaign import spec_from_dict
+    from wmr_ftc.scenario_format import scenario_to_json
+
+    scn = dataclasses.replace(wmr_ftc.paper_scenario(), horizon=7.0)
+    (tmp_path / "base.json").write_text(scenario_to_json(scn))
+    spec = spec_from_dict({"campaign": {"name": "j", "base": "base.json", "controllers": ["mixed_gain"], "runs": 2}},
+                          base_dir=tmp_path)
+    assert spec.base_source.endswith("base.json") and spec.base["horizon"] == 7.0
