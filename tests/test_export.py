@@ -261,3 +261,32 @@ def test_a_compact_result_still_needs_its_law(saved_without_law, capsys):
     assert err.startswith(f"wmr-ftc: error: `{compact}`: a compact result's signals are recomputed with its law, "
                           f"and `controller.law` = {law!r} cannot be used here (importing 'gone_law_pkg.laws' failed")
     assert "Traceback" not in err
+
+
+def test_a_registered_law_with_list_gains_is_stood_in_by_name(tmp_path, capsys):
+    """A law named by ``register_law`` in the process that simulated, absent in the one that
+    loads; its gains given as a list: both are kept as recorded."""
+    from dataclasses import replace
+
+    from user_law_examples import mixed_copy  # noqa: E402 - tests/ is on sys.path (conftest)
+    from wmr_ftc import user_laws
+    from wmr_ftc.scenario_format import laws_as_recorded
+
+    user_laws.register_law("lab_mixed_copy", mixed_copy)
+    try:
+        scn = wmr_ftc.paper_scenario(horizon=0.3)
+        scn = replace(scn, controller=wmr_ftc.Controller(law="lab_mixed_copy", gains=[9.0]))
+        result = wmr_ftc.simulate(scn, engine="compiled")
+        names = result.names
+        path = result.save(tmp_path / "r.npz")
+    finally:
+        user_laws.unregister_law("lab_mixed_copy")
+    with pytest.raises(ConfigError, match=r"`controller.law`: expected one of .*got 'lab_mixed_copy'"):
+        SimulationResult.load(path)
+    with laws_as_recorded(path) as record:
+        loaded = SimulationResult.load(path)
+        assert loaded.names == names and not loaded.whole_controller      # a PPC-structure law: z2 shown
+        np.testing.assert_array_equal(loaded["z2"], result["z2"])
+        assert loaded.scenario.controller.gains == [9.0]
+        assert record.stood_in == {"lab_mixed_copy": "no law of that name is registered in this process"}
+    assert "lab_mixed_copy" not in user_laws.registered()
