@@ -5,8 +5,12 @@ strict: true
 theme:
   name: material
   features: [navigation.sections, content.code.copy]
+  font: false        # no Google Fonts: the pages request nothing from another host
+exclude_docs: |
+  /hooks/
 hooks:
-  - docs_hooks.py
+  - docs/hooks/scenario_keys.py
+  - docs/hooks/math.py
 nav:
   - Home: index.md
   - Getting started: getting-started.md
@@ -40,10 +44,14 @@ plugins:
           paths: [src]
           options:
             docstring_style: numpy
+            # the docstrings' reST roles, literals and compact entries, converted at build time
+            extensions: [docs/hooks/griffe_docstrings.py]
+            docstring_section_style: list   # a list, not a table: long types and units are not cut
+            show_if_no_docstring: false
+            filters: ["!^_"]
             show_source: false
             show_root_heading: true
             members_order: source
             show_signature_annotations: true
-extra_javascript:
-  - js/mathjax-config.js
-  - https://unpkg.com/mathjax@3/es5/tex-mml-chtml.js
+extra_css:
+  - css/math.css
