@@ -25,6 +25,10 @@ class Engine(Protocol):
     2. **It integrates the mathematics of** :mod:`wmr_ftc.laws` **and nothing else**: the
        closed-loop right-hand side, the margins and the signals are those functions (a user
        law through :func:`wmr_ftc.user_laws.law_slot`). An engine never writes an equation.
+       The state it integrates is :func:`wmr_ftc.user_laws.initial_vector`'s, the plant's five
+       entries then a law's own state (if it has one), with one error control over all of
+       them; a policy (:func:`wmr_ftc.user_laws.policy`) is the sampled loop's alone and a
+       continuous engine refuses it (``law_slot`` raises ``UnsupportedByEngine``).
     3. **Known discontinuities are breakpoints**: it integrates each segment between
        ``0``, ``scenario.breakpoints()`` and ``scenario.horizon`` on its own, restarting the
        step control at each edge.
