@@ -72,8 +72,8 @@ def test_unknown_section_or_kind(section, match):
      r"`faults.right.offset`: unknown key; `\[faults.right\]` with kind = 'step' accepts onset, level, before, kind$"),
     ("[sampled]\nnoise_position = 1e-3", r"`sampled.noise_position`: unknown key; `\[sampled\]` accepts .*noise_x, "
                                          r"noise_y"),
-    ("[controller]\nlamda3 = 4.0", r"`controller.lamda3`: .*accepts law, lambda1, lambda2, lambda3, gains "
-                                   r"\(did you mean `lambda3`\?\)"),
+    ("[controller]\nlamda3 = 4.0", r"`controller.lamda3`: .*accepts law, lambda1, lambda2, lambda3, gains, "
+                                   r"initial_state, policy_file \(did you mean `lambda3`\?\)"),
     ("horizn = 3.0", r"`horizn`: unknown key; the top level accepts .*\(did you mean `horizon`\?\)"),
     ('[controller]\nlaw = "mixed-gain"', r"`controller.law`: .*got 'mixed-gain' \(did you mean `mixed_gain`\?\)"),
     ('[reference]\nkind = "circel"', r"`reference.kind`: .*got 'circel' \(did you mean `circle`\?\)"),

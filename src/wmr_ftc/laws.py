@@ -730,7 +730,9 @@ def closed_loop_rhs_into_with(law, params: np.ndarray, t: float, state: np.ndarr
     d = closed_loop_derivative(model_with(law, params), terms_view(params), t, state[0], state[1], state[2],
                                state[3], state[4], law_state_of(law, state))
     out[0], out[1], out[2], out[3], out[4] = d[0], d[1], d[2], d[3], d[4]
-    store_law_rate(out.reshape((1, out.shape[0])), 0, d[5])
+    rates = d[5]
+    for i in range(5, len(out)):  # len: the plain-Python spelling (theorem1's generic laws) passes lists
+        out[i] = rates[i - 5]
 
 
 @jit
