@@ -134,6 +134,29 @@ def test_breakdown_command_small(tmp_path, capsys):
     assert {r["controller"] for r in rows} == {"mixed_gain", "fixed_gain"}
 
 
+def test_breakdown_takes_any_law_a_whole_controller_and_a_law_with_a_state(tmp_path):
+    """Item 4 of issue 27: the breakdown search runs a user law as it runs the built-in ones;
+    the adaptive FTC law (a law with a state) and Kanayama's (a whole controller) survive the
+    mildest dropout and are bisected like the PPC laws."""
+    from wmr_ftc.cli import main
+
+    laws = "mixed_gain,wmr_ftc.baselines.kanayama:kanayama,wmr_ftc.baselines.adaptive_ftc:adaptive_ftc"
+    rc = main(["stress", "breakdown", "--out", str(tmp_path), "--iterations", "1", "--horizon", "25",
+               "--families", "dropout", "--controllers", laws])
+    assert rc == 0
+    import json
+
+    rows = json.loads((tmp_path / "breakdown.json").read_text())
+    assert {r["controller"] for r in rows} == set(laws.split(","))
+
+
+def test_breakdown_refuses_a_law_that_is_not_one(tmp_path, capsys):
+    from wmr_ftc.cli import main
+
+    assert main(["stress", "breakdown", "--out", str(tmp_path), "--controllers", "pid"]) == 2
+    assert "`--controllers`: expected names from" in capsys.readouterr().err
+
+
 def test_theorem_command_small(tmp_path, capsys):
     from wmr_ftc.cli import main
 

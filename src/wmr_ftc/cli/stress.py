@@ -14,6 +14,7 @@ from ..controllers import LAWS
 from ..errors import ConfigError
 from ..presets import load_scenario
 from ..scenario_format import scenario_to_toml
+from ..user_laws import is_user_law
 from ..studies import admissible, breakdown, theorem
 from ..studies.rate import DEFAULT_NOISY_SEEDS, figures, rate_study, rated_scenario, report_markdown
 from .common import EXIT_FAILURE, EXIT_OK, add_engine_argument, int_at_least, positive_float, subgroup, out_path
@@ -72,8 +73,9 @@ def _cmd_breakdown(args: argparse.Namespace) -> int:
     families = args.families.split(",") if args.families else list(breakdown.FAMILIES)
 
     for c in controllers:
-        if c not in LAWS:
-            raise ConfigError(f"`--controllers`: expected names from {sorted(LAWS)}, got {c!r}")
+        if c not in LAWS and not is_user_law(c):
+            raise ConfigError(f"`--controllers`: expected names from {sorted(LAWS)} or user laws "
+                              f"\"package.module:function\", got {c!r}")
     for f in families:
         if f not in breakdown.FAMILIES:
             raise ConfigError(f"`--families`: expected names from {sorted(breakdown.FAMILIES)}, got {f!r}")
@@ -157,7 +159,8 @@ def register_cli(sub: argparse._SubParsersAction, groups: dict) -> None:
                     help="scenario TOML file or preset name whose faults the families replace (default: paper)")
     bd.add_argument("--out", type=out_path, default="breakdown", help="output directory (default ./breakdown)")
     bd.add_argument("--controllers", default="mixed_gain,variable_gain,fixed_gain",
-                    help="comma-separated law names")
+                    help="comma-separated laws: built-in names or user laws \"package.module:function\" "
+                         "(a law with a state, a whole controller, or a policy on a scenario with [sampled])")
     bd.add_argument("--families", default=None, help="comma-separated (default: all)")
     bd.add_argument("--iterations", type=int_at_least(0), default=10, help="bisection steps per search")
     bd.add_argument("--horizon", type=positive_float, default=None, help="seconds (default: the scenario's)")

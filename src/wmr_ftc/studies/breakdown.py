@@ -108,9 +108,12 @@ class Search:
 
 
 def breakdown_scenario(base: Scenario, controller: str, faults: Faults) -> Scenario:
-    """``base`` under ``controller`` (its gains kept) with ``faults``, on the breakdown solver."""
+    """``base`` under ``controller`` (the scenario's own controller where it is its law; another
+    law with its lambda gains and none of a user law's own) with ``faults``, on the breakdown solver."""
+    ctrl = base.controller if controller == base.controller.law else \
+        dataclasses.replace(base.controller, law=controller, gains=None, initial_state=None, policy_file=None)
     return dataclasses.replace(base, name=f"breakdown-{base.name}", faults=faults, solver=BREAKDOWN_SOLVER,
-                               controller=dataclasses.replace(base.controller, law=controller))
+                               controller=ctrl)
 
 
 def breakdown_onset(scenario: Scenario, onset: float | None = None) -> float:

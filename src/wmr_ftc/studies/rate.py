@@ -310,11 +310,12 @@ def study_horizon(scenario: Scenario, horizon: float | None, *, field: str = "--
 
 def rated_scenario(base: Scenario, law: str, horizon: float) -> Scenario:
     """``base`` with ``law`` (its own controller when ``law`` is its law; another law with
-    the same lambda gains and no user gains) and ``horizon``."""
+    the same lambda gains and none of the user law's own: gains, initial state, policy file)
+    and ``horizon``."""
     if law == base.controller.law:
         ctrl = base.controller
     else:   # ConfigError (naming the field) for an unknown law or a user law that needs gains
-        ctrl = dataclasses.replace(base.controller, law=law, gains=None)
+        ctrl = dataclasses.replace(base.controller, law=law, gains=None, initial_state=None, policy_file=None)
     return dataclasses.replace(base, horizon=horizon, controller=ctrl)
 
 
