@@ -202,6 +202,33 @@ def test_a_violated_trial_is_data_and_stops_early(tmp_path):
     assert "No verified design reaches" in (tmp_path / "v" / "report.md").read_text()
 
 
+def test_tune_searches_a_user_laws_declared_gains(tmp_path):
+    """Issue 27 item 4: tune takes a user law and searches its declared gains
+    (``controller.gains.<name>``) beside the envelopes; each trial's runs use the trial's gains."""
+    law = "wmr_ftc.baselines.kanayama:kanayama"
+    data = small(**{"tune.law": law, "tune.trials": 2, "tune.verify_runs": 2, "tune.verify_designs": 1,
+                    "search": {"controller.gains.k_v": {"low": 2.0, "high": 20.0, "log": True},
+                               "envelopes.k.k_inf": {"low": 0.02, "high": 0.4, "log": True}}})
+    spec = tune_spec_from_dict(data)
+    assert spec.gain_keys == tuple(f"controller.gains.{n}" for n in ("k_x", "k_y", "k_theta", "k_v"))
+    assert spec.campaign.scenario_data["controller"]["gains"]["k_v"] == 5.0   # the declared default
+    tune(spec, tmp_path / "g", workers=1, accuracy=False, figures=False)
+    import json
+
+    trials = json.loads((tmp_path / "g" / "tune.json").read_text())["trials"]
+    searched = [t["design"]["controller.gains.k_v"] for t in trials]
+    assert len(trials) == 2 and all(2.0 <= v <= 20.0 for v in searched) and searched[0] != searched[1]
+    assert "k_v" in (tmp_path / "g" / "report.md").read_text()
+
+
+def test_tune_refuses_a_gain_its_law_does_not_declare():
+    data = small(**{"tune.law": "wmr_ftc.baselines.kanayama:kanayama",
+                    "search": {"controller.gains.k_q": {"low": 1.0, "high": 2.0}}})
+    with pytest.raises(ConfigError, match=r"`search.controller.gains.k_q`: not a searchable key \(expected one of "
+                                          r".*controller.gains.k_v"):
+        tune_spec_from_dict(data)
+
+
 def test_a_promise_beyond_the_horizon_is_not_simulated(tmp_path):
     # 2 s runs cannot show k(t) reaching k_inf (mu = 0.3 /s): such a design is infeasible, unsimulated
     data = small(**{"tune.settle_tolerance": 0.1, "tune.trials": 2})

@@ -23,7 +23,7 @@ from ...scenario_format import scenario_from_dict
 from ...faults import first_fault_start
 from ...metrics import summarize
 from ...simulation import simulate_batch
-from .spec import DEFAULT_BATCH, ENVS, LOOSE_K2, SEARCHABLE, TuneSpec, get_key
+from .spec import DEFAULT_BATCH, ENVS, LOOSE_K2, TuneSpec, get_key
 
 
 LATER_BATCH_FACTOR = 4             # later sub-batches: this many times larger
@@ -34,7 +34,7 @@ LOOSE_K = 1e9                      # envelope start that keeps every initial sta
 def base_design(spec: TuneSpec) -> dict[str, float]:
     """The base scenario's own values of every searchable key (the paper's design for the paper preset)."""
     data = spec.campaign.scenario_data
-    return {key: float(get_key(data, key)) for key in SEARCHABLE}
+    return {key: float(get_key(data, key)) for key in spec.design_keys}
 
 
 def initial_states(spec: TuneSpec, campaign: Any) -> list[dict[str, Any]]:
@@ -126,7 +126,7 @@ def complete_design(spec: TuneSpec, values: Mapping[str, float], starts: Sequenc
     for p in spec.search:
         if p.same_as is not None:
             merged[p.key] = merged[p.same_as]
-    design = {k: v for k, v in merged.items() if k in SEARCHABLE}
+    design = {k: v for k, v in merged.items() if k in spec.design_keys}
     if spec.k0_mode == "derived":
         design.update(derive_k0(design, starts, {env: merged[f"k0.margin.{env}"] for env in ENVS}, spec.law))
     return design

@@ -148,7 +148,7 @@ def _fmt(v: Any, digits: int = 4) -> str:
 
 
 def _design_table(entries: Sequence[tuple[str, Mapping[str, float]]]) -> list[str]:
-    keys = list(SEARCHABLE)
+    keys = [k for k in entries[0][1] if k in entries[-1][1]] if entries else list(SEARCHABLE)
     lines = ["| parameter | " + " | ".join(label for label, _ in entries) + " |",
              "|---|" + "---|" * len(entries)]
     for k in keys:

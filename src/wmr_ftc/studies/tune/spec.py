@@ -18,6 +18,7 @@ from ...campaign.spec import MAX_RUNS, set_key, spec_from_dict, spec_header
 from ...controllers import LAWS
 from ...errors import ConfigError, InfeasibleInitialState
 from ...scenario_format import sampled_from_dict, scenario_from_dict
+from ...user_laws import is_user_law, resolve
 
 
 DEFAULT_TRIALS = 200
@@ -117,6 +118,12 @@ class TuneSpec:
     campaign: Any                     # the CampaignSpec of the tuning runs (base + deployment inlined)
     base_source: str
     document: Mapping[str, Any] = field(repr=False)   # the normalised spec (what the hash covers)
+    gain_keys: tuple[str, ...] = ()   # a user law's declared gains, searchable as controller.gains.<name>
+
+    @property
+    def design_keys(self) -> tuple[str, ...]:
+        """Every key of a design: :data:`SEARCHABLE`, then the user law's gains."""
+        return SEARCHABLE + self.gain_keys
 
     @property
     def deployment(self) -> dict[str, Any]:
@@ -194,9 +201,10 @@ def _number(where: str, value: Any, *, low: float | None = None, high: float | N
     return value
 
 
-def _parse_search(raw: Any, k0_mode: str) -> tuple[SearchParam, ...]:
+def _parse_search(raw: Any, k0_mode: str, gain_keys: tuple[str, ...] = ()) -> tuple[SearchParam, ...]:
+    allowed = SEARCHABLE + MARGIN_KEYS + gain_keys
     if not isinstance(raw, dict) or not raw:
-        raise ConfigError(f"`search`: expected a table of searched keys (one of {', '.join(SEARCHABLE)}) with "
+        raise ConfigError(f"`search`: expected a table of searched keys (one of {', '.join(SEARCHABLE + gain_keys)}) with "
                           f"`{{ low = ..., high = ..., log = ... }}` or `{{ same_as = \"KEY\" }}`, got {raw!r}")
     flat: list[tuple[str, Any]] = []
 
@@ -212,8 +220,8 @@ def _parse_search(raw: Any, k0_mode: str) -> tuple[SearchParam, ...]:
     params: list[SearchParam] = []
     for key, table in flat:
         where = f"search.{key}"
-        if key not in SEARCHABLE + MARGIN_KEYS:
-            raise ConfigError(f"`{where}`: not a searchable key (expected one of {', '.join(SEARCHABLE + MARGIN_KEYS)})")
+        if key not in allowed:
+            raise ConfigError(f"`{where}`: not a searchable key (expected one of {', '.join(allowed)})")
         if key in MARGIN_KEYS and k0_mode != "derived":
             raise ConfigError(f"`{where}`: a margin of derived k0 is searched only with `k0.mode = \"derived\"`")
         if key in K0_KEYS and k0_mode == "derived":
@@ -258,8 +266,9 @@ def tune_spec_from_dict(data: Mapping[str, Any], *, base_dir: str | Path = ".") 
                                                 needs="at least `base`")
 
     law = tune.get("law", base.get("controller", {}).get("law", "mixed_gain"))
-    if law not in LAWS:
-        raise ConfigError(f"`tune.law`: expected one of {', '.join(sorted(LAWS))}, got {law!r}")
+    if not isinstance(law, str) or (law not in LAWS and not is_user_law(law)):
+        raise ConfigError(f"`tune.law`: expected one of {', '.join(sorted(LAWS))} or a user law "
+                          f"\"package.module:function\", got {law!r}")
     seed = integer("tune.seed", tune.get("seed", 0), 0)
     trials = integer("tune.trials", tune.get("trials", DEFAULT_TRIALS), 1)
     runs = integer("tune.runs_per_trial", tune.get("runs_per_trial", DEFAULT_RUNS_PER_TRIAL), 1)
@@ -303,6 +312,7 @@ def tune_spec_from_dict(data: Mapping[str, Any], *, base_dir: str | Path = ".") 
     deployment = sampled_from_dict(raw_sampled).to_dict()
     base = copy.deepcopy(base)
     base["sampled"] = deployment
+    gain_keys = _user_law_gains(base, law)
 
     k0 = data.get("k0", {})
     if not isinstance(k0, dict):
@@ -323,7 +333,7 @@ def tune_spec_from_dict(data: Mapping[str, Any], *, base_dir: str | Path = ".") 
     else:
         m = _number("k0.margin", raw_margin, low=0.0, high=1.0, low_open=True, high_open=True)
         k0_margin = {env: m for env in ENVS}
-    search = _parse_search(data.get("search"), k0_mode)
+    search = _parse_search(data.get("search"), k0_mode, gain_keys)
 
     overrides = data.get("overrides", {})
     samples = copy.deepcopy(data.get("sample", {}))
@@ -386,7 +396,29 @@ def tune_spec_from_dict(data: Mapping[str, Any], *, base_dir: str | Path = ".") 
                     accuracy_noise_pose=tuple(pose), accuracy_cpr=tuple(cpr), accuracy_runs=acc_runs,
                     accuracy_candidates=acc_candidates, report_times=report_times, settle_bands=settle_bands,
                     campaign=campaign, base_source=base_source,
-                    document=document)
+                    document=document, gain_keys=gain_keys)
+
+
+def _user_law_gains(base: dict[str, Any], law: str) -> tuple[str, ...]:
+    """For a user law: its gains written into the base's ``[controller.gains]`` (the base's own
+    where it names this law, else the declared defaults) and their keys ``controller.gains.<name>``
+    (searchable); a built-in law: none."""
+    if law in LAWS:
+        return ()
+    user = resolve(law, "tune.law")
+    if user.policy is not None:
+        raise ConfigError(f"`tune.law`: {law} is a policy; tune searches the declared gains of a numba law")
+    ctrl = dict(base.get("controller", {}))
+    own = ctrl.get("gains") if ctrl.get("law") == law else None
+    values = user.gains_tuple(own)
+    names = user.gain_names or ()
+    ctrl = {k: v for k, v in ctrl.items() if k not in ("gains", "initial_state", "policy_file")} \
+        if ctrl.get("law") != law else ctrl
+    ctrl["law"] = law
+    if names:
+        ctrl["gains"] = dict(zip(names, values))
+    base["controller"] = ctrl
+    return tuple(f"controller.gains.{name}" for name in names)
 
 
 def _parse_report(raw: Any, horizon: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
