@@ -31,9 +31,12 @@ KILL_AFTER_CHUNKS_ENV = "WMR_FTC_CAMPAIGN_KILL_AFTER_CHUNKS"
 KILL_SIGNAL_ENV = "WMR_FTC_CAMPAIGN_KILL_SIGNAL"
 # liveness: a campaign with no live worker (or no scheduler) for this long stops (s)
 LIVENESS_TIMEOUT_S = 60.0
-# a worker process of the local cluster that has lost its scheduler (the client, which
-# holds it, was killed) closes itself after this long (distributed's death_timeout, s)
-WORKER_DEATH_TIMEOUT_S = 30.0
+# a worker process of the local cluster must have started and reached its scheduler within
+# this long, or the cluster start fails (distributed's death_timeout, a start bound only: s).
+# A worker never outlives its client: distributed's AsyncProcess exits the worker process
+# as soon as its parent's pipe closes, and a worker whose scheduler connection breaks closes
+# (tests/campaign/test_client_loss.py).
+WORKER_START_TIMEOUT_S = 120.0
 CONNECT_TIMEOUT_S = 20.0         # to reach a --scheduler (s)
 MAX_TIMEOUT_S = 3600.0           # the longest liveness or connect timeout accepted (s): beyond, a hang
 MAX_LOCAL_WORKERS = 1024         # worker processes of a local cluster at most
@@ -300,7 +303,7 @@ def _connect(scheduler: str | None, workers: int | None, processes: bool, connec
                 from None
     cluster = client = None
     n_workers = workers or os.cpu_count() or 1
-    extra = {"death_timeout": WORKER_DEATH_TIMEOUT_S} if processes else {}
+    extra = {"death_timeout": WORKER_START_TIMEOUT_S} if processes else {}
     try:
         with _cluster_start_window():
             cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=processes,

@@ -2,6 +2,7 @@
 
 import sys
 
-from .app import main
+from .entry import main
 
-sys.exit(main())
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,48 @@
+"""The ``wmr-ftc`` command's entry point (the console script and ``python -m wmr_ftc.cli``).
+
+It owns Ctrl-C from the command's first instruction: nothing here (nor in ``wmr_ftc`` and
+``wmr_ftc.cli``, whose ``__init__`` modules import nothing heavy) imports numba, scipy or
+numpy, which take a second or more to load. Those are imported by :mod:`.app` inside
+:func:`main`'s handler, so a SIGINT while they load is one line on stderr and exit 130
+(for ``campaign run``, with the command that runs or resumes the campaign), never a
+KeyboardInterrupt traceback. From then on :func:`wmr_ftc.cli.app.main` handles it.
+"""
+
+from __future__ import annotations
+
+import shlex
+import signal
+import sys
+from typing import Sequence
+
+EXIT_INTERRUPTED = 130           # 128 + SIGINT, as a shell reports a process that Ctrl-C stopped
+
+
+def interrupted_message(argv: Sequence[str] | None) -> str:
+    """The one line of an interrupted command: for ``campaign run``, how to run it again
+    (the same command resumes a campaign: every committed chunk is kept)."""
+    words = list(sys.argv[1:] if argv is None else argv)
+    if words[:2] == ["campaign", "run"]:
+        return f"interrupted (SIGINT); run the same command to resume the campaign: wmr-ftc {shlex.join(words)}"
+    return "interrupted (SIGINT)"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the ``wmr-ftc`` command with ``argv`` (default ``sys.argv[1:]``); its exit status.
+
+    With ``argv`` None (the process's own command line) a SIGINT that arrives once the
+    interruption is being reported is ignored: the process is about to exit, and a second
+    Ctrl-C must not turn the one line into a traceback.
+    """
+    try:
+        from .app import main as run_command
+
+        return run_command(argv)
+    except KeyboardInterrupt:
+        if argv is None:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+        try:
+            print(f"wmr-ftc: error: {interrupted_message(argv)}", file=sys.stderr)
+        except (OSError, ValueError):
+            pass  # stderr itself is gone
+        return EXIT_INTERRUPTED

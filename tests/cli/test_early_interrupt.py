@@ -1,0 +1,81 @@
+"""Ctrl-C while the command is still importing numpy and numba (its first second or more):
+one line on stderr, exit 130, and for ``campaign run`` the command that resumes it; never a
+KeyboardInterrupt traceback (issue 29). The signal is sent once the process has mapped the
+library's shared object (read from /proc/PID/maps), so it lands inside the import on any
+machine, however slow; should the import be over by then, the command's own handler must
+give the same line."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from wmr_ftc.cli.entry import EXIT_INTERRUPTED
+
+pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/PID/maps")
+
+CAMPAIGN = """
+[campaign]
+name = "early"
+base = "paper"
+controllers = ["mixed_gain"]
+runs = 2
+seed = 1
+engine = "reference"
+[overrides]
+horizon = 1.0
+"""
+WAIT_S = 120.0       # for the library to be mapped, and then for the process to exit: a hang guard
+
+
+def _mapped(pid: int, marker: str) -> bool:
+    try:
+        return marker in Path(f"/proc/{pid}/maps").read_text()
+    except OSError:      # the process is gone (or not yet readable)
+        return False
+
+
+def _interrupt_when_mapped(argv: list[str], marker: str) -> subprocess.CompletedProcess:
+    proc = subprocess.Popen([sys.executable, "-m", "wmr_ftc.cli", *argv], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + WAIT_S
+        while not _mapped(proc.pid, marker):
+            assert proc.poll() is None, f"the command ended before it loaded {marker}"
+            assert time.monotonic() < deadline, f"{marker} never loaded"
+            time.sleep(0.002)
+        os.kill(proc.pid, signal.SIGINT)
+        out, err = proc.communicate(timeout=WAIT_S)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)   # whatever it started, should it have got that far
+        proc.wait()
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+
+
+@pytest.mark.parametrize("marker", ["_multiarray_umath", "libllvmlite"])
+def test_sigint_while_importing_a_campaign_run_is_one_line_with_the_resume_command(tmp_path, marker):
+    spec = tmp_path / "spec.toml"
+    spec.write_text(CAMPAIGN)
+    out = tmp_path / "store"
+    proc = _interrupt_when_mapped(["campaign", "run", str(spec), "--out", str(out), "--workers", "1", "--quiet"],
+                                  marker)
+    assert proc.returncode == EXIT_INTERRUPTED, proc.stderr
+    assert "Traceback" not in proc.stderr and proc.stderr.count("\n") == 1, proc.stderr
+    assert proc.stderr.startswith("wmr-ftc: error: interrupted (SIGINT)"), proc.stderr
+    assert "resume" in proc.stderr and f"--out {out}" in proc.stderr, proc.stderr
+
+
+def test_sigint_while_importing_any_command_is_one_line(tmp_path):
+    scenario = tmp_path / "s.toml"
+    scenario.write_text("")
+    proc = _interrupt_when_mapped(["scenario", "check", str(scenario)], "_multiarray_umath")
+    assert proc.returncode == EXIT_INTERRUPTED, proc.stderr
+    assert proc.stderr == "wmr-ftc: error: interrupted (SIGINT)\n"
