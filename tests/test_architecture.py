@@ -161,9 +161,17 @@ def test_the_core_never_imports_an_optional_wing(wing):
     assert not core, "\n".join(core)
 
 
+# the function-level imports of the package that are allowed, and why
+DEFERRED_IMPORTS = {
+    ("wmr_ftc.cli.entry", "wmr_ftc.cli.app"): "the entry point imports the commands (and numba, scipy, numpy) "
+                                              "under its Ctrl-C handler (tests/cli/test_early_interrupt.py)",
+}
+
+
 def test_no_function_level_import_of_the_package():
     lazy = [f"{name}:{line} imports {target} inside a function"
-            for name in MODULES for target, line, inside in imports_of(name) if inside]
+            for name in MODULES for target, line, inside in imports_of(name)
+            if inside and (name, target) not in DEFERRED_IMPORTS]
     assert not lazy, "\n".join(lazy)
 
 

@@ -12,6 +12,8 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
+from ._version import package_version
+
 if TYPE_CHECKING:  # the same names for type checkers and the API docs; at run time, _EXPORTS
     from .controllers import COMPARED, Controller, get_controller
     from .disturbances import BandLimitedNoise, ConstantDisturbance, NoDisturbance, SinusoidDisturbance
@@ -64,8 +66,6 @@ __all__ = [
 def __getattr__(name: str) -> Any:
     """A public name, imported from its module on first use and then kept here."""
     if name == "__version__":  # the installed metadata: read on first use too
-        from ._version import package_version
-
         globals()[name] = value = package_version()
         return value
     module = _EXPORTS.get(name)

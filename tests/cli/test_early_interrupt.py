@@ -79,3 +79,18 @@ def test_sigint_while_importing_any_command_is_one_line(tmp_path):
     proc = _interrupt_when_mapped(["scenario", "check", str(scenario)], "_multiarray_umath")
     assert proc.returncode == EXIT_INTERRUPTED, proc.stderr
     assert proc.stderr == "wmr-ftc: error: interrupted (SIGINT)\n"
+
+
+def test_sigint_before_a_campaign_opens_its_store_names_the_command(tmp_path, capsys, monkeypatch):
+    from wmr_ftc.cli import campaign as campaign_cli
+    from wmr_ftc.cli import main
+
+    def interrupted(path):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(campaign_cli, "load_spec", interrupted)
+    argv = ["campaign", "run", str(tmp_path / "spec.toml"), "--out", str(tmp_path / "my store"), "--workers", "1"]
+    assert main(argv) == EXIT_INTERRUPTED
+    err = capsys.readouterr().err
+    assert err == ("wmr-ftc: error: interrupted (SIGINT); run the same command to resume the campaign: wmr-ftc "
+                   f"campaign run {tmp_path / 'spec.toml'} --out '{tmp_path / 'my store'}' --workers 1\n")

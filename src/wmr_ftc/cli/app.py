@@ -5,8 +5,8 @@ violation, step budget, integration failure: the message says which and when), o
 of the environment (a full or read-only disk, no live Dask worker, a lost scheduler, not
 enough memory, a closed output pipe); 2 bad input (a :class:`~wmr_ftc.errors.ConfigError`,
 an unreadable file, a path that cannot be one); 130 / 143 an interrupted campaign (SIGINT /
-SIGTERM), with the command that resumes it; a SIGINT before the commands are even
-imported is :mod:`.entry`'s. Always one line on stderr, never a traceback.
+SIGTERM), with the command that resumes it (any other SIGINT is :mod:`.entry`'s, whose
+``main`` calls this one). Always one line on stderr, never a traceback.
 Each command group is one module of this package with ``register_cli(sub, groups)``
 (:data:`COMMAND_MODULES`, in the order of ``--help``).
 """
@@ -23,7 +23,6 @@ from .._version import package_version
 from ..errors import CampaignInterrupted, ConfigError, EnvironmentFailure, elide
 from . import campaign, compare, export, report, reproduce, scenario, simulate, stress, tune
 from .common import BAD_PATH_ERRNOS, EXITS, EXIT_FAILURE, EXIT_USAGE, Parser
-from .entry import EXIT_INTERRUPTED, interrupted_message
 
 MAX_MESSAGE_CHARS = 2000         # one error line at most (long values inside it are elided)
 COMMAND_MODULES = (reproduce, simulate, scenario, compare, stress, campaign, tune, report, export)
@@ -66,9 +65,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     except CampaignInterrupted as exc:
         _error(exc.message)
         return 128 + int(exc.signum)
-    except KeyboardInterrupt:  # before a campaign's own handler, or in a command without one
-        _error(interrupted_message(argv))
-        return EXIT_INTERRUPTED
     except BrokenPipeError:
         # the reader of stdout went away (``| head``): stop writing, say so on stderr
         try:

@@ -2,10 +2,11 @@
 
 It owns Ctrl-C from the command's first instruction: nothing here (nor in ``wmr_ftc`` and
 ``wmr_ftc.cli``, whose ``__init__`` modules import nothing heavy) imports numba, scipy or
-numpy, which take a second or more to load. Those are imported by :mod:`.app` inside
-:func:`main`'s handler, so a SIGINT while they load is one line on stderr and exit 130
-(for ``campaign run``, with the command that runs or resumes the campaign), never a
-KeyboardInterrupt traceback. From then on :func:`wmr_ftc.cli.app.main` handles it.
+numpy, which take a second or more to load. Those are imported with :mod:`.app` inside
+:func:`main`'s handler, so a SIGINT while they load, or in any command that has no handler
+of its own, is one line on stderr and exit 130 (for ``campaign run``, with the command that
+runs or resumes the campaign), never a KeyboardInterrupt traceback. (A campaign that has
+opened its store reports its own interruption, :class:`~wmr_ftc.errors.CampaignInterrupted`.)
 """
 
 from __future__ import annotations
@@ -15,7 +16,10 @@ import signal
 import sys
 from typing import Sequence
 
+from ..errors import elide
+
 EXIT_INTERRUPTED = 130           # 128 + SIGINT, as a shell reports a process that Ctrl-C stopped
+MAX_COMMAND_CHARS = 1500         # the repeated command, elided beyond (the line stays one line)
 
 
 def interrupted_message(argv: Sequence[str] | None) -> str:
@@ -23,7 +27,8 @@ def interrupted_message(argv: Sequence[str] | None) -> str:
     (the same command resumes a campaign: every committed chunk is kept)."""
     words = list(sys.argv[1:] if argv is None else argv)
     if words[:2] == ["campaign", "run"]:
-        return f"interrupted (SIGINT); run the same command to resume the campaign: wmr-ftc {shlex.join(words)}"
+        command = elide(shlex.join(["wmr-ftc", *words]).replace("\n", " "), MAX_COMMAND_CHARS)
+        return f"interrupted (SIGINT); run the same command to resume the campaign: {command}"
     return "interrupted (SIGINT)"
 
 
@@ -35,7 +40,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     Ctrl-C must not turn the one line into a traceback.
     """
     try:
-        from .app import main as run_command
+        from .app import main as run_command  # the one deferred import of the package (tests/test_architecture.py)
 
         return run_command(argv)
     except KeyboardInterrupt:
