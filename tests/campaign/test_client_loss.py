@@ -10,6 +10,7 @@ campaign must equal the uninterrupted one."""
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import signal
 import subprocess
@@ -32,21 +33,24 @@ WAIT_S = 180.0       # for the client to get that far, then for what it started 
 POLL_S = 0.02
 
 
-def _alive(procs: dict[int, "psutil.Process"]) -> list[str]:
+def _alive(procs: dict[int, "psutil.Process"], cmdlines: dict[int, str]) -> list[str]:
     left = []
     for proc in procs.values():
-        try:
-            if proc.is_running() and proc.status() != psutil.STATUS_ZOMBIE:
-                left.append(f"{proc.pid}: {' '.join(proc.cmdline())[-90:]}")
-        except psutil.NoSuchProcess:
-            pass
+        with contextlib.suppress(psutil.NoSuchProcess):
+            if proc.is_running() and proc.status() != psutil.STATUS_ZOMBIE:   # a zombie is dead, not reaped
+                left.append(f"{proc.pid}: {cmdlines.get(proc.pid, '?')[-90:]}")
     return left
 
 
-def _is_worker(proc: "psutil.Process") -> bool:
+def _watch(parent: "psutil.Process", procs: dict[int, "psutil.Process"], cmdlines: dict[int, str]) -> int:
+    """Record ``parent``'s descendants (and their command lines, read while they live);
+    how many are worker processes (multiprocessing's spawned children)."""
     with contextlib.suppress(psutil.Error):
-        return "--multiprocessing-fork" in proc.cmdline()
-    return False
+        for proc in parent.children(recursive=True):
+            procs.setdefault(proc.pid, proc)
+            with contextlib.suppress(psutil.Error):
+                cmdlines[proc.pid] = " ".join(proc.cmdline())   # exec'd by now or on a later look
+    return sum("--multiprocessing-fork" in text for text in cmdlines.values())
 
 
 @pytest.mark.parametrize("moment", ["after-first-chunk", "while-workers-start"])
@@ -61,26 +65,36 @@ def test_no_worker_outlives_a_killed_client_and_the_resume_is_the_uninterrupted_
     client = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.DEVNULL,
                               stderr=subprocess.DEVNULL)
     started: dict[int, psutil.Process] = {}
+    cmdlines: dict[int, str] = {}
     try:
         me = psutil.Process(client.pid)
         deadline = time.monotonic() + WAIT_S
         while client.poll() is None:
-            with contextlib.suppress(psutil.Error):
-                started.update({p.pid: p for p in me.children(recursive=True)})
-            if moment == "while-workers-start" and sum(map(_is_worker, started.values())) >= 2:
+            workers = _watch(me, started, cmdlines)
+            if moment == "while-workers-start" and workers >= 2:
                 os.kill(client.pid, signal.SIGKILL)
             assert time.monotonic() < deadline, "the client neither finished nor was killed"
             time.sleep(POLL_S)
         assert client.returncode == -signal.SIGKILL
-        assert sum(map(_is_worker, started.values())) == 2, [p.pid for p in started.values()]
-        while _alive(started) and time.monotonic() < deadline + WAIT_S:
+        assert workers == 2, cmdlines
+        while _alive(started, cmdlines) and time.monotonic() < deadline + WAIT_S:
             time.sleep(0.1)
-        assert not _alive(started), f"outlived the killed client: {_alive(started)}"
+        assert not _alive(started, cmdlines), f"outlived the killed client: {_alive(started, cmdlines)}"
     finally:
         for proc in started.values():   # only what this test's command started
             with contextlib.suppress(psutil.Error):
                 proc.kill()
-    if moment == "after-first-chunk":
-        assert len(list((out / "runs").glob("chunk-*.parquet"))) >= 1
+    if moment == "while-workers-start":
+        return   # nothing was committed: its resume is a fresh run
+    committed = len(list((out / "runs").glob("chunk-*.parquet")))
+    assert committed >= 1
+    # resume through the command line, in-process
     assert main(["campaign", "run", str(spec_path), "--out", str(out), "--workers", "1", "--quiet"]) == 0
-    assert same_rows(rows(read_store(out)), rows(read_store(store)))
+    table = read_store(out)
+    keys = list(zip(table["run"].to_pylist(), table["controller"].to_pylist()))
+    assert len(keys) == len(set(keys)) == 12
+    assert same_rows(rows(table), rows(read_store(store)))
+    assert not list((out / "runs").glob(".*tmp*"))
+    sessions = json.loads((out / "manifest.json").read_text())["sessions"]
+    assert len(sessions) == 2 and sessions[-1]["chunks_skipped"] == committed
+    assert sessions[-1]["chunks_run"] == 3 - committed

@@ -1,9 +1,9 @@
 """Running campaigns (wmr_ftc.campaign.runner, worker): pairing, determinism across workers,
-resume after a real kill, a worker killed mid-campaign, failures recorded as rows."""
+a worker killed mid-campaign, failures recorded as rows (resume after a real kill of the
+client: tests/campaign/test_client_loss.py)."""
 
 from __future__ import annotations
 
-import contextlib
 import json
 import logging
 import os
@@ -179,38 +179,6 @@ def test_failed_chunk_records_its_exception(tmp_path, monkeypatch):
     assert summary.failures == {1: "RuntimeError('chunk 1 broke')"}
     assert "chunk 1 failed: RuntimeError('chunk 1 broke')" in summary.text()
     assert strict_json(out / "manifest.json")["sessions"][-1]["failures"] == {"1": "RuntimeError('chunk 1 broke')"}
-
-
-def test_resume_after_kill_9(tmp_path):
-    """A real SIGKILL of the command right after its 2nd chunk is committed (the test-only
-    WMR_FTC_CAMPAIGN_KILL_AFTER_CHUNKS); the rerun completes; the store equals an
-    uninterrupted run, each (run, controller) once."""
-    spec_path = write_spec(tmp_path, runs=8, engine="reference")
-    out = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "wmr_ftc.cli", "campaign", "run", str(spec_path), "--out", str(out),
-           "--workers", "1", "--quiet"]
-    env = {**os.environ, campaign_runner.KILL_AFTER_CHUNKS_ENV: "2"}
-    proc = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
-    try:
-        proc.wait(timeout=120)
-    finally:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(proc.pid, signal.SIGKILL)  # what is left of its LocalCluster workers
-        proc.wait()
-    assert proc.returncode == -signal.SIGKILL
-    assert len(list((out / "runs").glob("chunk-*.parquet"))) == 2
-    # resume through the command line, in-process
-    assert main(["campaign", "run", str(spec_path), "--out", str(out), "--workers", "1", "--quiet"]) == 0
-    table = read_store(out)
-    keys = list(zip(table["run"].to_pylist(), table["controller"].to_pylist()))
-    assert sorted(keys) == sorted((r, c) for r in range(8) for c in ("mixed_gain", "variable_gain"))
-    assert not list((out / "runs").glob(".*tmp*"))
-    fresh = tmp_path / "fresh"
-    run_campaign(load_spec(spec_path), fresh, workers=1, processes=False, progress=False)
-    assert same_rows(rows(table), rows(read_store(fresh)))
-    sessions = strict_json(out / "manifest.json")["sessions"]
-    assert len(sessions) == 2 and sessions[-1]["chunks_skipped"] == 2 and sessions[-1]["chunks_run"] == 2
 
 
 def test_worker_killed_mid_campaign_completes(tmp_path):
