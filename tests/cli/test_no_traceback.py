@@ -1,11 +1,18 @@
 """Issue 29's last tracebacks, hangs and misleading outcomes, each now one line with its exit
 code: unbounded timeouts and worker counts, tls:// and ucx:// schedulers, TOML dates and
-times, oversized or out-of-range tune specs, an empty --out; and the trust of a scenario
+times, oversized or out-of-range tune specs, an empty --out, a scheduler that cannot be
+reached or is no Dask scheduler (within --connect-timeout); and the trust of a scenario
 file that names a law (its module is imported; __main__ and standard-library modules are
 refused; scenario check --no-import)."""
 
 from __future__ import annotations
 
+import contextlib
+import re
+import socket
+import subprocess
+import sys
+import threading
 from pathlib import Path
 
 import pytest
@@ -86,6 +93,93 @@ def test_tls_and_ucx_schedulers_are_refused_in_one_line(spec, tmp_path, capsys, 
                                   "--connect-timeout", "1"])
     assert "`--scheduler`: expected a tcp:// or ws:// address" in err
     assert pytest.importorskip("re").search(match, err)
+
+
+HTTP_400 = b"HTTP/1.1 400 Bad Request\r\nconnection: close\r\ncontent-length: 0\r\n\r\n"
+HANG_GUARD_S = 180   # a subprocess that outlives this has hung (the silent peer hung distributed's Client for ever)
+
+
+@pytest.fixture
+def peer():
+    """A local TCP server that accepts every connection and either stays silent (``None``)
+    or answers with the given bytes and closes (an HTTP server's 400): its address."""
+    servers = []
+
+    def start(reply: bytes | None) -> str:
+        srv = socket.create_server(("127.0.0.1", 0))
+        held = []
+
+        def serve() -> None:
+            with contextlib.suppress(OSError):
+                while True:
+                    conn, _ = srv.accept()
+                    held.append(conn)
+                    if reply is not None:
+                        conn.recv(65536)
+                        conn.sendall(reply)
+                        conn.close()
+
+        threading.Thread(target=serve, daemon=True).start()
+        servers.append(srv)
+        return f"tcp://127.0.0.1:{srv.getsockname()[1]}"
+
+    yield start
+    for srv in servers:
+        srv.close()
+
+
+def run_cli(argv: list[str]) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "wmr_ftc.cli", *argv], capture_output=True, text=True,
+                          timeout=HANG_GUARD_S)
+
+
+def one_line_failure(proc: subprocess.CompletedProcess) -> str:
+    assert proc.returncode == 1, proc.stderr
+    assert "Traceback" not in proc.stderr and proc.stderr.count("\n") == 1, proc.stderr
+    assert "resume with: wmr-ftc campaign run" in proc.stderr, proc.stderr
+    return proc.stderr
+
+
+def test_a_silent_peer_fails_within_the_connect_timeout(spec, tmp_path, peer):
+    pytest.importorskip("distributed")
+    address = peer(None)
+    err = one_line_failure(run_cli(["campaign", "run", str(spec), "--out", str(tmp_path / "s"), "--scheduler",
+                                    address, "--connect-timeout", "1"]))
+    assert (f"`--scheduler`: the server at {address} accepted the connection but did not answer as a Dask "
+            "scheduler within 1 s (no Dask handshake came back)") in err
+
+
+def test_a_peer_of_another_protocol_is_no_dask_scheduler_not_out_of_memory(spec, tmp_path, peer, capsys):
+    pytest.importorskip("distributed")
+    address = peer(HTTP_400)
+    err = one_line_error(capsys, ["campaign", "run", str(spec), "--out", str(tmp_path / "s"), "--scheduler",
+                                  address, "--connect-timeout", "1"], code=1)
+    assert (f"`--scheduler`: the server at {address} accepted the connection but did not answer as a Dask "
+            "scheduler within 1 s (its reply is not Dask's protocol); every chunk committed before is kept; "
+            "resume with: wmr-ftc campaign run") in err
+
+
+def test_an_unroutable_scheduler_is_a_connection_failure_within_the_connect_timeout(spec, tmp_path):
+    """The issue's case: it used to say "out of memory (MemoryError)". What answers there
+    depends on the network (nothing: a timeout; no route: an OSError; a proxy: another
+    protocol); each is a connection failure with the resume command, in one line."""
+    pytest.importorskip("distributed")
+    address = "tcp://10.255.255.1:8786"
+    err = one_line_failure(run_cli(["campaign", "run", str(spec), "--out", str(tmp_path / "s"), "--scheduler",
+                                    address, "--connect-timeout", "2"]))
+    assert re.search(rf"`--scheduler`: (cannot reach the Dask scheduler at {address} within 2 s|the server at "
+                     rf"{address} accepted the connection but did not answer as a Dask scheduler within 2 s)", err), err
+    assert "MemoryError" not in err and "out of memory" not in err
+
+
+def test_a_refused_scheduler_is_a_connection_failure(spec, tmp_path, capsys):
+    pytest.importorskip("distributed")
+    with socket.create_server(("127.0.0.1", 0)) as srv:
+        address = f"tcp://127.0.0.1:{srv.getsockname()[1]}"
+    err = one_line_error(capsys, ["campaign", "run", str(spec), "--out", str(tmp_path / "s"), "--scheduler",
+                                  address, "--connect-timeout", "1"], code=1)
+    assert f"`--scheduler`: cannot reach the Dask scheduler at {address} within 1 s (ConnectionRefusedError" in err
+    assert f"resume with: wmr-ftc campaign run {tmp_path / 's' / 'spec.toml'} --out {tmp_path / 's'}" in err
 
 
 def test_toml_dates_and_times_are_refused_naming_the_key(tmp_path, capsys):

@@ -294,6 +294,8 @@ def _connect(scheduler: str | None, workers: int | None, processes: bool, connec
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
+        with _quiet_dask():
+            _reach_scheduler(scheduler, connect_timeout)
         try:
             with _quiet_dask():
                 return Client(scheduler, timeout=connect_timeout), None
@@ -320,6 +322,58 @@ def _connect(scheduler: str | None, workers: int | None, processes: bool, connec
                                      f"({exc.__class__.__name__}: {elide(str(exc), 120)})") from None
         raise
     return client, cluster
+
+
+def _reach_scheduler(address: str, timeout: float) -> None:
+    """Return once a Dask scheduler has answered at ``address`` (a TCP connection, then
+    Dask's handshake) within ``timeout`` s; otherwise an EnvironmentFailure saying which.
+
+    ``distributed.Client(address, timeout=...)`` bounds its TCP connection attempts but then
+    waits for the scheduler's handshake without a bound: a peer that accepts and stays
+    silent hangs it forever, and one that speaks another protocol (an HTTP proxy answering
+    "400 Bad Request") has its text read as a frame length, a MemoryError of exabytes. The
+    probe runs in a daemon thread that is given up at the deadline."""
+    import asyncio
+    import socket
+    import threading
+
+    from distributed.comm import connect
+
+    match = _SCHEDULER_RE.match(address)
+    host, port = match.group(2).strip("[]"), int(match.group(3))
+    deadline = time.monotonic() + timeout
+    found: dict[str, Any] = {}
+
+    async def handshake() -> None:
+        left = max(deadline - time.monotonic(), 0.001)
+        comm = await asyncio.wait_for(connect(address, timeout=left), left)
+        await comm.close()
+
+    def probe() -> None:
+        try:
+            socket.create_connection((host, port), timeout=timeout).close()
+            found["tcp"] = True
+            asyncio.run(handshake())
+            found["dask"] = True
+        except BaseException as exc:  # noqa: BLE001 - reported below, whatever the transport raised
+            found["error"] = exc
+
+    thread = threading.Thread(target=probe, name="wmr-ftc-scheduler-probe", daemon=True)
+    thread.start()
+    thread.join(timeout + POLL_S)
+    if found.get("dask"):
+        return
+    error = found.get("error")
+    reason = "no answer" if error is None else f"{error.__class__.__name__}: {elide(str(error), 120)}"
+    if not found.get("tcp"):
+        raise EnvironmentFailure(f"`--scheduler`: cannot reach the Dask scheduler at {elide(address)} within "
+                                 f"{timeout:g} s ({reason})")
+    if isinstance(error, MemoryError):   # a frame length read from another protocol's bytes
+        reason = "its reply is not Dask's protocol"
+    elif error is None or isinstance(error, (asyncio.TimeoutError, TimeoutError)):
+        reason = "no Dask handshake came back"
+    raise EnvironmentFailure(f"`--scheduler`: the server at {elide(address)} accepted the connection but did not "
+                             f"answer as a Dask scheduler within {timeout:g} s ({reason})")
 
 
 def _cluster_name(scheduler: str | None, workers: int | None, client: Any, own: bool) -> str:
