@@ -313,6 +313,8 @@ def _connect(scheduler: str | None, workers: int | None, processes: bool, connec
             client = Client(cluster, timeout=connect_timeout)
     except BaseException as exc:
         with _quiet_dask():
+            if cluster is not None:
+                _stop_workers(cluster)
             for thing in (client, cluster):
                 if thing is not None:
                     with contextlib.suppress(Exception):
@@ -374,6 +376,24 @@ def _reach_scheduler(address: str, timeout: float) -> None:
         reason = "no Dask handshake came back"
     raise EnvironmentFailure(f"`--scheduler`: the server at {elide(address)} accepted the connection but did not "
                              f"answer as a Dask scheduler within {timeout:g} s ({reason})")
+
+
+def _stop_workers(cluster: Any) -> None:
+    """SIGTERM the worker processes of this process's own LocalCluster before it is closed,
+    once the campaign stops early (an interrupt, a failure): their work is discarded anyway
+    (every committed chunk is on disk, the rest runs on resume). Closed gracefully instead,
+    a busy worker closes its connection to the scheduler while a heartbeat of its own is in
+    flight, and distributed logs that as an ERROR with a traceback on the terminal (8 of 20
+    SIGTERMs during the first batch did). Each nanny is told first not to restart its worker.
+    Threads (``processes=False``) have no process to stop."""
+    for nanny in list(getattr(cluster, "workers", {}).values()):
+        pid = getattr(nanny, "pid", None)   # a Nanny's: None once its process has exited
+        if not isinstance(pid, int) or not hasattr(nanny, "close_gracefully"):
+            continue
+        with contextlib.suppress(Exception):
+            nanny.close_gracefully(reason="wmr-ftc campaign stopped")
+        with contextlib.suppress(OSError):
+            os.kill(pid, signal.SIGTERM)
 
 
 def _cluster_name(scheduler: str | None, workers: int | None, client: Any, own: bool) -> str:
@@ -498,6 +518,7 @@ def _execute(spec: CampaignSpec, out: Path, pending: list[int], manifest: Manife
         own_client = client
     where = _cluster_name(scheduler, workers, client, own_cluster is not None)
     bar = None
+    stopped_early = True
     try:
         futures = client.map(run_chunk, [spec] * len(pending), pending, retries=retries, pure=False,
                              key=[f"wmr-ftc-{spec.hash[:12]}-chunk-{c}-{time.time_ns()}" for c in pending])
@@ -542,10 +563,13 @@ def _execute(spec: CampaignSpec, out: Path, pending: list[int], manifest: Manife
                     bar.advance(len(spec.chunk_runs(chunk)))
                 if on_chunk is not None:
                     on_chunk(chunk)
+        stopped_early = False
     finally:
         if bar:
             bar.stop()
         with _quiet_dask():
+            if own_cluster is not None and stopped_early:
+                _stop_workers(own_cluster)
             if own_client is not None:
                 with contextlib.suppress(Exception):
                     own_client.close(timeout=CLOSE_TIMEOUT_S)
