@@ -6,7 +6,8 @@ KILLS trials: ``wmr-ftc campaign run`` of a small spec (2 local workers) gets SI
 or SIGINT (its whole process group for SIGINT, as a terminal's Ctrl-C) at a random moment of
 its run, then the same command resumes it. Each trial checks: the resumed store holds each
 (run, controller) once, equal to an uninterrupted run; SIGTERM and SIGINT exit 143 / 130 with
-the session closed in the manifest and the resume command on stderr; no traceback on stderr;
+the session closed in the manifest (or, stopped while it starts, no store yet) and the resume
+command on stderr; no traceback on stderr;
 no process the command started (its workers, multiprocessing's resource tracker) is left
 running 120 s after it ended. FLIPS trials: one random bit of one random chunk, of the
 manifest or of ``spec.toml`` is flipped, then the command resumes; a flip is *silent* when
@@ -122,8 +123,11 @@ def kill_trial(spec: Path, out: Path, name: str, delay: float, expected: list[di
         problems.append(f"exit {code}")
     closed = None
     if name != "SIGKILL" and code == 128 + getattr(signal, name):
-        session = json.loads((out / "manifest.json").read_text())["sessions"][-1]
-        closed = session.get("end_time") is not None and "resume with:" in err
+        if (out / "manifest.json").exists():
+            session = json.loads((out / "manifest.json").read_text())["sessions"][-1]
+            closed = session.get("end_time") is not None and "resume with:" in err
+        else:   # stopped while it was starting, before the store was opened
+            closed = "run the same command to resume the campaign" in err and err.count("\n") == 1
         if not closed:
             problems.append("session not closed or no resume command")
     resumed = subprocess.run(command(spec, out), capture_output=True, text=True, timeout=HANG_S)
@@ -179,7 +183,7 @@ def main() -> int:
     failures, kinds, facts = 0, Counter(), []
     for trial in range(kills):
         name = rng.choice(["SIGKILL", "SIGTERM", "SIGINT"])
-        delay = rng.uniform(1.0, max(2.0, 0.9 * wall))   # within an uninterrupted run's wall time
+        delay = rng.uniform(0.3, max(2.0, 0.9 * wall))   # within an uninterrupted run's wall time
         problems, fact = kill_trial(spec, root / f"kill-{trial}", name, delay, expected)
         facts.append((name, fact))
         failures += bool(problems)

@@ -1,6 +1,6 @@
-"""Ctrl-C while the command is still importing numpy and numba (its first second or more):
-one line on stderr, exit 130, and for ``campaign run`` the command that resumes it; never a
-KeyboardInterrupt traceback (issue 29). The signal is sent once the process has mapped the
+"""Ctrl-C (or SIGTERM) while the command is still importing numpy and numba (its first second
+or more): one line on stderr, exit 130 (143), and for ``campaign run`` the command that
+resumes it; never a KeyboardInterrupt traceback, nor a silent death (issue 29). The signal is sent once the process has mapped the
 library's shared object (read from /proc/PID/maps), so it lands inside the import on any
 machine, however slow; should the import be over by then, the command's own handler must
 give the same line."""
@@ -42,7 +42,7 @@ def _mapped(pid: int, marker: str) -> bool:
         return False
 
 
-def _interrupt_when_mapped(argv: list[str], marker: str) -> subprocess.CompletedProcess:
+def _interrupt_when_mapped(argv: list[str], marker: str, signum: int = signal.SIGINT) -> subprocess.CompletedProcess:
     proc = subprocess.Popen([sys.executable, "-m", "wmr_ftc.cli", *argv], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
@@ -51,7 +51,7 @@ def _interrupt_when_mapped(argv: list[str], marker: str) -> subprocess.Completed
             assert proc.poll() is None, f"the command ended before it loaded {marker}"
             assert time.monotonic() < deadline, f"{marker} never loaded"
             time.sleep(0.002)
-        os.kill(proc.pid, signal.SIGINT)
+        os.kill(proc.pid, signum)
         out, err = proc.communicate(timeout=WAIT_S)
     finally:
         with contextlib.suppress(ProcessLookupError):
@@ -60,16 +60,17 @@ def _interrupt_when_mapped(argv: list[str], marker: str) -> subprocess.Completed
     return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
 
 
-@pytest.mark.parametrize("marker", ["_multiarray_umath", "libllvmlite"])
-def test_sigint_while_importing_a_campaign_run_is_one_line_with_the_resume_command(tmp_path, marker):
+@pytest.mark.parametrize("marker, signum", [("_multiarray_umath", signal.SIGINT), ("libllvmlite", signal.SIGINT),
+                                            ("libllvmlite", signal.SIGTERM)])
+def test_a_signal_while_importing_a_campaign_run_is_one_line_with_the_resume_command(tmp_path, marker, signum):
     spec = tmp_path / "spec.toml"
     spec.write_text(CAMPAIGN)
     out = tmp_path / "store"
     proc = _interrupt_when_mapped(["campaign", "run", str(spec), "--out", str(out), "--workers", "1", "--quiet"],
-                                  marker)
-    assert proc.returncode == EXIT_INTERRUPTED, proc.stderr
+                                  marker, signum)
+    assert proc.returncode == 128 + signum, proc.stderr
     assert "Traceback" not in proc.stderr and proc.stderr.count("\n") == 1, proc.stderr
-    assert proc.stderr.startswith("wmr-ftc: error: interrupted (SIGINT)"), proc.stderr
+    assert proc.stderr.startswith(f"wmr-ftc: error: interrupted ({signal.Signals(signum).name})"), proc.stderr
     assert "resume" in proc.stderr and f"--out {out}" in proc.stderr, proc.stderr
 
 

@@ -5,8 +5,8 @@ violation, step budget, integration failure: the message says which and when), o
 of the environment (a full or read-only disk, no live Dask worker, a lost scheduler, not
 enough memory, a closed output pipe); 2 bad input (a :class:`~wmr_ftc.errors.ConfigError`,
 an unreadable file, a path that cannot be one); 130 / 143 an interrupted campaign (SIGINT /
-SIGTERM), with the command that resumes it (any other SIGINT is :mod:`.entry`'s, whose
-``main`` calls this one). Always one line on stderr, never a traceback.
+SIGTERM), with the command that resumes it (any other SIGINT or SIGTERM is :mod:`.entry`'s,
+whose ``main`` calls this one). Always one line on stderr, never a traceback.
 Each command group is one module of this package with ``register_cli(sub, groups)``
 (:data:`COMMAND_MODULES`, in the order of ``--help``).
 """
