@@ -119,7 +119,12 @@ def kill_trial(spec: Path, out: Path, name: str, delay: float, expected: list[di
     if survivors:
         problems.append(f"{len(survivors)} processes outlived the command")
     code = proc.returncode
-    if name != "SIGKILL" and code not in (0, 128 + getattr(signal, name)):
+    finished = _finished(out)
+    # exit 0: the run was over, or a SIGINT came while the cluster started (ignored then, as
+    # documented); killed by the signal itself after a finished run: it came while the
+    # interpreter exited, when Python has restored the default handlers
+    late = code == -getattr(signal, name) and finished and not err.strip()
+    if name != "SIGKILL" and code not in (0, 128 + getattr(signal, name)) and not late:
         problems.append(f"exit {code}")
     closed = None
     if name != "SIGKILL" and code == 128 + getattr(signal, name):
@@ -135,7 +140,17 @@ def kill_trial(spec: Path, out: Path, name: str, delay: float, expected: list[di
     if not equal:
         problems.append(f"resume exit {resumed.returncode}, store equal: {equal}")
     return problems, {"exit": code, "closed": closed, "equal": equal, "survivors": len(survivors),
-                      "interrupted": code != 0}
+                      "interrupted": code != 0 and not late}
+
+
+def _finished(out: Path) -> bool:
+    """Whether the store's first session ended complete (every chunk committed)."""
+    try:
+        manifest = json.loads((out / "manifest.json").read_text())
+    except (OSError, ValueError):
+        return False
+    session = manifest.get("sessions", [{}])[0]
+    return session.get("end_time") is not None and not session.get("ended") and not session.get("failures")
 
 
 def flip_trial(spec: Path, reference: Path, out: Path, rng: random.Random, expected: list[dict]) -> tuple[str, str]:
@@ -175,10 +190,15 @@ def main() -> int:
     reference = root / "reference"
     if not (reference / "manifest.json").exists():
         shutil.rmtree(reference, ignore_errors=True)
-        started = time.monotonic()
         subprocess.run(command(spec, reference), check=True, capture_output=True)
+        # the wall time of a second, warm run (the first may compile the kernels in its workers)
+        warm = root / "warm"
+        shutil.rmtree(warm, ignore_errors=True)
+        started = time.monotonic()
+        subprocess.run(command(spec, warm), check=True, capture_output=True)
         (root / "reference-wall-s").write_text(f"{time.monotonic() - started:.1f}")
-    wall = float((root / "reference-wall-s").read_text()) if (root / "reference-wall-s").exists() else 30.0
+        shutil.rmtree(warm)
+    wall = float((root / "reference-wall-s").read_text())
     expected = rows(reference)
     failures, kinds, facts = 0, Counter(), []
     for trial in range(kills):
@@ -207,7 +227,7 @@ def summary(facts: list[tuple[str, dict]], kinds: Counter, flips: int) -> str:
             parts.append(f"{sum(f['equal'] for f in of)}/{len(of)} resumes after {name} equal the uninterrupted "
                          f"store ({hit} interrupted, the others had finished)")
     if facts:
-        parts.append(f"{sum(f['survivors'] for f in facts)} processes outlived their command")
+        parts.append(f"{sum(f['survivors'] for _, f in facts)} processes outlived their command")
     parts.append(f"{kinds['SILENT']} silent among {flips} chunk, manifest and spec.toml bit flips ("
                  + ", ".join(f"{v} {k}" for k, v in sorted(kinds.items())) + ")")
     return "; ".join(parts)

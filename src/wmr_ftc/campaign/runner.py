@@ -380,12 +380,13 @@ def _reach_scheduler(address: str, timeout: float) -> None:
 
 def _stop_workers(cluster: Any) -> None:
     """SIGTERM the worker processes of this process's own LocalCluster before it is closed,
-    once the campaign stops early (an interrupt, a failure): their work is discarded anyway
-    (every committed chunk is on disk, the rest runs on resume). Closed gracefully instead,
-    a busy worker closes its connection to the scheduler while a heartbeat of its own is in
-    flight, and distributed logs that as an ERROR with a traceback on the terminal (8 of 20
-    SIGTERMs during the first batch did). Each nanny is told first not to restart its worker.
-    Threads (``processes=False``) have no process to stop."""
+    at the end of every campaign: whatever they still hold is not needed (every committed
+    chunk is on disk; after an interrupt or a failure the rest runs on resume). Closed
+    gracefully instead, a worker closes its connection to the scheduler while a heartbeat
+    of its own may be in flight, and distributed logs that as an ERROR with a traceback on
+    the terminal (8 of 20 SIGTERMs during the first batch did, and 1 of 40 resumes that
+    completed). Each nanny is told first not to restart its worker. Threads
+    (``processes=False``) have no process to stop."""
     for nanny in list(getattr(cluster, "workers", {}).values()):
         pid = getattr(nanny, "pid", None)   # a Nanny's: None once its process has exited
         if not isinstance(pid, int) or not hasattr(nanny, "close_gracefully"):
@@ -518,7 +519,6 @@ def _execute(spec: CampaignSpec, out: Path, pending: list[int], manifest: Manife
         own_client = client
     where = _cluster_name(scheduler, workers, client, own_cluster is not None)
     bar = None
-    stopped_early = True
     try:
         futures = client.map(run_chunk, [spec] * len(pending), pending, retries=retries, pure=False,
                              key=[f"wmr-ftc-{spec.hash[:12]}-chunk-{c}-{time.time_ns()}" for c in pending])
@@ -563,12 +563,11 @@ def _execute(spec: CampaignSpec, out: Path, pending: list[int], manifest: Manife
                     bar.advance(len(spec.chunk_runs(chunk)))
                 if on_chunk is not None:
                     on_chunk(chunk)
-        stopped_early = False
     finally:
         if bar:
             bar.stop()
         with _quiet_dask():
-            if own_cluster is not None and stopped_early:
+            if own_cluster is not None:
                 _stop_workers(own_cluster)
             if own_client is not None:
                 with contextlib.suppress(Exception):
