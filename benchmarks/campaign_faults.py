@@ -124,10 +124,14 @@ def kill_trial(spec: Path, out: Path, name: str, delay: float, expected: list[di
     # documented); killed by the signal itself after a finished run: it came while the
     # interpreter exited, when Python has restored the default handlers
     late = code == -getattr(signal, name) and finished and not err.strip()
-    if name != "SIGKILL" and code not in (0, 128 + getattr(signal, name)) and not late:
+    # killed by the signal itself after its one line (a shell's $? shows 128 + N either way):
+    # seen with SIGINT while the command starts, 1 in ~10 (issue 29's note); counted apart
+    after_line = (code == -getattr(signal, name) and err.count("\n") == 1
+                  and err.startswith("wmr-ftc: error: interrupted"))
+    if name != "SIGKILL" and code not in (0, 128 + getattr(signal, name)) and not late and not after_line:
         problems.append(f"exit {code}")
     closed = None
-    if name != "SIGKILL" and code == 128 + getattr(signal, name):
+    if name != "SIGKILL" and (code == 128 + getattr(signal, name) or after_line):
         if (out / "manifest.json").exists():
             session = json.loads((out / "manifest.json").read_text())["sessions"][-1]
             closed = session.get("end_time") is not None and "resume with:" in err
@@ -140,7 +144,7 @@ def kill_trial(spec: Path, out: Path, name: str, delay: float, expected: list[di
     if not equal:
         problems.append(f"resume exit {resumed.returncode}, store equal: {equal}")
     return problems, {"exit": code, "closed": closed, "equal": equal, "survivors": len(survivors),
-                      "interrupted": code != 0 and not late}
+                      "interrupted": code != 0 and not late, "after_line": after_line}
 
 
 def _finished(out: Path) -> bool:
@@ -228,6 +232,7 @@ def summary(facts: list[tuple[str, dict]], kinds: Counter, flips: int) -> str:
                          f"store ({hit} interrupted, the others had finished)")
     if facts:
         parts.append(f"{sum(f['survivors'] for _, f in facts)} processes outlived their command")
+        parts.append(f"{sum(f['after_line'] for _, f in facts)} ended killed by their signal after the one line")
     parts.append(f"{kinds['SILENT']} silent among {flips} chunk, manifest and spec.toml bit flips ("
                  + ", ".join(f"{v} {k}" for k, v in sorted(kinds.items())) + ")")
     return "; ".join(parts)
