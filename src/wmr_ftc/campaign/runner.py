@@ -31,9 +31,12 @@ KILL_AFTER_CHUNKS_ENV = "WMR_FTC_CAMPAIGN_KILL_AFTER_CHUNKS"
 KILL_SIGNAL_ENV = "WMR_FTC_CAMPAIGN_KILL_SIGNAL"
 # liveness: a campaign with no live worker (or no scheduler) for this long stops (s)
 LIVENESS_TIMEOUT_S = 60.0
-# a worker process of the local cluster that has lost its scheduler (the client, which
-# holds it, was killed) closes itself after this long (distributed's death_timeout, s)
-WORKER_DEATH_TIMEOUT_S = 30.0
+# a worker process of the local cluster must have started and reached its scheduler within
+# this long, or the cluster start fails (distributed's death_timeout, a start bound only: s).
+# A worker never outlives its client: distributed's AsyncProcess exits the worker process
+# as soon as its parent's pipe closes, and a worker whose scheduler connection breaks closes
+# (tests/campaign/test_client_loss.py).
+WORKER_START_TIMEOUT_S = 120.0
 CONNECT_TIMEOUT_S = 20.0         # to reach a --scheduler (s)
 MAX_TIMEOUT_S = 3600.0           # the longest liveness or connect timeout accepted (s): beyond, a hang
 MAX_LOCAL_WORKERS = 1024         # worker processes of a local cluster at most
@@ -291,6 +294,8 @@ def _connect(scheduler: str | None, workers: int | None, processes: bool, connec
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
+        with _quiet_dask():
+            _reach_scheduler(scheduler, connect_timeout)
         try:
             with _quiet_dask():
                 return Client(scheduler, timeout=connect_timeout), None
@@ -300,7 +305,7 @@ def _connect(scheduler: str | None, workers: int | None, processes: bool, connec
                 from None
     cluster = client = None
     n_workers = workers or os.cpu_count() or 1
-    extra = {"death_timeout": WORKER_DEATH_TIMEOUT_S} if processes else {}
+    extra = {"death_timeout": WORKER_START_TIMEOUT_S} if processes else {}
     try:
         with _cluster_start_window():
             cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=processes,
@@ -308,6 +313,8 @@ def _connect(scheduler: str | None, workers: int | None, processes: bool, connec
             client = Client(cluster, timeout=connect_timeout)
     except BaseException as exc:
         with _quiet_dask():
+            if cluster is not None:
+                _stop_workers(cluster)
             for thing in (client, cluster):
                 if thing is not None:
                     with contextlib.suppress(Exception):
@@ -317,6 +324,77 @@ def _connect(scheduler: str | None, workers: int | None, processes: bool, connec
                                      f"({exc.__class__.__name__}: {elide(str(exc), 120)})") from None
         raise
     return client, cluster
+
+
+def _reach_scheduler(address: str, timeout: float) -> None:
+    """Return once a Dask scheduler has answered at ``address`` (a TCP connection, then
+    Dask's handshake) within ``timeout`` s; otherwise an EnvironmentFailure saying which.
+
+    ``distributed.Client(address, timeout=...)`` bounds its TCP connection attempts but then
+    waits for the scheduler's handshake without a bound: a peer that accepts and stays
+    silent hangs it forever, and one that speaks another protocol (an HTTP proxy answering
+    "400 Bad Request") has its text read as a frame length, a MemoryError of exabytes. The
+    probe runs in a daemon thread that is given up at the deadline."""
+    import asyncio
+    import socket
+    import threading
+
+    from distributed.comm import connect
+
+    match = _SCHEDULER_RE.match(address)
+    host, port = match.group(2).strip("[]"), int(match.group(3))
+    deadline = time.monotonic() + timeout
+    found: dict[str, Any] = {}
+
+    async def handshake() -> None:
+        left = max(deadline - time.monotonic(), 0.001)
+        comm = await asyncio.wait_for(connect(address, timeout=left), left)
+        await comm.close()
+
+    def probe() -> None:
+        try:
+            socket.create_connection((host, port), timeout=timeout).close()
+            found["tcp"] = True
+            asyncio.run(handshake())
+            found["dask"] = True
+        except BaseException as exc:  # noqa: BLE001 - reported below, whatever the transport raised
+            found["error"] = exc
+
+    thread = threading.Thread(target=probe, name="wmr-ftc-scheduler-probe", daemon=True)
+    thread.start()
+    thread.join(timeout + POLL_S)
+    if found.get("dask"):
+        return
+    error = found.get("error")
+    reason = "no answer" if error is None else f"{error.__class__.__name__}: {elide(str(error), 120)}"
+    if not found.get("tcp"):
+        raise EnvironmentFailure(f"`--scheduler`: cannot reach the Dask scheduler at {elide(address)} within "
+                                 f"{timeout:g} s ({reason})")
+    if isinstance(error, MemoryError):   # a frame length read from another protocol's bytes
+        reason = "its reply is not Dask's protocol"
+    elif error is None or isinstance(error, (asyncio.TimeoutError, TimeoutError)):
+        reason = "no Dask handshake came back"
+    raise EnvironmentFailure(f"`--scheduler`: the server at {elide(address)} accepted the connection but did not "
+                             f"answer as a Dask scheduler within {timeout:g} s ({reason})")
+
+
+def _stop_workers(cluster: Any) -> None:
+    """SIGTERM the worker processes of this process's own LocalCluster before it is closed,
+    at the end of every campaign: whatever they still hold is not needed (every committed
+    chunk is on disk; after an interrupt or a failure the rest runs on resume). Closed
+    gracefully instead, a worker closes its connection to the scheduler while a heartbeat
+    of its own may be in flight, and distributed logs that as an ERROR with a traceback on
+    the terminal (8 of 20 SIGTERMs during the first batch did, and 1 of 40 resumes that
+    completed). Each nanny is told first not to restart its worker. Threads
+    (``processes=False``) have no process to stop."""
+    for nanny in list(getattr(cluster, "workers", {}).values()):
+        pid = getattr(nanny, "pid", None)   # a Nanny's: None once its process has exited
+        if not isinstance(pid, int) or not hasattr(nanny, "close_gracefully"):
+            continue
+        with contextlib.suppress(Exception):
+            nanny.close_gracefully(reason="wmr-ftc campaign stopped")
+        with contextlib.suppress(OSError):
+            os.kill(pid, signal.SIGTERM)
 
 
 def _cluster_name(scheduler: str | None, workers: int | None, client: Any, own: bool) -> str:
@@ -489,6 +567,8 @@ def _execute(spec: CampaignSpec, out: Path, pending: list[int], manifest: Manife
         if bar:
             bar.stop()
         with _quiet_dask():
+            if own_cluster is not None:
+                _stop_workers(own_cluster)
             if own_client is not None:
                 with contextlib.suppress(Exception):
                     own_client.close(timeout=CLOSE_TIMEOUT_S)

@@ -5,7 +5,8 @@ violation, step budget, integration failure: the message says which and when), o
 of the environment (a full or read-only disk, no live Dask worker, a lost scheduler, not
 enough memory, a closed output pipe); 2 bad input (a :class:`~wmr_ftc.errors.ConfigError`,
 an unreadable file, a path that cannot be one); 130 / 143 an interrupted campaign (SIGINT /
-SIGTERM), with the command that resumes it. Always one line on stderr, never a traceback.
+SIGTERM), with the command that resumes it (any other SIGINT or SIGTERM is :mod:`.entry`'s,
+whose ``main`` calls this one). Always one line on stderr, never a traceback.
 Each command group is one module of this package with ``register_cli(sub, groups)``
 (:data:`COMMAND_MODULES`, in the order of ``--help``).
 """
@@ -64,9 +65,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     except CampaignInterrupted as exc:
         _error(exc.message)
         return 128 + int(exc.signum)
-    except KeyboardInterrupt:
-        _error("interrupted")
-        return 130
     except BrokenPipeError:
         # the reader of stdout went away (``| head``): stop writing, say so on stderr
         try:
