@@ -71,6 +71,8 @@ def test_example_spec_is_the_issue_target():
     ({"search": {"controller.lambda3": {"low": 1.0, "high": 9.0, "step": 1}}}, r"`search.controller.lambda3.step`"),
     ({"search": {"envelopes.k.k0": {"low": 1.0, "high": 2.0}}}, r"k0 is derived"),
     ({"search": {"envelopes.k4.mu": {"same_as": "envelopes.k3.mu"}}}, r"`search.envelopes.k4.mu.same_as`"),
+    ({"search": {"envelopes.k4.mu": {"same_as": [1.0, 2.0]}}}, r"`search.envelopes.k4.mu.same_as`: expected the name "
+                                                             r"of a key searched with a range, got \[1.0, 2.0\]"),
     ({"tune.objectives": ["k_inf", "speed"]}, r"`tune.objectives`"),
     ({"tune.sampler": "cma"}, r"`tune.sampler`: expected one of"),
     ({"sampled": {"rate_hz": 100.0, "jitter": 1.0}}, r"`sampled.jitter`: unknown key"),

@@ -235,6 +235,9 @@ def _parse_search(raw: Any, k0_mode: str, gain_keys: tuple[str, ...] = ()) -> tu
         if "same_as" in table:
             if set(table) != {"same_as"}:
                 raise ConfigError(f"`{where}`: `same_as` ties this key to another; give it alone")
+            if not isinstance(table["same_as"], str):
+                raise ConfigError(f"`{where}.same_as`: expected the name of a key searched with a range, got "
+                                  f"{table['same_as']!r}")
             params.append(SearchParam(key, same_as=table["same_as"]))
             continue
         for name in ("low", "high"):
