@@ -92,6 +92,8 @@ def test_a_policy_factory_builds_its_policy_from_a_file(tmp_path):
                                                                     r"policy user_law_examples:zero_policy"),
     ({"law": "mixed_gain", "policy_file": "x.json"}, r"`controller.policy_file`: expected no policy file for the "
                                                      r"built-in law mixed_gain"),
+    ({"law": "wmr_ftc.baselines.kanayama:kanayama", "policy_file": "x.json"},
+     r"`controller.policy_file`: expected no policy file for wmr_ftc.baselines.kanayama:kanayama, a numba law"),
 ])
 def test_a_bad_policy_controller_is_refused_naming_the_field(controller, match):
     with pytest.raises(ConfigError, match=match):

@@ -535,7 +535,7 @@ def policy(function: Callable | None = None, *, factory: bool = False) -> Any:
 
 def is_policy(controller: Any) -> bool:
     """Whether the controller's law is a policy (:func:`policy`), run by the sampled loop only."""
-    law = _stateful(controller)
+    law = _user_law(controller)
     return law is not None and law.policy is not None
 
 
@@ -567,7 +567,7 @@ def load_policy(controller: Any) -> Callable:
                 raise field_error("controller.policy_file", f"a file {law.name} can build its policy from", path,
                                   hint=f"{type(exc).__name__}: {exc}") from None
             if not callable(built):
-                raise field_error("controller.law", f"a factory returning a callable observation -> action",
+                raise field_error("controller.law", "a factory returning a callable observation -> action",
                                   controller.law, hint=f"it returned a {type(built).__name__}")
             _POLICIES[key] = built
         return _POLICIES[key]
@@ -603,6 +603,9 @@ def law_slot(controller: Any) -> Any:
         raise UnsupportedByEngine(f"`controller.law`: {law.name} is a policy, a sampled-data controller: only the "
                                   "sampled loop runs it (give the scenario a [sampled] section: rate, noise, "
                                   "encoders, limits); the continuous engines integrate numba laws only")
+    if getattr(controller, "policy_file", None) is not None:
+        raise field_error("controller.policy_file", f"no policy file for {law.name}, a numba law (only a "
+                          "@policy(factory=True) reads one)", controller.policy_file)
     gains = law.gains_tuple(controller.gains)
     law.initial_state(getattr(controller, "initial_state", None))
     return compiled(law, len(gains)), gains + (0.0,) * (slot_width(len(gains)) - len(gains)), len(law.states)
@@ -621,7 +624,7 @@ def validate(controller: Any) -> None:
     law_slot(controller)
 
 
-def _stateful(controller: Any) -> UserLaw | None:
+def _user_law(controller: Any) -> UserLaw | None:
     if not is_user_law(controller.law) or (_NO_IMPORT.get() and controller.law not in _REGISTRY):
         return None
     return resolve(controller.law)
@@ -629,7 +632,7 @@ def _stateful(controller: Any) -> UserLaw | None:
 
 def law_state_names(controller: Any) -> tuple[str, ...]:
     """The names of the law's own state (empty for a built-in law or a law without state)."""
-    law = _stateful(controller)
+    law = _user_law(controller)
     return () if law is None else law.state_names
 
 
@@ -640,14 +643,14 @@ def law_state_names_of(name: str) -> tuple[str, ...]:
 
 def law_state_units(controller: Any) -> tuple[str, ...]:
     """The declared units of the law's own state, in the order of :func:`law_state_names`."""
-    law = _stateful(controller)
+    law = _user_law(controller)
     return () if law is None else tuple(unit for _, _, unit in law.states)
 
 
 def initial_law_state(controller: Any) -> np.ndarray:
     """The law's initial state xi(0) (declared values, overridden by ``controller.initial_state``),
     shape (n_states,); empty for a law without state."""
-    law = _stateful(controller)
+    law = _user_law(controller)
     if law is None:
         return np.empty(0)
     return np.array(law.initial_state(getattr(controller, "initial_state", None)), dtype=float)
