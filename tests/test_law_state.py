@@ -262,3 +262,14 @@ def test_exports_carry_the_law_state_with_its_declared_units(tmp_path):
     np.testing.assert_array_equal(ds["area"].values, r["area"])
     mat = loadmat(write_mat(r, tmp_path / "r.mat"))
     np.testing.assert_array_equal(mat["clock"].ravel(), r["clock"])
+
+
+def test_the_html_report_shows_the_law_state():
+    pytest.importorskip("plotly")
+    from wmr_ftc.html_report import run_figures
+    r = wmr_ftc.simulate(scenario(horizon=0.05), engine="compiled")
+    figs = run_figures(r)
+    names = [trace.name for trace in figs["law-state"].data]
+    assert names == ["clock (s)", "area (m s)"]
+    np.testing.assert_array_equal(figs["law-state"].data[0].y, r["clock"])
+    assert "law-state" not in run_figures(wmr_ftc.simulate(paper_scenario(horizon=0.05), engine="compiled"))

@@ -117,7 +117,7 @@ def _line(go: Any, t: np.ndarray, y: np.ndarray, name: str, **line: Any) -> Any:
 # ----------------------------------------------------------------------------- one run
 def run_figures(result: SimulationResult) -> dict[str, Any]:
     """The plotly figures of one run, by div id: ``position-error``, ``z2``, ``z3``,
-    ``z4``, ``torques``, ``effectiveness``, ``path``."""
+    ``z4``, ``torques``, ``effectiveness``, ``law-state`` (a law with a state), ``path``."""
     go, _ = _plotly()
 
     law = _law_label(result.scenario.controller.law)
@@ -153,6 +153,13 @@ def run_figures(result: SimulationResult) -> dict[str, Any]:
     _layout(fig, f"Actuator effectiveness p (eq 2), {law}", "effectiveness p (–)", height=300)
     _onsets(fig, result)
     figs["effectiveness"] = fig
+
+    if result.law_state_names:  # a law with a state of its own: its state, in the declared units
+        fig = go.Figure([_line(go, t, result[n], f"{n} ({u})", color=_COLORS[i % len(_COLORS)])
+                         for i, (n, u) in enumerate(zip(result.law_state_names, result.law_state_units))])
+        _layout(fig, f"The law's own state, {law}", "state (declared units)", height=300)
+        _onsets(fig, result)
+        figs["law-state"] = fig
 
     step = max(1, -(-len(t) // MAX_POINTS))      # the path is not a function of time: every step-th sample
     fig = go.Figure([go.Scatter(x=result["x_d"][::step], y=result["y_d"][::step], mode="lines",
