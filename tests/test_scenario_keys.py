@@ -43,7 +43,7 @@ def test_keys_of_every_kind_are_the_dataclass_fields_with_defaults():
     assert step["onset"].unit == "s" and step["onset"].default == 0.0 and step["onset"].type == "float"
     sampled = {k.name: k for k in scenario_keys.keys("sampled")}
     assert sampled["noise_x"].unit == "m" and sampled["encoder_cpr"].type == "integer"
-    assert sampled["delay"].type == "boolean" and sampled["delay"].default is False
+    assert sampled["delay"].type == "integer or boolean" and sampled["delay"].default is False
     kinds = scenario_keys.keys("faults.left")
     assert [k.name for k in kinds] == ["kind"] and "dropout" in kinds[0].meaning
     assert {k.name for k in scenario_keys.keys("")} >= {"name", "horizon", "robot", "sampled"}

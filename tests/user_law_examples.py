@@ -150,3 +150,9 @@ def gain_policy(path):
     def act(obs):
         return (gain * (obs[6] - obs[1]), gain * (obs[7] - obs[2]))
     return act
+
+
+@policy
+def time_as_command(obs):
+    """Commands (t, -t), N·m: the held command shows which sample's command is applied."""
+    return (obs[0], -obs[0])

@@ -136,12 +136,17 @@ class Solver:
             raise field_error("solver.method", "one of auto, RK45, DOP853, LSODA, Radau, BDF", self.method)
 
 
+# the longest computation delay the sampled loop holds commands for (its ring of pending commands)
+MAX_DELAY_SAMPLES = 16
+
+
 @dataclass(frozen=True)
 class SampledData:
     """Sampled-data control (TOML section ``[sampled]``; simulated by :mod:`wmr_ftc.engines.sampled`).
 
     rate_hz : control rate, Hz (> 0).
-    delay : one-sample computation delay (u_k applied on [t_k+1, t_k+2)).
+    delay : computation delay, a count of samples d in [0, MAX_DELAY_SAMPLES] (u_k applied on
+        [t_k+d, t_k+d+1); u = 0 before); ``true`` / ``false`` mean 1 / 0.
     noise_x, noise_y : pose noise std, m; noise_theta : heading noise std, rad.
     noise_wheel : wheel-speed noise std, rad/s (both wheels).
     seed : seed of the noise generator (int >= 0).
@@ -153,7 +158,7 @@ class SampledData:
     """
 
     rate_hz: float = 1000.0
-    delay: bool = False
+    delay: bool | int = False
     noise_x: float = 0.0
     noise_y: float = 0.0
     noise_theta: float = 0.0
@@ -165,10 +170,17 @@ class SampledData:
     epsilon: float = 0.01
     max_step: float = DEFAULT_SAMPLED_MAX_STEP
 
+    @property
+    def delay_samples(self) -> int:
+        """The computation delay as a count of samples (``true`` = 1)."""
+        return int(self.delay)
+
     def __post_init__(self) -> None:
         positive("sampled.rate_hz", self.rate_hz)
-        if not isinstance(self.delay, bool):
-            raise field_error("sampled.delay", "true or false", self.delay)
+        if not isinstance(self.delay, bool) and not (isinstance(self.delay, int)
+                                                      and 0 <= self.delay <= MAX_DELAY_SAMPLES):
+            raise field_error("sampled.delay", f"a count of samples in [0, {MAX_DELAY_SAMPLES}] (true / false: 1 / 0)",
+                              self.delay)
         for name in ("noise_x", "noise_y", "noise_theta", "noise_wheel"):
             non_negative(f"sampled.{name}", getattr(self, name))
         for name in ("seed", "encoder_cpr"):

@@ -136,7 +136,7 @@ _DOC: dict[tuple[str, str], tuple[str, str]] = {
     ("solver", "max_steps"): ("", "step budget (status step_budget when exceeded)"),
     ("solver", "method"): ("", "auto (DOP853), RK45, DOP853; LSODA, Radau, BDF on the reference engine"),
     ("sampled", "rate_hz"): ("Hz", "control rate"),
-    ("sampled", "delay"): ("", "one-sample computation delay"),
+    ("sampled", "delay"): ("", "computation delay: a count of samples (0-16; true = 1, false = 0)"),
     ("sampled", "noise_x"): ("m", "pose noise std, x"),
     ("sampled", "noise_y"): ("m", "pose noise std, y"),
     ("sampled", "noise_theta"): ("rad", "heading noise std"),
@@ -181,6 +181,8 @@ def _type_name(tp: Any) -> str:
     origin = typing.get_origin(tp)
     if origin is typing.Literal:
         return "string"
+    if set(typing.get_args(tp)) == {bool, int}:
+        return "integer or boolean"   # sampled.delay: a count of samples, true / false for 1 / 0
     return "table"
 
 

@@ -13,7 +13,8 @@ Model (one sample interval [t_k, t_k+1), T = 1 / rate_hz):
    (:func:`wmr_ftc.realtime.rt_step`, the same code as :class:`~wmr_ftc.realtime.RealTimeController`,
    with its safety policy: clamp at 1 - ``epsilon``).
 3. **apply** (zero-order hold): the command held on [t_k, t_k+1) is u_k, or u_k-1 with
-   ``delay = true`` (one-sample computation delay; u = 0 on the first interval), clipped at
+   ``delay = d`` (a computation delay of d samples, ``true`` = 1: u_k-d; u = 0 on the first d
+   intervals), clipped at
    ``u_max`` and slewed by at most ``u_rate_max`` T from the previous held command.
 4. **integrate** the continuous plant (:func:`wmr_ftc.laws.plant_rhs_into`: faults P(t),
    actuator saturation of the scenario, disturbance, dynamics (1)) over the interval with
@@ -47,7 +48,7 @@ from .._jit import jit
 from ..errors import ConfigError
 from ..realtime import DIAG0, DIAG_NAMES, MEM_SIZE, XI0, SafetyPolicy, rt_reset, rt_step_with
 from ..results import SimulationResult, Status, build_result, violation_message
-from ..scenario import SampledData, Scenario
+from ..scenario import MAX_DELAY_SAMPLES, SampledData, Scenario
 from ..user_laws import initial_law_state, is_policy, law_slot, load_policy, policy_action
 from ._outcome import HELD_MESSAGE, Stop
 
@@ -135,10 +136,11 @@ def _min_margin(params: np.ndarray, t: float, y: np.ndarray, n_check: int) -> tu
 
 
 # ---- the loop's carried state between samples (one float64 vector per run): the command
-# held on the last interval, the computed command waiting out a one-sample delay, and the
-# encoder counts at the last sample
-LS_HELD1, LS_HELD2, LS_PENDING1, LS_PENDING2, LS_COUNTS1, LS_COUNTS2 = range(6)
-LS_SIZE = 6
+# held on the last interval, the encoder counts at the last sample, and the computed commands
+# waiting out a delay of d samples: a ring of d (right, left) pairs, LS_HEAD its oldest
+LS_HELD1, LS_HELD2, LS_COUNTS1, LS_COUNTS2, LS_HEAD = range(5)
+LS_RING = 5
+LS_SIZE = LS_RING + 2 * MAX_DELAY_SAMPLES
 
 
 @jit
@@ -176,16 +178,19 @@ def measure(ls: np.ndarray, k: int, y: np.ndarray, noise: np.ndarray, dq: float,
 
 
 @jit
-def hold_command(ls: np.ndarray, c1u: float, c2u: float, delay: bool, u_max: float, du_max: float,
+def hold_command(ls: np.ndarray, c1u: float, c2u: float, delay: int, u_max: float, du_max: float,
                  period: float) -> tuple[float, float]:
     """Step 3: the command held on this interval from the computed one (c1u, c2u), N·m: the
-    one-sample delay, the saturation |u_i| <= u_max, the slew |du_i| <= du_max T from the last
-    held command (the actuator starts at rest, u = 0). Updates ``ls``."""
-    if delay:
-        target1 = ls[LS_PENDING1]
-        target2 = ls[LS_PENDING2]
-        ls[LS_PENDING1] = c1u
-        ls[LS_PENDING2] = c2u
+    delay of ``delay`` samples (the command computed ``delay`` samples ago; zero before), the
+    saturation |u_i| <= u_max, the slew |du_i| <= du_max T from the last held command (the
+    actuator starts at rest, u = 0). Updates ``ls``."""
+    if delay > 0:
+        slot = LS_RING + 2 * int(ls[LS_HEAD])
+        target1 = ls[slot]
+        target2 = ls[slot + 1]
+        ls[slot] = c1u
+        ls[slot + 1] = c2u
+        ls[LS_HEAD] = (int(ls[LS_HEAD]) + 1) % delay
     else:
         target1 = c1u
         target2 = c2u
@@ -227,7 +232,7 @@ def observe(params: np.ndarray, t: float, mx: float, my: float, mth: float, w1: 
 
 @jit
 def sample_interval(params: np.ndarray, ls: np.ndarray, tk: float, t_next: float, n_sub: int, y: np.ndarray,
-                    c1u: float, c2u: float, delay: bool, u_max: float, du_max: float, period: float,
+                    c1u: float, c2u: float, delay: int, u_max: float, du_max: float, period: float,
                     breakpoints: np.ndarray, n_check: int, ynew: np.ndarray, mid: np.ndarray, work: np.ndarray,
                     t_out: np.ndarray, y_out: np.ndarray, u_out: np.ndarray, row: int) -> tuple[int, int, int, float]:
     """Steps 3 and 4 of the module's model on [tk, t_next): hold the computed command
@@ -276,7 +281,7 @@ def sample_interval(params: np.ndarray, ls: np.ndarray, tk: float, t_next: float
 @jit
 def sampled_loop(params: np.ndarray, cfg: np.ndarray, mem: np.ndarray, y0: np.ndarray, xi0: np.ndarray,
                  horizon: float, period: float, n_sub: int, breakpoints: np.ndarray, noise: np.ndarray, dq: float,
-                 delay: bool, u_max: float, du_max: float, t_out: np.ndarray, y_out: np.ndarray,
+                 delay: int, u_max: float, du_max: float, t_out: np.ndarray, y_out: np.ndarray,
                  u_out: np.ndarray, xi_out: np.ndarray) -> tuple[int, int, int, float, int]:
     """:func:`sampled_loop_with` the built-in law of the scenario."""
     return sampled_loop_with(None, params, cfg, mem, y0, xi0, horizon, period, n_sub, breakpoints, noise, dq,
@@ -286,7 +291,7 @@ def sampled_loop(params: np.ndarray, cfg: np.ndarray, mem: np.ndarray, y0: np.nd
 @jit
 def sampled_loop_with(law, params: np.ndarray, cfg: np.ndarray, mem: np.ndarray, y0: np.ndarray, xi0: np.ndarray,
                       horizon: float, period: float, n_sub: int, breakpoints: np.ndarray, noise: np.ndarray,
-                      dq: float, delay: bool, u_max: float, du_max: float, t_out: np.ndarray, y_out: np.ndarray,
+                      dq: float, delay: int, u_max: float, du_max: float, t_out: np.ndarray, y_out: np.ndarray,
                       u_out: np.ndarray, xi_out: np.ndarray) -> tuple[int, int, int, float, int]:
     """Run the sampled loop; fill t_out, y_out (n, 7), u_out (n, 2) with the sub-step grid and
     xi_out (n, laws.LAW_STATES) with the law's state held on it (the controller's, advanced
@@ -372,7 +377,8 @@ def _policy_loop(policy, params: np.ndarray, y0: np.ndarray, horizon: float, per
             u_out[row] = ls[LS_HELD1], ls[LS_HELD2]
             return row + 1, _COMPLETED, -1, math.nan, 4 * row, (tk, _raw_action(policy, obs))
         last, stop, which, t_viol = sample_interval(params, ls, tk, t_next, n_sub, y, action[0], action[1],
-                                                    sampled.delay, float(sampled.u_max), float(sampled.u_rate_max),
+                                                    sampled.delay_samples, float(sampled.u_max),
+                                                    float(sampled.u_rate_max),
                                                     period, breakpoints, 1, ynew, mid, work, t_out, y_out, u_out, row)
         if stop == _EVENT:
             return last + 1, _EVENT, which, t_viol, 4 * (last + 1), None
@@ -443,7 +449,7 @@ def simulate_sampled(scenario: Scenario, sampled: SampledData, *, max_step: floa
         loop = sampled_loop if law is None else functools.partial(sampled_loop_with, law)
         rows, stop, which, t_viol, nfev = loop(
             params, cfg, mem, y0, xi0, horizon, period, n_sub, breakpoints,
-            _noise(sampled, n_samples), dq, sampled.delay, float(sampled.u_max), float(sampled.u_rate_max),
+            _noise(sampled, n_samples), dq, sampled.delay_samples, float(sampled.u_max), float(sampled.u_rate_max),
             t_out, y_out, u_out, xi_out)
     wall = time.perf_counter() - started
     if bad_action is not None:

@@ -202,7 +202,7 @@ class WmrFtcEnv(gymnasium.Env):
         st[K.ST_PERIOD] = s.period
         st[K.ST_HORIZON] = float(scn.horizon)
         st[K.ST_NSUB] = n_sub
-        st[K.ST_DELAY] = float(s.delay)
+        st[K.ST_DELAY] = float(s.delay_samples)
         st[K.ST_UMAX] = s.u_max
         st[K.ST_DUMAX] = s.u_rate_max
         st[K.ST_DQ] = self._dq
