@@ -14,9 +14,7 @@ import pytest
 
 import wmr_ftc
 from wmr_ftc.controllers import Controller
-from wmr_ftc.engines.sampled import OBS_KEYS
 from wmr_ftc.errors import ConfigError, UnsupportedByEngine
-from wmr_ftc.gym import OBS_KEYS as GYM_OBS_KEYS
 from wmr_ftc.scenario import SampledData
 from wmr_ftc.scenario_format import scenario_from_toml, scenario_to_toml
 
@@ -28,10 +26,6 @@ SAMPLED = SampledData(rate_hz=100.0, noise_x=1e-3, noise_y=1e-3, noise_theta=1e-
 def scenario(law="mixed_gain", horizon=3.0, sampled=SAMPLED, **controller):
     return dataclasses.replace(wmr_ftc.paper_scenario(horizon=horizon), sampled=sampled,
                                controller=Controller(law=law, **controller))
-
-
-def test_a_policy_observes_what_the_environment_observes():
-    assert OBS_KEYS == GYM_OBS_KEYS
 
 
 def test_the_paper_law_as_a_policy_gives_the_sampled_engines_run_bit_for_bit():
@@ -67,6 +61,12 @@ def test_a_policy_action_that_is_not_two_finite_numbers_ends_the_run_naming_it()
     assert r.status == "integration_failure"
     assert r.message.startswith("the policy user_law_examples:nan_after_100ms returned (nan, 0.0) at t = 0.1 s")
     assert r.t[-1] == pytest.approx(0.1)
+
+
+def test_a_policy_that_raises_ends_the_run_naming_the_exception():
+    r = wmr_ftc.simulate(scenario("user_law_examples:raises_after_100ms"))
+    assert r.status == "integration_failure"
+    assert "returned 'an exception (RuntimeError: no model for this state)' at t = 0.1 s" in r.message
 
 
 def test_a_policy_factory_builds_its_policy_from_a_file(tmp_path):

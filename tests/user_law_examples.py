@@ -156,3 +156,11 @@ def gain_policy(path):
 def time_as_command(obs):
     """Commands (t, -t), N·m: the held command shows which sample's command is applied."""
     return (obs[0], -obs[0])
+
+
+@policy
+def raises_after_100ms(obs):
+    """A policy that raises at t >= 0.1 s."""
+    if obs[0] >= 0.1:
+        raise RuntimeError("no model for this state")
+    return (0.0, 0.0)

@@ -108,12 +108,7 @@ def parse_toml(text: str, source: str) -> dict[str, Any]:
     byte-order mark is dropped. Errors are ConfigError naming ``source`` (or the key)."""
     import tomllib
 
-    if text.startswith(_BOM):
-        text = text[1:]
-    shown = elide(source)
-    depth = _bracket_depth(text)
-    if depth > MAX_NESTING:
-        raise ConfigError(f"`{shown}`: nested {depth} levels deep, expected at most {MAX_NESTING}")
+    text, shown = _prepared(text, source)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -128,12 +123,7 @@ def parse_json(text: str, source: str) -> dict[str, Any]:
     """``json.loads`` with the limits of :func:`parse_toml` (nesting depth, string length, a
     leading byte-order mark dropped), and, as TOML has, no key given twice in one object.
     Errors are ConfigError naming ``source`` (or the key)."""
-    if text.startswith(_BOM):
-        text = text[1:]
-    shown = elide(source)
-    depth = _bracket_depth(text)
-    if depth > MAX_NESTING:
-        raise ConfigError(f"`{shown}`: nested {depth} levels deep, expected at most {MAX_NESTING}")
+    text, shown = _prepared(text, source)
 
     def unique(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
         data: dict[str, Any] = {}
@@ -151,6 +141,18 @@ def parse_json(text: str, source: str) -> dict[str, Any]:
         raise ConfigError(f"`{shown}`: nested too deeply, expected at most {MAX_NESTING} levels") from None
     _check_limits(data, "", shown)
     return data
+
+
+def _prepared(text: str, source: str) -> tuple[str, str]:
+    """The text without a leading byte-order mark and the source as messages show it; a text
+    nested deeper than MAX_NESTING is refused before a recursive parser sees it."""
+    if text.startswith(_BOM):
+        text = text[1:]
+    shown = elide(source)
+    depth = _bracket_depth(text)
+    if depth > MAX_NESTING:
+        raise ConfigError(f"`{shown}`: nested {depth} levels deep, expected at most {MAX_NESTING}")
+    return text, shown
 
 
 def _bracket_depth(text: str) -> int:

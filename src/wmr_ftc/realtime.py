@@ -406,6 +406,8 @@ def _advanced_state(law, mem: np.ndarray, dt: float):
     if mem[_DSTEPS] > 0.0 and dt > 0.0:
         for i in range(laws.LAW_STATES):
             mem[XI0 + i] += dt * mem[DXI0 + i]
+    # law_state_of reads xi at entries 5.. of the engines' state vector [x, y, theta, v1, v2, xi]:
+    # the view that ends the n_states entries of xi and starts 5 before them
     return laws.law_state_of(law, mem[XI0 - 5:XI0 + law[2]])
 
 

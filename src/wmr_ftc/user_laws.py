@@ -573,16 +573,21 @@ def load_policy(controller: Any) -> Callable:
         return _POLICIES[key]
 
 
-def policy_action(fn: Callable, observation: np.ndarray) -> tuple[float, float] | None:
-    """The policy's action at ``observation`` as two floats, or None where it is not two finite
-    numbers (or the call raised)."""
+def policy_action(fn: Callable, observation: np.ndarray) -> tuple[tuple[float, float] | None, Any]:
+    """The policy's action at ``observation`` (one call): ``(two floats, raw)``, the first None
+    where the action is not two finite numbers or the call raised; ``raw`` what it returned
+    (or the exception, described), for the message of a bad action."""
     try:
-        a = np.asarray(fn(observation), dtype=float).reshape(-1)
-    except Exception:  # noqa: BLE001 - any failure of the policy is a bad action
-        return None
+        raw = fn(observation)
+    except Exception as exc:  # noqa: BLE001 - any failure of the policy is a bad action
+        return None, f"an exception ({type(exc).__name__}: {exc})"
+    try:
+        a = np.asarray(raw, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        return None, raw
     if a.shape != (2,) or not np.all(np.isfinite(a)):
-        return None
-    return float(a[0]), float(a[1])
+        return None, raw
+    return (float(a[0]), float(a[1])), raw
 
 
 def law_slot(controller: Any) -> Any:

@@ -372,10 +372,10 @@ def _policy_loop(policy, params: np.ndarray, y0: np.ndarray, horizon: float, per
             break
         mx, my, mth, w1, w2 = measure(ls, k, y, noise, dq, period)
         observe(params, tk, mx, my, mth, w1, w2, ls[LS_HELD1], ls[LS_HELD2], obs)
-        action = policy_action(policy, obs.copy())
+        action, raw = policy_action(policy, obs.copy())
         if action is None:
             u_out[row] = ls[LS_HELD1], ls[LS_HELD2]
-            return row + 1, _COMPLETED, -1, math.nan, 4 * row, (tk, _raw_action(policy, obs))
+            return row + 1, _COMPLETED, -1, math.nan, 4 * row, (tk, raw)
         last, stop, which, t_viol = sample_interval(params, ls, tk, t_next, n_sub, y, action[0], action[1],
                                                     sampled.delay_samples, float(sampled.u_max),
                                                     float(sampled.u_rate_max),
@@ -385,13 +385,6 @@ def _policy_loop(policy, params: np.ndarray, y0: np.ndarray, horizon: float, per
         row = last
     u_out[row] = ls[LS_HELD1], ls[LS_HELD2]
     return row + 1, _COMPLETED, -1, math.nan, 4 * row, None
-
-
-def _raw_action(policy, obs: np.ndarray) -> object:
-    try:
-        return policy(obs.copy())
-    except Exception as exc:  # noqa: BLE001 - reported, not raised
-        return f"an exception ({type(exc).__name__}: {exc})"
 
 
 def _noise(sampled: SampledData, n: int) -> np.ndarray:
